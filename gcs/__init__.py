@@ -1,0 +1,1 @@
+"""flypend ground station: cascade ADRC / LQR control, MAVLink link, supervisor, telemetry."""

@@ -1,0 +1,1 @@
+"""Pure, clock-free control laws: observers, tracking differentiator, cascade ADRC, LQR."""

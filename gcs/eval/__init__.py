@@ -1,0 +1,1 @@
+"""flypend-eval: controller and physics in lockstep, far faster than real time."""

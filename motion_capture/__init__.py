@@ -1,0 +1,1 @@
+"""Motion capture: Vicon UDP codec, receiver, emitter, frames and the pendulum state."""

@@ -1,0 +1,1 @@
+"""Quadrotor with an inverted pendulum: physics, motors, onboard attitude loop, MAVLink vehicle."""
