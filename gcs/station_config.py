@@ -1,0 +1,159 @@
+"""The ground station's own settings: the `[station]` table of the config file.
+
+Link and mocap endpoints, the supervisor's thresholds and failsafe timeouts, the
+geofence, take-off and landing, the command rate and telemetry. Everything the control
+law needs lives in `[control]`; how to read the pendulum from the mocap bodies lives in
+`[mocap]`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+RERUN_MODES = ("auto", "spawn", "connect", "serve", "save", "off")
+
+
+def _positive(name: str, value: float) -> None:
+    if not (math.isfinite(value) and value > 0.0):
+        raise ValueError(f"{name} must be a positive number, got {value!r}")
+
+
+def _interval(name: str, bounds: tuple[float, float]) -> tuple[float, float]:
+    low, high = (float(v) for v in bounds)
+    if not (math.isfinite(low) and math.isfinite(high) and low < high):
+        raise ValueError(f"{name} must be [low, high] with low < high, got {list(bounds)!r}")
+    return (low, high)
+
+
+def parse_host_port(text: str) -> tuple[str, int]:
+    """`HOST:PORT` (IPv6 as `[::1]:PORT`) -> (host, port); ValueError with a one-line message."""
+    host, sep, port_text = text.rpartition(":")
+    host = host.strip("[]")
+    if not sep or not host:
+        raise ValueError(f"bad address {text!r}: expected HOST:PORT such as 0.0.0.0:51001")
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise ValueError(f"bad address {text!r}: port {port_text!r} is not a number") from None
+    if not 0 <= port <= 65535:
+        raise ValueError(f"bad address {text!r}: port must be in 0..65535")
+    return host, port
+
+
+@dataclass(frozen=True)
+class Geofence:
+    """Box in W (metres) the vehicle must stay inside while airborne; leaving it lands."""
+
+    x_m: tuple[float, float] = (-3.0, 3.0)
+    y_m: tuple[float, float] = (-3.0, 3.0)
+    z_max_m: float = 3.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "x_m", _interval("geofence.x_m", self.x_m))
+        object.__setattr__(self, "y_m", _interval("geofence.y_m", self.y_m))
+        _positive("geofence.z_max_m", self.z_max_m)
+
+    def contains(self, pos_m) -> bool:
+        x, y, z = (float(v) for v in pos_m[:3])
+        return (
+            self.x_m[0] <= x <= self.x_m[1]
+            and self.y_m[0] <= y <= self.y_m[1]
+            and z <= self.z_max_m
+        )
+
+
+@dataclass(frozen=True)
+class StationConfig:
+    """Settings of `flypend-gcs` (the `[station]` table); CLI flags override some of them."""
+
+    # Endpoints.
+    link: str = "udpin:0.0.0.0:14540"
+    mocap_bind: str = "0.0.0.0:51001"
+    # Only accept mocap datagrams from this IP ("" = any sender).
+    mocap_source: str = ""
+    # Commands (SET_ATTITUDE_TARGET) per second.
+    link_rate_hz: float = 50.0
+    # Forward the mocap pose to the autopilot as ODOMETRY at this rate (0 = off).
+    odometry_rate_hz: float = 0.0
+    # Collective thrust at hover / maximum (0..1) of the vehicle, used to normalise thrust.
+    # None = the `[control]` value (the bundled simulator's vehicle by default).
+    hover_thrust_norm: float | None = None
+
+    # Preflight.
+    mocap_rate_hz: float = 100.0
+    preflight_rate_fraction: float = 0.9
+    preflight_window_s: float = 1.0
+    preflight_max_lean_deg: float = 15.0
+    # How long preflight may wait for the link, the bodies and the pendulum.
+    preflight_timeout_s: float = 30.0
+    # How long the engage sequence (mode + arm) may take.
+    arm_timeout_s: float = 10.0
+
+    # Failsafes.
+    estimate_timeout_s: float = 0.1
+    mocap_lost_land_s: float = 0.5
+    heartbeat_timeout_s: float = 2.0
+    fallen_lean_deg: float = 30.0
+    geofence: Geofence = field(default_factory=Geofence)
+
+    # Take-off, balancing, landing.
+    takeoff_height_m: float = 0.8
+    takeoff_speed_m_s: float = 0.3
+    # Height above the arming height below which the vehicle counts as landed.
+    landed_height_m: float = 0.15
+    land_descent_rate_m_s: float = 0.3
+    # After touching down, thrust stays at minimum this long before disarming.
+    disarm_delay_s: float = 0.5
+    # How long to wait for the 3 cm switch-on rule before giving up and landing.
+    balance_wait_s: float = 10.0
+    # Hold the last reference this long after the mission ends before landing.
+    post_mission_hover_s: float = 1.0
+
+    # Telemetry and logs.
+    rerun: str = "auto"
+    runs_dir: str = "runs"
+
+    def __post_init__(self) -> None:
+        if not self.link.strip():
+            raise ValueError("link must be a pymavlink connection string")
+        parse_host_port(self.mocap_bind)
+        for name in (
+            "link_rate_hz",
+            "mocap_rate_hz",
+            "preflight_window_s",
+            "preflight_max_lean_deg",
+            "preflight_timeout_s",
+            "arm_timeout_s",
+            "estimate_timeout_s",
+            "mocap_lost_land_s",
+            "heartbeat_timeout_s",
+            "fallen_lean_deg",
+            "takeoff_height_m",
+            "takeoff_speed_m_s",
+            "landed_height_m",
+            "land_descent_rate_m_s",
+            "balance_wait_s",
+        ):
+            _positive(name, getattr(self, name))
+        for name in ("odometry_rate_hz", "disarm_delay_s", "post_mission_hover_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be >= 0, got {value!r}")
+        if not 0.0 < self.preflight_rate_fraction <= 1.0:
+            raise ValueError(
+                f"preflight_rate_fraction must be in (0, 1], got {self.preflight_rate_fraction!r}"
+            )
+        if self.mocap_lost_land_s <= self.estimate_timeout_s:
+            raise ValueError("mocap_lost_land_s must be longer than estimate_timeout_s")
+        if self.hover_thrust_norm is not None and not 0.0 < self.hover_thrust_norm < 1.0:
+            raise ValueError(f"hover_thrust_norm must be in (0, 1), got {self.hover_thrust_norm!r}")
+        mode = self.rerun.split("=", 1)[0]
+        if mode not in RERUN_MODES:
+            raise ValueError(f"rerun {self.rerun!r}: expected one of {', '.join(RERUN_MODES)}")
+        if not self.runs_dir:
+            raise ValueError("runs_dir must be a directory name")
+
+    @property
+    def link_period_s(self) -> float:
+        return 1.0 / self.link_rate_hz

@@ -1,0 +1,99 @@
+import pytest
+
+from gcs.config import ConfigError, FlypendConfig, load_config, with_overrides
+from gcs.station_config import Geofence, StationConfig, parse_host_port
+
+
+def _write(tmp_path, text):
+    path = tmp_path / "flypend.toml"
+    path.write_text(text)
+    return path
+
+
+def test_defaults_match_the_issue():
+    cfg = load_config(None)
+    assert cfg == FlypendConfig()
+    st = cfg.station
+    assert st.link == "udpin:0.0.0.0:14540"
+    assert st.mocap_bind == "0.0.0.0:51001"
+    assert st.estimate_timeout_s == 0.1 and st.mocap_lost_land_s == 0.5
+    assert st.preflight_rate_fraction == 0.9 and st.link_rate_hz == 50.0
+    assert cfg.mocap.vehicle_object == "quad" and cfg.mocap.pendulum_object == "pendulum"
+
+
+def test_file_overrides_sections(tmp_path):
+    path = _write(
+        tmp_path,
+        """
+[station]
+link = "tcp:127.0.0.1:5760"
+link_rate_hz = 100
+[station.geofence]
+x_m = [-1.5, 1.5]
+[mocap]
+vehicle_object = "cf1"
+""",
+    )
+    cfg = load_config(path)
+    assert cfg.station.link == "tcp:127.0.0.1:5760"
+    assert cfg.station.link_rate_hz == 100.0
+    assert cfg.station.geofence.x_m == (-1.5, 1.5)
+    assert cfg.station.geofence.y_m == Geofence().y_m
+    assert cfg.mocap.vehicle_object == "cf1"
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("[station]\nlink_rate = 5\n", "station.link_rate"),
+        ("[station]\nlink_rate_hz = -5\n", "link_rate_hz must be a positive"),
+        ("[stations]\n", "unknown section [stations]"),
+        ("[station.geofence]\nx_m = [1, -1]\n", "geofence.x_m"),
+        ('[station]\nrerun = "sometimes"\n', "rerun 'sometimes'"),
+        ('[mocap]\nvehicle_object = "a"\npendulum_object = "a"\n', "must differ"),
+        ('[station]\nmocap_bind = "nohost"\n', "bad address"),
+        ("[station\n", "not valid TOML"),
+    ],
+)
+def test_bad_files_name_the_key(tmp_path, text, message):
+    with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        load_config(_write(tmp_path, text))
+
+
+def test_missing_file_is_a_config_error(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read config"):
+        load_config(tmp_path / "nope.toml")
+
+
+def test_overrides_validate_again():
+    cfg = with_overrides(FlypendConfig(), station={"link": "udpout:127.0.0.1:1"})
+    assert cfg.station.link == "udpout:127.0.0.1:1"
+    with pytest.raises(ConfigError, match="mocap_lost_land_s"):
+        with_overrides(cfg, station={"mocap_lost_land_s": 0.05})
+
+
+def test_geofence_contains():
+    fence = Geofence()
+    assert fence.contains((0.0, 0.0, 0.8))
+    assert not fence.contains((3.1, 0.0, 0.8))
+    assert not fence.contains((0.0, -3.5, 0.8))
+    assert not fence.contains((0.0, 0.0, 3.2))
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [("0.0.0.0:51001", ("0.0.0.0", 51001)), ("[::1]:9", ("::1", 9))],
+)
+def test_parse_host_port(text, expected):
+    assert parse_host_port(text) == expected
+
+
+@pytest.mark.parametrize("text", ["51001", ":51001", "host:x", "host:70000"])
+def test_parse_host_port_rejects(text):
+    with pytest.raises(ValueError, match="bad address"):
+        parse_host_port(text)
+
+
+def test_station_rejects_bad_fraction():
+    with pytest.raises(ValueError, match="preflight_rate_fraction"):
+        StationConfig(preflight_rate_fraction=1.5)
