@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from motion_capture.addresses import parse_host_port
+
 RERUN_MODES = ("auto", "spawn", "connect", "serve", "save", "off")
 
 
@@ -24,21 +26,6 @@ def _interval(name: str, bounds: tuple[float, float]) -> tuple[float, float]:
     if not (math.isfinite(low) and math.isfinite(high) and low < high):
         raise ValueError(f"{name} must be [low, high] with low < high, got {list(bounds)!r}")
     return (low, high)
-
-
-def parse_host_port(text: str) -> tuple[str, int]:
-    """`HOST:PORT` (IPv6 as `[::1]:PORT`) -> (host, port); ValueError with a one-line message."""
-    host, sep, port_text = text.rpartition(":")
-    host = host.strip("[]")
-    if not sep or not host:
-        raise ValueError(f"bad address {text!r}: expected HOST:PORT such as 0.0.0.0:51001")
-    try:
-        port = int(port_text)
-    except ValueError:
-        raise ValueError(f"bad address {text!r}: port {port_text!r} is not a number") from None
-    if not 0 <= port <= 65535:
-        raise ValueError(f"bad address {text!r}: port must be in 0..65535")
-    return host, port
 
 
 @dataclass(frozen=True)

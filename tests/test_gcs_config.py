@@ -1,7 +1,7 @@
 import pytest
 
 from gcs.config import ConfigError, FlypendConfig, load_config, with_overrides
-from gcs.station_config import Geofence, StationConfig, parse_host_port
+from gcs.station_config import Geofence, StationConfig
 
 
 def _write(tmp_path, text):
@@ -78,20 +78,6 @@ def test_geofence_contains():
     assert not fence.contains((3.1, 0.0, 0.8))
     assert not fence.contains((0.0, -3.5, 0.8))
     assert not fence.contains((0.0, 0.0, 3.2))
-
-
-@pytest.mark.parametrize(
-    ("text", "expected"),
-    [("0.0.0.0:51001", ("0.0.0.0", 51001)), ("[::1]:9", ("::1", 9))],
-)
-def test_parse_host_port(text, expected):
-    assert parse_host_port(text) == expected
-
-
-@pytest.mark.parametrize("text", ["51001", ":51001", "host:x", "host:70000"])
-def test_parse_host_port_rejects(text):
-    with pytest.raises(ValueError, match="bad address"):
-        parse_host_port(text)
 
 
 def test_station_rejects_bad_fraction():
