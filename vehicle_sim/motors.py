@@ -1,0 +1,95 @@
+"""Rotor model and mixer of the paper's Eq. 11 (speeds in rpm).
+
+Motor 1 sits on +X_B, 2 on +Y_B, 3 on -X_B, 4 on -Y_B; F_i = k_f n_i², M_i = k_m n_i²:
+
+    τ_x = l k_f (n2² - n4²),  τ_y = l k_f (n3² - n1²),
+    τ_z = k_m (n1² - n2² + n3² - n4²),  T = k_f Σ n_i².
+
+`allocate` is the exact inverse, with a saturation that keeps roll/pitch authority first,
+then collective thrust, then yaw.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def allocate(tx, ty, tz, thrust, arm, kf, km, n_min, n_max, out_rpm):
+    """Motor speeds for body torques (N m) and collective thrust (N), within limits."""
+    u_min = n_min * n_min
+    u_max = n_max * n_max
+    c = thrust / (4.0 * kf)
+    dr = tx / (2.0 * arm * kf)
+    dp = ty / (2.0 * arm * kf)
+    dy = tz / (4.0 * km)
+    # roll/pitch differential: spread 2·max(|dr|, |dp|) must fit the range
+    spread = 2.0 * max(abs(dr), abs(dp))
+    span = u_max - u_min
+    if spread > span:
+        s = span / spread
+        dr *= s
+        dp *= s
+    big = max(abs(dr), abs(dp))
+    # collective: as close as possible to the request while the differential fits
+    c = min(max(c, u_min + big), u_max - big)
+    # yaw: whatever room is left (motor pairs 1,3 get +dy, 2,4 get -dy)
+    room_13 = min(u_max - (c + abs(dp)), (c - abs(dp)) - u_min)
+    room_24 = min(u_max - (c + abs(dr)), (c - abs(dr)) - u_min)
+    room = max(0.0, min(room_13, room_24))
+    dy = min(max(dy, -room), room)
+    u1 = c - dp + dy
+    u2 = c + dr - dy
+    u3 = c + dp + dy
+    u4 = c - dr - dy
+    out_rpm[0] = math.sqrt(min(max(u1, u_min), u_max))
+    out_rpm[1] = math.sqrt(min(max(u2, u_min), u_max))
+    out_rpm[2] = math.sqrt(min(max(u3, u_min), u_max))
+    out_rpm[3] = math.sqrt(min(max(u4, u_min), u_max))
+
+
+def mix(rpm: np.ndarray, arm_m: float, kf: float, km: float) -> tuple[np.ndarray, float]:
+    """Eq. 11 forward: (body torque (3,) in N m, collective thrust in N) from rpm (4,)."""
+    u = np.asarray(rpm, dtype=float) ** 2
+    torque = np.array(
+        [arm_m * kf * (u[1] - u[3]), arm_m * kf * (u[2] - u[0]), km * (u[0] - u[1] + u[2] - u[3])]
+    )
+    return torque, float(kf * u.sum())
+
+
+def mixer_matrix(arm_m: float, kf: float, km: float) -> np.ndarray:
+    """The 4x4 matrix of Eq. 11 mapping n² to (τ_x, τ_y, τ_z, T)."""
+    lk = arm_m * kf
+    return np.array(
+        [[0.0, lk, 0.0, -lk], [-lk, 0.0, lk, 0.0], [km, -km, km, -km], [kf, kf, kf, kf]]
+    )
+
+
+def inverse_mix(
+    torque_Nm: np.ndarray,
+    thrust_N: float,
+    arm_m: float,
+    kf: float,
+    km: float,
+    n_min_rpm: float = 0.0,
+    n_max_rpm: float = math.inf,
+) -> np.ndarray:
+    """Motor speeds (rpm) for the requested torques and thrust (saturating as `allocate`)."""
+    out = np.zeros(4)
+    n_max = n_max_rpm if math.isfinite(n_max_rpm) else 1e12
+    allocate(
+        float(torque_Nm[0]),
+        float(torque_Nm[1]),
+        float(torque_Nm[2]),
+        float(thrust_N),
+        arm_m,
+        kf,
+        km,
+        n_min_rpm,
+        n_max,
+        out,
+    )
+    return out
