@@ -82,6 +82,10 @@ class StationConfig:
     mocap_lost_land_s: float = 0.5
     heartbeat_timeout_s: float = 2.0
     fallen_lean_deg: float = 30.0
+    # After a fall: hover this long with balancing off, then land.
+    fall_hover_s: float = 1.0
+    # Mocap lost: how long the autopilot may take to land and disarm on its own.
+    autopilot_land_timeout_s: float = 30.0
     geofence: Geofence = field(default_factory=Geofence)
 
     # Take-off, balancing, landing.
@@ -121,9 +125,10 @@ class StationConfig:
             "landed_height_m",
             "land_descent_rate_m_s",
             "balance_wait_s",
+            "autopilot_land_timeout_s",
         ):
             _positive(name, getattr(self, name))
-        for name in ("odometry_rate_hz", "disarm_delay_s", "post_mission_hover_s"):
+        for name in ("odometry_rate_hz", "disarm_delay_s", "post_mission_hover_s", "fall_hover_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be >= 0, got {value!r}")

@@ -1,0 +1,511 @@
+"""The flight supervisor: a pure state machine from preflight to disarm, with the failsafes.
+
+    preflight -> arming -> [takeoff] -> wait_balance -> mission -> land -> disarm -> done
+
+Failsafes (each one an `Event`, and a reason the run ends with exit status 1):
+
+- a body missing from the stream longer than `estimate_timeout_s` (100 ms): keep flying
+  on the estimate (warning);
+- longer than `mocap_lost_land_s` (0.5 s): the vehicle body -> `autopilot_land` (stop the
+  set-points, ask the autopilot to land on its own estimate); the pendulum -> stop
+  balancing and land on the vehicle's mocap pose;
+- pendulum fallen (leaning more than `fallen_lean_deg`): stop balancing, hover, land;
+- geofence breach: land;
+- vehicle heartbeat lost: `aborted` at once (nothing more can be commanded);
+- interrupt (Ctrl-C): land, then done.
+
+Time is passed in; nothing here reads a clock or touches a socket. The station calls
+`on_mocap` for every frame and `step` once per loop iteration, and acts on the returned
+`SupervisorOutput`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+from gcs.station_config import StationConfig
+
+
+class Phase(StrEnum):
+    PREFLIGHT = "preflight"
+    ARMING = "arming"
+    TAKEOFF = "takeoff"
+    WAIT_BALANCE = "wait_balance"
+    MISSION = "mission"
+    HOVER = "hover"
+    LAND = "land"
+    AUTOPILOT_LAND = "autopilot_land"
+    DISARM = "disarm"
+    DONE = "done"
+    ABORTED = "aborted"
+
+
+TERMINAL = frozenset({Phase.DONE, Phase.ABORTED})
+# Phases in which the vehicle is (or may be) in the air under our control.
+AIRBORNE = frozenset({Phase.TAKEOFF, Phase.WAIT_BALANCE, Phase.MISSION, Phase.HOVER, Phase.LAND})
+
+
+class Output(StrEnum):
+    """What the station streams in this phase."""
+
+    NONE = "none"  # no set-points (before the link is up, autopilot landing, after the end)
+    IDLE = "idle"  # level attitude, zero thrust (on the ground)
+    CONTROL = "control"  # the controller's command for `setpoint`
+
+
+class Action(StrEnum):
+    """One-shot requests to the link or the controller."""
+
+    ENGAGE = "engage"  # start the autopilot's engage sequence (mode + arm)
+    RESET_CONTROLLER = "reset_controller"
+    DISARM = "disarm"
+    AUTOPILOT_LAND = "autopilot_land"
+
+
+@dataclass(frozen=True)
+class Event:
+    t_s: float
+    text: str
+    level: str = "info"  # "info" | "warn" | "error"
+    phase: Phase | None = None
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """A reference for the controller: position and velocity in W."""
+
+    pos_m: tuple[float, float, float]
+    vel_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class LinkState:
+    """What the station knows of the vehicle over MAVLink at this instant."""
+
+    heartbeat_age_s: float | None = None  # None: no heartbeat seen yet
+    armed: bool = False
+    landed: bool | None = None  # from EXTENDED_SYS_STATE; None when unknown
+    engaged: bool = False  # the engage sequence finished (mode set and armed)
+    engage_error: str | None = None
+
+
+@dataclass(frozen=True)
+class SupervisorOutput:
+    phase: Phase
+    output: Output
+    setpoint: Setpoint | None = None
+    mission_time_s: float | None = None  # set in MISSION: the app samples the mission there
+    balancing_allowed: bool = False
+    on_estimate: bool = False
+    actions: tuple[Action, ...] = ()
+    events: tuple[Event, ...] = ()
+
+
+@dataclass
+class _BodyTrack:
+    """Arrival times of one mocap body (for its rate) and when it was last seen."""
+
+    window_s: float
+    times: deque = field(default_factory=deque)
+    last_s: float | None = None
+
+    def seen(self, t_s: float) -> None:
+        self.last_s = t_s
+        self.times.append(t_s)
+        self._trim(t_s)
+
+    def _trim(self, now_s: float) -> None:
+        while self.times and self.times[0] <= now_s - self.window_s:
+            self.times.popleft()
+
+    def rate_hz(self, now_s: float) -> float:
+        self._trim(now_s)
+        return len(self.times) / self.window_s
+
+    def age_s(self, now_s: float) -> float:
+        return math.inf if self.last_s is None else now_s - self.last_s
+
+
+class Supervisor:
+    """State machine of one flight.
+
+    `start_pos_m` is where the mission begins (its reference at time 0); `mission_duration_s`
+    how long the mission phase lasts; `require_pendulum=False` is `--no-pendulum`.
+    """
+
+    def __init__(
+        self,
+        config: StationConfig,
+        *,
+        start_pos_m: tuple[float, float, float],
+        mission_duration_s: float,
+        require_pendulum: bool = True,
+        pendulum_length_m: float = 0.39,
+        floor_z_m: float = 0.0,
+    ) -> None:
+        self.config = config
+        self.start_pos_m = tuple(float(v) for v in start_pos_m)
+        self.mission_duration_s = float(mission_duration_s)
+        self.require_pendulum = require_pendulum
+        self.pendulum_length_m = pendulum_length_m
+        self.floor_z_m = floor_z_m
+        self.phase = Phase.PREFLIGHT
+        self.failsafes: list[str] = []
+        self.interrupted = False
+        self.fell = False
+        self.events: list[Event] = []
+        self._vehicle = _BodyTrack(config.preflight_window_s)
+        self._pendulum = _BodyTrack(config.preflight_window_s)
+        self._pos_m: tuple[float, float, float] | None = None
+        self._lean_rad: float | None = None
+        self._t0_s: float | None = None
+        self._phase_t_s = 0.0
+        self._link_seen = False
+        self._interrupt_pending = False
+        self._pending: list[Event] = []
+        self._actions: list[Action] = []
+        self._on_estimate = False
+        self._balancing_off = False
+        self._ramp_from: tuple[float, float, float] = self.start_pos_m
+        self._ramp_to: tuple[float, float, float] = self.start_pos_m
+        self._ramp_speed_m_s = 0.0
+        self._ramp_t0_s = 0.0
+        self._hold: tuple[float, float, float] = self.start_pos_m
+        self._mission_t0_s = 0.0
+        self._disarm_requested = False
+        self._link = LinkState()
+
+    # ------------------------------------------------------------------ inputs
+
+    def on_mocap(
+        self,
+        t_s: float,
+        *,
+        vehicle_pos_m: tuple[float, float, float] | None,
+        r_m: float | None = None,
+        s_m: float | None = None,
+    ) -> None:
+        """One mocap frame: the vehicle position (None: not in the frame) and (r, s)."""
+        if vehicle_pos_m is not None:
+            self._vehicle.seen(t_s)
+            self._pos_m = tuple(float(v) for v in vehicle_pos_m)
+        if r_m is not None and s_m is not None and math.isfinite(r_m) and math.isfinite(s_m):
+            self._pendulum.seen(t_s)
+            lean = math.hypot(r_m, s_m) / self.pendulum_length_m
+            self._lean_rad = math.asin(min(1.0, lean))
+
+    def interrupt(self) -> None:
+        """Ctrl-C: land (if flying) and finish."""
+        self._interrupt_pending = True
+
+    # ---------------------------------------------------------------- queries
+
+    @property
+    def finished(self) -> bool:
+        return self.phase in TERMINAL
+
+    @property
+    def exit_code(self) -> int:
+        """0: flew and landed without a failsafe; 1: a failsafe or abort; 130: interrupted."""
+        if self.phase is Phase.ABORTED or self.failsafes:
+            return 1
+        if self.interrupted:
+            return 130
+        return 0
+
+    def vehicle_rate_hz(self, t_s: float) -> float:
+        return self._vehicle.rate_hz(t_s)
+
+    def pendulum_rate_hz(self, t_s: float) -> float:
+        return self._pendulum.rate_hz(t_s)
+
+    # ------------------------------------------------------------------- step
+
+    def step(self, t_s: float, link: LinkState, *, balancing: bool = False) -> SupervisorOutput:
+        """Advance to time `t_s` given the link state and whether the controller balances."""
+        self._link = link
+        if self._t0_s is None:
+            self._t0_s = t_s
+            self._phase_t_s = t_s
+        if not self.finished:
+            self._check_failsafes(t_s, link)
+        if not self.finished:
+            self._advance(t_s, link, balancing)
+        out = self._output(t_s)
+        self._pending = []
+        self._actions = []
+        return out
+
+    # --------------------------------------------------------------- internals
+
+    def _event(self, t_s: float, text: str, level: str = "info") -> None:
+        event = Event(t_s, text, level, self.phase)
+        self._pending.append(event)
+        self.events.append(event)
+
+    def _go(self, t_s: float, phase: Phase, reason: str, level: str = "info") -> None:
+        old = self.phase
+        self.phase = phase
+        self._phase_t_s = t_s
+        self._event(t_s, f"{old} -> {phase}: {reason}", level)
+        pos = self._pos_m or self.start_pos_m
+        if phase is Phase.TAKEOFF:
+            self._start_ramp(t_s, pos, self.start_pos_m, self.config.takeoff_speed_m_s)
+            self._actions.append(Action.RESET_CONTROLLER)
+        elif phase is Phase.WAIT_BALANCE or phase is Phase.HOVER:
+            self._hold = self.start_pos_m if phase is Phase.WAIT_BALANCE else pos
+        elif phase is Phase.MISSION:
+            self._mission_t0_s = t_s
+        elif phase is Phase.LAND:
+            x, y = self._clamp_xy(pos)
+            below_floor = (x, y, self.floor_z_m - 0.2)
+            self._start_ramp(t_s, (x, y, pos[2]), below_floor, self.config.land_descent_rate_m_s)
+        elif phase is Phase.AUTOPILOT_LAND:
+            self._actions.append(Action.AUTOPILOT_LAND)
+        elif phase is Phase.DISARM:
+            self._disarm_requested = False
+
+    def _failsafe(self, t_s: float, phase: Phase, reason: str) -> None:
+        self.failsafes.append(reason)
+        self._go(t_s, phase, f"failsafe: {reason}", "error" if phase is Phase.ABORTED else "warn")
+
+    def _clamp_xy(self, pos: tuple[float, float, float]) -> tuple[float, float]:
+        fence = self.config.geofence
+        margin = 0.1
+        x = min(max(pos[0], fence.x_m[0] + margin), fence.x_m[1] - margin)
+        y = min(max(pos[1], fence.y_m[0] + margin), fence.y_m[1] - margin)
+        return x, y
+
+    def _start_ramp(self, t_s, from_m, to_m, speed_m_s) -> None:
+        self._ramp_from = tuple(float(v) for v in from_m)
+        self._ramp_to = tuple(float(v) for v in to_m)
+        self._ramp_speed_m_s = speed_m_s
+        self._ramp_t0_s = t_s
+
+    def _ramp(self, t_s: float) -> tuple[Setpoint, bool]:
+        a, b = self._ramp_from, self._ramp_to
+        delta = [bj - aj for aj, bj in zip(a, b, strict=True)]
+        length = math.sqrt(sum(d * d for d in delta))
+        if length < 1e-9:
+            return Setpoint(b), True
+        travelled = self._ramp_speed_m_s * (t_s - self._ramp_t0_s)
+        if travelled >= length:
+            return Setpoint(b), True
+        f = travelled / length
+        pos = tuple(aj + f * dj for aj, dj in zip(a, delta, strict=True))
+        vel = tuple(self._ramp_speed_m_s * dj / length for dj in delta)
+        return Setpoint(pos, vel), False
+
+    def _heartbeat_lost(self, link: LinkState) -> bool:
+        if link.heartbeat_age_s is None:
+            return False
+        return link.heartbeat_age_s > self.config.heartbeat_timeout_s
+
+    def _check_failsafes(self, t_s: float, link: LinkState) -> None:
+        cfg = self.config
+        if link.heartbeat_age_s is not None and not self._heartbeat_lost(link):
+            if not self._link_seen:
+                self._event(t_s, "vehicle heartbeat received")
+            self._link_seen = True
+        if self._link_seen and self._heartbeat_lost(link):
+            self._failsafe(
+                t_s, Phase.ABORTED, f"vehicle heartbeat lost for {link.heartbeat_age_s:.1f} s"
+            )
+            return
+        if self._interrupt_pending:
+            self._interrupt_pending = False
+            if not self.interrupted:
+                self.interrupted = True
+                self._event(t_s, "interrupted by the user", "warn")
+                if self.phase in AIRBORNE and self.phase is not Phase.LAND:
+                    self._go(t_s, Phase.LAND, "interrupted")
+                elif self.phase in (Phase.PREFLIGHT, Phase.ARMING):
+                    if link.armed:
+                        self._go(t_s, Phase.LAND, "interrupted while arming")
+                    else:
+                        self._go(t_s, Phase.DONE, "interrupted before take-off")
+                        return
+
+        flying = self.phase in AIRBORNE
+        vehicle_age = self._vehicle.age_s(t_s)
+        pendulum_age = self._pendulum.age_s(t_s) if self.require_pendulum else 0.0
+        if flying or self.phase is Phase.ARMING:
+            missing = max(vehicle_age, pendulum_age if self._balancing_wanted() else 0.0)
+            if missing > cfg.estimate_timeout_s and not self._on_estimate:
+                self._on_estimate = True
+                body = "vehicle" if vehicle_age >= pendulum_age else "pendulum"
+                self._event(t_s, f"{body} missing from mocap: flying on the estimate", "warn")
+            elif missing <= cfg.estimate_timeout_s and self._on_estimate:
+                self._on_estimate = False
+                self._event(t_s, "mocap back")
+        if self.phase is Phase.ARMING and vehicle_age > cfg.mocap_lost_land_s:
+            if link.armed:
+                self._failsafe(t_s, Phase.DISARM, "vehicle lost from mocap while arming")
+            else:
+                self._failsafe(t_s, Phase.ABORTED, "vehicle lost from mocap while arming")
+            return
+        if not flying:
+            return
+        if vehicle_age > cfg.mocap_lost_land_s:
+            self._failsafe(
+                t_s, Phase.AUTOPILOT_LAND, f"vehicle missing from mocap for {vehicle_age:.2f} s"
+            )
+            return
+        if self._balancing_wanted() and pendulum_age > cfg.mocap_lost_land_s:
+            self._balancing_off = True
+            self._failsafe(t_s, Phase.LAND, f"pendulum missing from mocap for {pendulum_age:.2f} s")
+            return
+        fallen = self._lean_rad is not None and self._lean_rad > math.radians(cfg.fallen_lean_deg)
+        if (
+            fallen
+            and self._balancing_wanted()
+            and self.phase not in (Phase.WAIT_BALANCE, Phase.MISSION)
+        ):
+            self._balancing_off = True
+            self._event(t_s, "pendulum fallen: balancing off", "warn")
+        elif fallen and self._balancing_wanted():
+            self.fell = True
+            self._balancing_off = True
+            self._failsafe(
+                t_s, Phase.HOVER, f"pendulum fallen ({math.degrees(self._lean_rad):.0f} deg)"
+            )
+            return
+        if (
+            self._pos_m is not None
+            and self.phase is not Phase.LAND
+            and not cfg.geofence.contains(self._pos_m)
+        ):
+            x, y, z = self._pos_m
+            self._failsafe(t_s, Phase.LAND, f"geofence breach at ({x:.2f}, {y:.2f}, {z:.2f}) m")
+
+    def _balancing_wanted(self) -> bool:
+        return self.require_pendulum and not self._balancing_off
+
+    def _preflight_problems(self, t_s: float, link: LinkState) -> list[str]:
+        cfg = self.config
+        need_hz = cfg.preflight_rate_fraction * cfg.mocap_rate_hz
+        problems = []
+        if link.heartbeat_age_s is None or self._heartbeat_lost(link):
+            problems.append("no vehicle heartbeat")
+        if t_s - self._t0_s < cfg.preflight_window_s:
+            problems.append("measuring the mocap rate")
+        rate = self._vehicle.rate_hz(t_s)
+        if rate < need_hz:
+            problems.append(f"vehicle tracked at {rate:.0f} Hz < {need_hz:.0f} Hz")
+        if self.require_pendulum:
+            rate = self._pendulum.rate_hz(t_s)
+            if rate < need_hz:
+                problems.append(f"pendulum tracked at {rate:.0f} Hz < {need_hz:.0f} Hz")
+            elif self._lean_rad is None or self._lean_rad > math.radians(
+                cfg.preflight_max_lean_deg
+            ):
+                lean = math.degrees(self._lean_rad or 0.0)
+                problems.append(f"pendulum leaning {lean:.0f} deg (> {cfg.preflight_max_lean_deg})")
+        return problems
+
+    def _near_floor(self) -> bool:
+        pos = self._pos_m
+        return pos is not None and pos[2] < self.floor_z_m + self.config.landed_height_m
+
+    def _landed(self, link: LinkState) -> bool:
+        return link.landed if link.landed is not None else self._near_floor()
+
+    def _advance(self, t_s: float, link: LinkState, balancing: bool) -> None:
+        cfg = self.config
+        in_phase_s = t_s - self._phase_t_s
+        if self.phase is Phase.PREFLIGHT:
+            problems = self._preflight_problems(t_s, link)
+            if not problems:
+                self._go(t_s, Phase.ARMING, "preflight checks passed")
+                self._actions.append(Action.ENGAGE)
+            elif in_phase_s > cfg.preflight_timeout_s:
+                self._failsafe(t_s, Phase.ABORTED, "preflight timed out: " + "; ".join(problems))
+        elif self.phase is Phase.ARMING:
+            if link.engage_error:
+                self._failsafe(t_s, Phase.ABORTED, f"engage failed: {link.engage_error}")
+            elif link.engaged and link.armed:
+                if self._landed(link):
+                    self._go(t_s, Phase.TAKEOFF, "armed on the ground")
+                elif self._balancing_wanted():
+                    self._go(t_s, Phase.WAIT_BALANCE, "armed in the air")
+                else:
+                    self._go(t_s, Phase.MISSION, "armed in the air (no pendulum)")
+            elif in_phase_s > cfg.arm_timeout_s:
+                self._failsafe(t_s, Phase.ABORTED, f"not armed within {cfg.arm_timeout_s:g} s")
+        elif self.phase is Phase.TAKEOFF:
+            _, done = self._ramp(t_s)
+            pos = self._pos_m
+            if done and pos is not None and abs(pos[2] - self.start_pos_m[2]) < 0.05:
+                if self._balancing_wanted():
+                    self._go(t_s, Phase.WAIT_BALANCE, "take-off height reached")
+                else:
+                    self._go(t_s, Phase.MISSION, "take-off height reached (no pendulum)")
+        elif self.phase is Phase.WAIT_BALANCE:
+            if balancing:
+                self._go(t_s, Phase.MISSION, "pendulum inside the switch-on window: balancing")
+            elif in_phase_s > cfg.balance_wait_s:
+                self._failsafe(t_s, Phase.LAND, f"not balancing after {cfg.balance_wait_s:g} s")
+        elif self.phase is Phase.MISSION:
+            if t_s - self._mission_t0_s >= self.mission_duration_s + cfg.post_mission_hover_s:
+                self._go(t_s, Phase.LAND, "mission complete")
+        elif self.phase is Phase.HOVER:
+            if in_phase_s >= cfg.fall_hover_s:
+                self._go(t_s, Phase.LAND, "hovered after the fall")
+        elif self.phase is Phase.LAND:
+            self._advance_land(t_s, link)
+        elif self.phase is Phase.DISARM:
+            if not link.armed:
+                self._go(t_s, Phase.DONE, "disarmed")
+            elif in_phase_s >= cfg.disarm_delay_s and not self._disarm_requested:
+                self._disarm_requested = True
+                self._actions.append(Action.DISARM)
+                self._event(t_s, "disarming")
+            elif in_phase_s > cfg.disarm_delay_s + cfg.arm_timeout_s:
+                self._failsafe(t_s, Phase.ABORTED, "vehicle did not disarm")
+        elif self.phase is Phase.AUTOPILOT_LAND:
+            if not link.armed:
+                self._go(t_s, Phase.DONE, "autopilot landed and disarmed")
+            elif in_phase_s > cfg.autopilot_land_timeout_s:
+                self._failsafe(t_s, Phase.ABORTED, "autopilot did not land and disarm")
+
+    def _advance_land(self, t_s: float, link: LinkState) -> None:
+        _, ramp_done = self._ramp(t_s)
+        touched = link.landed is True or (ramp_done and self._near_floor())
+        if not link.armed:
+            self._go(t_s, Phase.DONE, "vehicle disarmed while landing")
+        elif touched:
+            self._go(t_s, Phase.DISARM, "touched down")
+
+    def _output(self, t_s: float) -> SupervisorOutput:
+        phase = self.phase
+        setpoint = None
+        mission_time = None
+        output = Output.CONTROL
+        if phase in (Phase.PREFLIGHT, Phase.AUTOPILOT_LAND) or phase in TERMINAL:
+            output = Output.NONE
+        elif phase is Phase.DISARM:
+            output = Output.IDLE
+        elif phase is Phase.ARMING:
+            if self._landed(self._link):
+                output = Output.IDLE
+            setpoint = Setpoint(self._pos_m or self.start_pos_m)
+        elif phase in (Phase.TAKEOFF, Phase.LAND):
+            setpoint, _ = self._ramp(t_s)
+        elif phase in (Phase.WAIT_BALANCE, Phase.HOVER):
+            setpoint = Setpoint(self._hold)
+        elif phase is Phase.MISSION:
+            mission_time = min(t_s - self._mission_t0_s, self.mission_duration_s)
+        allowed = self._balancing_wanted() and output is Output.CONTROL
+        return SupervisorOutput(
+            phase=phase,
+            output=output,
+            setpoint=setpoint,
+            mission_time_s=mission_time,
+            balancing_allowed=allowed,
+            on_estimate=self._on_estimate,
+            actions=tuple(self._actions),
+            events=tuple(self._pending),
+        )
