@@ -1,0 +1,135 @@
+import math
+
+import numpy as np
+import pytest
+
+from gcs.config_loader import ConfigError
+from gcs.mission import (
+    KnockSchedule,
+    Waypoints,
+    WaypointSpec,
+    knock_command_params,
+    load_mission,
+    start_position,
+    with_duration,
+)
+from gcs.scenarios import SCENARIO_NAMES, Knock
+
+MISSION = """
+name = "square"
+[[waypoints]]
+pos_m = [0.0, 0.0, 0.8]
+[[waypoints]]
+t_s = 5.0
+pos_m = [1.0, 0.0, 0.8]
+move_s = 2.0
+[[waypoints]]
+t_s = 10.0
+pos_m = [1.0, 1.0, 1.0]
+[[knocks]]
+t_s = 20.0
+impulse_Ns = 0.005
+axis = [0.0, 2.0, 0.0]
+"""
+
+
+def test_every_scenario_name_is_a_mission():
+    for name in ("hover", "step", "circle", "paper"):
+        assert name in SCENARIO_NAMES
+    for name in SCENARIO_NAMES:
+        mission = load_mission(name)
+        assert mission.name == name
+        assert start_position(mission) == pytest.approx((0.0, 0.0, 0.8))
+
+
+def test_mission_file_waypoints_and_knocks(tmp_path):
+    path = tmp_path / "sq.toml"
+    path.write_text(MISSION)
+    m = load_mission(str(path))
+    assert m.name == "square"
+    # Last move starts at 10 s and lasts the default 4 s; 10 s of hover follow.
+    assert m.duration_s == pytest.approx(30.0)
+    assert m.step_time_s == 5.0
+    assert m.knocks == (Knock(20.0, 0.005, (0.0, 1.0, 0.0)),)
+    ref = m.reference
+    np.testing.assert_allclose(ref.sample(4.9).pos_m, (0.0, 0.0, 0.8))
+    mid = ref.sample(6.0)
+    np.testing.assert_allclose(mid.pos_m, (0.5, 0.0, 0.8), atol=1e-12)
+    assert mid.vel_m_s[0] == pytest.approx(1.875 * 1.0 / 2.0)
+    np.testing.assert_allclose(ref.sample(9.0).pos_m, (1.0, 0.0, 0.8))
+    np.testing.assert_allclose(ref.sample(14.0).pos_m, (1.0, 1.0, 1.0))
+    np.testing.assert_allclose(ref.sample(14.0).vel_m_s, 0.0, atol=1e-12)
+
+
+def test_waypoint_reference_is_continuous():
+    ref = Waypoints(
+        [
+            WaypointSpec((0, 0, 1)),
+            WaypointSpec((1, 0, 1), 1.0, 1.0),
+            WaypointSpec((1, 2, 1), 2.0, 3.0),
+        ]
+    )
+    t = np.arange(0.0, 6.0, 0.001)
+    pos = np.array([ref.sample(ti).pos_m for ti in t])
+    assert np.max(np.abs(np.diff(pos, axis=0))) < 0.002
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("[[waypoints]]\nt_s = 1\n", "pos_m"),
+        ("[[waypoints]]\npos_m = [0, 0]\n", "expected 3 values"),
+        ("speed = 3\n[[waypoints]]\npos_m = [0, 0, 1]\n", "unknown mission key 'speed'"),
+        ("[[waypoints]]\npos_m = [0, 0, 1]\n[[knocks]]\nt_s = 1\n", "impulse_Ns"),
+        ("duration_s = 0\n[[waypoints]]\npos_m = [0, 0, 1]\n", "duration_s"),
+        (
+            "[[waypoints]]\npos_m = [0,0,1]\n[[waypoints]]\nt_s = 1\npos_m = [1,0,1]\n"
+            "[[waypoints]]\nt_s = 2\npos_m = [2,0,1]\n",
+            "starts before the move",
+        ),
+        ("name = 3\n", "name"),
+    ],
+)
+def test_bad_mission_files(tmp_path, text, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=message):
+        load_mission(str(path))
+
+
+def test_unknown_mission_lists_the_names():
+    with pytest.raises(ConfigError, match="paper"):
+        load_mission("papr")
+
+
+def test_duration_cuts_knocks_laps_and_step():
+    paper = load_mission("paper", duration_s=10.0)
+    assert paper.duration_s == 10.0 and paper.knocks == ()
+    assert paper.step_time_s == 5.0
+    hover = load_mission("step", duration_s=4.0)
+    assert hover.step_time_s is None
+    circle = load_mission("circle")
+    t0, _ = circle.track_window_s
+    period = circle.reference.period_s
+    short = with_duration(circle, t0 + 2.5 * period)
+    assert short.track_window_s == pytest.approx((t0, t0 + 2 * period))
+    assert with_duration(circle, t0 + 0.5 * period).track_window_s is None
+    with pytest.raises(ConfigError, match="--duration"):
+        with_duration(circle, -1.0)
+
+
+def test_knock_schedule_hands_out_each_knock_once():
+    knocks = [Knock(2.0, 0.01), Knock(1.0, 0.02, (0, 1, 0))]
+    schedule = KnockSchedule(knocks)
+    assert schedule.due(0.5) == []
+    assert [k.t_s for k in schedule.due(1.5)] == [1.0]
+    assert schedule.due(1.6) == []
+    assert [k.t_s for k in schedule.due(5.0)] == [2.0]
+    assert schedule.remaining == 0
+
+
+def test_knock_command_params():
+    params = knock_command_params(Knock(3.0, 0.02, (0.0, 3.0, 4.0)))
+    assert params[0] == 0.02
+    assert params[1:4] == pytest.approx((0.0, 0.6, 0.8))
+    assert math.isclose(params[4], 0.01)
