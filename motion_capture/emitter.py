@@ -20,6 +20,7 @@ import socket
 import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any, Generic, Protocol, TypeVar
 
 import numpy as np
@@ -38,6 +39,14 @@ class PoseNoise(Protocol):
 
     pos_sigma_m: float
     rot_sigma_rad: float
+
+
+@dataclass(frozen=True)
+class MocapNoise:
+    """Per-axis one-sigma noise for `MocapSampler` (off by default)."""
+
+    pos_sigma_m: float = 0.0
+    rot_sigma_rad: float = 0.0
 
 
 def poses_from_truth(

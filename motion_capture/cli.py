@@ -1,0 +1,298 @@
+"""`flypend-mocap`: look at a Vicon UDP object stream, like tcpdump for the lab set-up.
+
+    flypend-mocap listen [--bind HOST:PORT] [--source IP] [--count N] [--json]
+    flypend-mocap emit [--dest HOST:PORT] [--rate HZ] [--count N] [--noise paper|off] ...
+
+`listen` prints each frame's objects, the measured rate and the receiver's counters, and
+a counters summary when it stops (Ctrl-C, or after N frames). With --json, stdout has one
+JSON object per frame and line, `{"frame": N, "t_recv": s, "objects": {NAME: {"pos_m":
+[x, y, z], "quat_wxyz": [w, x, y, z]}}}` (t_recv on the monotonic clock), and the summary
+goes to stderr. `emit` streams a test signal (a vehicle on a slow circle with a leaning
+pendulum) so the listener, or a ground station, can be tried without the simulator.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import select
+import sys
+import time
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import NoReturn, TextIO
+
+import numpy as np
+
+from motion_capture import frames
+from motion_capture.emitter import MocapNoise, MocapSampler, MocapStream, ViconEmitter
+from motion_capture.receiver import DEFAULT_BIND, ReceivedFrame, ReceiverCounters, ViconReceiver
+from motion_capture.vicon_udp import BLOCK_SIZES, DEFAULT_PORT
+
+PROG = "flypend-mocap"
+RATE_WINDOW_S = 1.0
+NOISE_CHOICES = {"off": MocapNoise(0.0, 0.0), "paper": MocapNoise(0.0005, math.radians(0.2))}
+
+
+class UsageError(Exception):
+    """A bad flag or value: one line on stderr, exit 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(message)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be at least 1")
+    return value
+
+
+def _fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be in 0..1")
+    return value
+
+
+def _non_negative(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(value) and value >= 0.0):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number >= 0")
+    return value
+
+
+def _positive(text: str) -> float:
+    value = _non_negative(text)
+    if value == 0.0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be positive")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog=PROG, description="Look at (or emit) a Vicon UDP object stream.")
+    sub = parser.add_subparsers(dest="command", metavar="{listen,emit}", parser_class=_Parser)
+    sub.required = True
+
+    listen = sub.add_parser("listen", help="print the frames of a stream and its counters")
+    listen.add_argument(
+        "--bind", default=DEFAULT_BIND, metavar="HOST:PORT",
+        help=f"where to listen (default {DEFAULT_BIND}; IPv6 as [::1]:{DEFAULT_PORT})",
+    )  # fmt: skip
+    listen.add_argument(
+        "--source", metavar="IP", help="accept datagrams only from this address (others counted)"
+    )
+    listen.add_argument(
+        "--count", type=_positive_int, metavar="N", help="stop after N frames (default: Ctrl-C)"
+    )
+    listen.add_argument("--json", action="store_true", help="one JSON object per frame and line")
+
+    emit = sub.add_parser("emit", help="stream a test signal: a vehicle with its pendulum")
+    emit.add_argument(
+        "--dest", default=f"127.0.0.1:{DEFAULT_PORT}", metavar="HOST:PORT",
+        help=f"where to send (default 127.0.0.1:{DEFAULT_PORT}; IPv6 as [::1]:PORT)",
+    )  # fmt: skip
+    emit.add_argument("--bind", metavar="HOST:PORT", help="send from this address")
+    emit.add_argument("--rate", type=_positive, default=100.0, metavar="HZ", help="default 100")
+    emit.add_argument("--count", type=_positive_int, metavar="N", help="stop after N frames")
+    emit.add_argument(
+        "--noise", choices=sorted(NOISE_CHOICES), default="off",
+        help="off, or paper (0.5 mm, 0.2 deg per axis)",
+    )  # fmt: skip
+    emit.add_argument("--latency-ms", type=_non_negative, default=0.0, metavar="MS")
+    emit.add_argument("--drop", type=_fraction, default=0.0, metavar="P", help="frame drop prob.")
+    emit.add_argument(
+        "--occlusion", type=_fraction, default=0.0, metavar="P", help="per-object occlusion prob."
+    )
+    emit.add_argument("--seed", type=int, default=0)
+    emit.add_argument(
+        "--block-size", type=int, choices=BLOCK_SIZES, default=256, help="datagram padding"
+    )
+    emit.add_argument("--vehicle-object", default="quad", metavar="NAME")
+    emit.add_argument("--pendulum-object", default="pendulum", metavar="NAME")
+    return parser
+
+
+# --- listen ------------------------------------------------------------------------------
+
+
+def frame_json(received: ReceivedFrame) -> str:
+    objects = {
+        name: {"pos_m": obj.pos_m.tolist(), "quat_wxyz": obj.quat_wxyz.tolist()}
+        for name, obj in received.frame.objects.items()
+    }
+    return json.dumps(
+        {"frame": received.frame.frame_number, "t_recv": received.t_recv_s, "objects": objects}
+    )
+
+
+def counters_line(c: ReceiverCounters) -> str:
+    return (
+        f"received {c.received}  decoded {c.decoded}  malformed {c.malformed}  "
+        f"filtered {c.filtered}  lost {c.lost}  restarts {c.restarts}  "
+        f"duplicates {c.duplicates}  unknown_items {c.unknown_items}"
+    )
+
+
+def frame_text(received: ReceivedFrame, rate_hz: float | None, c: ReceiverCounters) -> str:
+    rate = f"{rate_hz:7.1f} Hz" if rate_hz is not None else "      - Hz"
+    objs = received.frame.objects
+    lines = [
+        f"frame {received.frame.frame_number:>10}  t {received.t_recv_s:.6f} s  {rate}  "
+        f"{len(objs)} objects  | lost {c.lost}  malformed {c.malformed}  filtered {c.filtered}"
+        f"  restarts {c.restarts}"
+    ]
+    width = max((len(n) for n in objs), default=0)
+    for name, obj in objs.items():
+        x, y, z = obj.pos_m
+        q = obj.quat_wxyz
+        roll, pitch, yaw = (math.degrees(a) for a in frames.quat_to_euler(q))
+        lines.append(
+            f"  {name:<{width}}  pos_m ({x:+.4f}, {y:+.4f}, {z:+.4f})"
+            f"  quat_wxyz ({q[0]:+.5f}, {q[1]:+.5f}, {q[2]:+.5f}, {q[3]:+.5f})"
+            f"  rpy_deg ({roll:+.2f}, {pitch:+.2f}, {yaw:+.2f})"
+        )
+    return "\n".join(lines)
+
+
+@dataclass
+class RateMeter:
+    """Frames per second over the last `window_s` of receive times."""
+
+    window_s: float = RATE_WINDOW_S
+
+    def __post_init__(self) -> None:
+        self._times: deque[float] = deque()
+
+    def add(self, t_s: float) -> float | None:
+        times = self._times
+        times.append(t_s)
+        while times and times[0] < t_s - self.window_s:
+            times.popleft()
+        if len(times) < 2 or times[-1] <= times[0]:
+            return None
+        return (len(times) - 1) / (times[-1] - times[0])
+
+
+def listen(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    try:
+        receiver = ViconReceiver(args.bind, source=args.source)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    except OSError as exc:
+        raise UsageError(f"cannot listen on {args.bind}: {exc.strerror or exc}") from None
+    meter = RateMeter()
+    shown = 0
+    summary_out = err if args.json else out
+    host, port = receiver.address[:2]
+    print(f"listening on {host}:{port}" + (f", source {args.source}" if args.source else ""),
+          file=err, flush=True)  # fmt: skip
+    try:
+        while args.count is None or shown < args.count:
+            readable, _, _ = select.select([receiver], [], [], 0.5)
+            if not readable:
+                continue
+            received = receiver.poll()
+            if received is None:
+                continue
+            rate = meter.add(received.t_recv_s)
+            if args.json:
+                print(frame_json(received), file=out, flush=True)
+            else:
+                print(frame_text(received, rate, receiver.counters), file=out, flush=True)
+            shown += 1
+    except KeyboardInterrupt:
+        pass
+    finally:
+        counters = receiver.counters
+        receiver.close()
+    print(f"{shown} frames shown; {counters_line(counters)}", file=summary_out, flush=True)
+    return 0
+
+
+# --- emit --------------------------------------------------------------------------------
+
+
+def test_signal(t_s: float, vehicle: str, pendulum: str) -> dict:
+    """A vehicle on a 0.5 m circle (20 s period) at 0.8 m, its pendulum leaning 20 mm."""
+    phase = 2.0 * math.pi * t_s / 20.0
+    pos = np.array([0.5 * math.cos(phase), 0.5 * math.sin(phase), 0.8])
+    q = frames.euler_to_quat(0.05 * math.sin(phase), 0.05 * math.cos(phase), 0.1 * phase)
+    pivot = pos + frames.rotate(q, np.array([0.0, 0.0, 0.07]))
+    lean = np.array([0.02 * math.cos(3 * phase), -0.015 * math.sin(3 * phase)])
+    L = 0.39
+    rod = np.array([lean[0], lean[1], math.sqrt(L * L - lean @ lean)]) / L
+    axis = np.cross([0.0, 0.0, 1.0], rod)
+    q_p = frames.quat_from_axis_angle(axis, math.asin(min(1.0, float(np.linalg.norm(axis)))))
+    return {vehicle: (pos, q), pendulum: (pivot + L * rod, q_p)}
+
+
+def emit(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    sampler = MocapSampler(NOISE_CHOICES[args.noise], args.drop, args.occlusion, args.seed)
+    stream = MocapStream(sampler, rate_hz=args.rate, latency_s=args.latency_ms / 1000.0)
+    try:
+        emitter = ViconEmitter(args.dest, stream, block_size=args.block_size, bind=args.bind)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    except OSError as exc:
+        raise UsageError(f"cannot send to {args.dest}: {exc.strerror or exc}") from None
+    print(f"emitting to {args.dest} at {args.rate:g} Hz", file=err, flush=True)
+    vehicle, pendulum = args.vehicle_object, args.pendulum_object
+    t0 = time.monotonic()
+    try:
+        while args.count is None or sampler.frames_sampled < args.count or len(stream.queue):
+            now = time.monotonic()
+            if args.count is None or sampler.frames_sampled < args.count:
+                emitter.tick(lambda t=now - t0: test_signal(t, vehicle, pendulum), now)
+            else:
+                emitter.flush(now)
+            nxt = stream.next_event_s()
+            if nxt is not None:
+                time.sleep(max(0.0, min(nxt - time.monotonic(), 0.1)))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        emitter.close()
+    print(
+        f"{sampler.frames_sampled} frames, {emitter.sent} sent, {sampler.frames_dropped} dropped, "
+        f"{sampler.objects_occluded} objects occluded, {emitter.send_errors} send errors",
+        file=out, flush=True,
+    )  # fmt: skip
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    out, err = sys.stdout, sys.stderr
+    try:
+        args = build_parser().parse_args(argv)
+        if args.command == "listen":
+            return listen(args, out, err)
+        return emit(args, out, err)
+    except UsageError as exc:
+        print(f"{PROG}: error: {exc}", file=err)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:
+        # the reader went away (e.g. piped into head): stop quietly
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
