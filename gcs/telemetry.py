@@ -1,0 +1,519 @@
+"""The one Rerun layout of flypend, shared by `flypend-gcs` and `flypend-eval --rrd`.
+
+`Telemetry(sink)` takes one `TelemetryFrame` per control frame and events; a logging
+thread batches them into `send_columns` calls, so the control loop only pays for a queue
+put (about a microsecond). Everything is on the `flight_time` timeline (seconds since the
+start of the flight or run).
+
+Entities (units in the last path component where it is not obvious):
+
+    world                        view coordinates (Z up), static
+    world/vehicle                Transform3D (measured pose); world/vehicle/body: Boxes3D
+    world/pendulum               LineStrips3D, pivot -> tip (measured)
+    world/reference              Points3D, the reference position
+    world/trail                  LineStrips3D, the last `trail_s` of measured positions
+    pendulum/r_mm/{measured,true}, pendulum/s_mm/{measured,true}      (paper Fig. 4)
+    position/{x,y,z}_m/{measured,reference,true}                      (Fig. 5, 10)
+    attitude/{roll,pitch}_deg/{commanded,measured}, attitude/yaw_deg/commanded (Fig. 6, 7)
+    thrust/commanded_norm, thrust/level_norm
+    observer/<estimate>/{estimate,true}   controller `estimates()` beside the truth
+                                          the simulator knows (Fig. 8, 9)
+    disturbance/force_N/{x,y,z}           true external force on the pendulum (simulator)
+    supervisor/state                      TextLog, on every change
+    events                                TextLog (`log_event`)
+    timing/{compute_ms,frame_age_ms,jitter_ms}
+
+Sinks: `save=PATH` (an .rrd file), `spawn` (the native viewer; needs a display),
+`connect[=URL]` (a running viewer, default `rerun+http://127.0.0.1:9876/proxy`),
+`serve[=[HOST:]PORT]` (a web viewer; starts `rerun --serve-web --bind HOST` with HOST
+127.0.0.1 unless given, because the SDK's own `serve_grpc` listens on every interface;
+gRPC on PORT, default 9876, and the web page on PORT + 1, default 9090), `off`.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import shutil
+import subprocess
+import threading
+import time
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from motion_capture import frames
+
+TIMELINE = "flight_time"
+DEFAULT_CONNECT_URL = "rerun+http://127.0.0.1:9876/proxy"
+DEFAULT_SERVE_HOST = "127.0.0.1"
+DEFAULT_SERVE_PORT = 9876
+DEFAULT_WEB_PORT = 9090
+SINK_KINDS = ("save", "spawn", "connect", "serve", "off")
+
+_VEHICLE_HALF_SIZE_M = (0.17, 0.17, 0.03)
+
+
+class TelemetryError(ValueError):
+    """A bad sink string or a sink that cannot be opened, worded for the user."""
+
+
+@dataclass
+class TelemetryFrame:
+    """What one control frame shows (W frame, SI units; None = not available)."""
+
+    t_s: float
+    pos_m: Any
+    quat_wxyz: Any
+    r_m: float
+    s_m: float
+    ref_pos_m: Any
+    cmd_roll_rad: float
+    cmd_pitch_rad: float
+    cmd_yaw_rad: float
+    cmd_thrust_norm: float
+    roll_rad: float
+    pitch_rad: float
+    cmd_thrust_level_norm: float | None = None
+    pivot_m: Any | None = None
+    estimates: Mapping[str, float] = field(default_factory=dict)
+    true_estimates: Mapping[str, float] = field(default_factory=dict)
+    true_r_m: float | None = None
+    true_s_m: float | None = None
+    true_pos_m: Any | None = None
+    true_disturbance_force_N: Any | None = None  # noqa: N815
+    supervisor_state: str | None = None
+    compute_s: float | None = None
+    frame_age_s: float | None = None
+    jitter_s: float | None = None
+
+
+@dataclass(frozen=True)
+class Sink:
+    kind: str
+    target: str | None = None  # path, URL, or HOST:PORT
+
+
+def parse_sink(text: str) -> Sink:
+    """`save=PATH`, `spawn`, `connect[=URL]`, `serve[=[HOST:]PORT]`, `off`."""
+    kind, sep, target = text.strip().partition("=")
+    kind = kind.strip().lower()
+    if kind not in SINK_KINDS:
+        raise TelemetryError(
+            f"bad telemetry sink {text!r}: expected save=PATH, spawn, connect[=URL], "
+            "serve[=[HOST:]PORT] or off"
+        )
+    target = target.strip() if sep else None
+    if kind == "save" and not target:
+        raise TelemetryError("telemetry sink save=PATH needs a path")
+    if kind in ("spawn", "off") and target:
+        raise TelemetryError(f"telemetry sink {kind} takes no argument, got {text!r}")
+    if kind == "serve" and target:
+        _serve_address(target)
+    return Sink(kind, target or None)
+
+
+def _serve_address(target: str | None) -> tuple[str, int]:
+    if not target:
+        return DEFAULT_SERVE_HOST, DEFAULT_SERVE_PORT
+    host, sep, port_text = target.rpartition(":")
+    if not sep:
+        host, port_text = DEFAULT_SERVE_HOST, target
+    host = host.strip("[]") or DEFAULT_SERVE_HOST
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise TelemetryError(f"bad serve address {target!r}: expected [HOST:]PORT") from None
+    if not 0 < port < 65536:
+        raise TelemetryError(f"bad serve port {port} in {target!r}")
+    return host, port
+
+
+def blueprint() -> Any:
+    """The dashboard, laid out like the paper's figures."""
+    import rerun.blueprint as rrb
+
+    def series(origin: str, name: str) -> Any:
+        return rrb.TimeSeriesView(origin=origin, name=name)
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial3DView(origin="world", name="3D: vehicle, pendulum, reference"),
+                rrb.TextLogView(origin="/", contents=["supervisor/**", "events"], name="events"),
+                row_shares=[3, 1],
+            ),
+            rrb.Grid(
+                series("pendulum/r_mm", "pendulum r (mm), Fig. 4"),
+                series("pendulum/s_mm", "pendulum s (mm), Fig. 4"),
+                series("position/x_m", "x vs reference (m), Fig. 5"),
+                series("position/y_m", "y vs reference (m), Fig. 5"),
+                series("attitude/roll_deg", "roll commanded / measured (deg), Fig. 6"),
+                series("attitude/pitch_deg", "pitch commanded / measured (deg), Fig. 7"),
+                series("observer", "observer estimates vs truth, Fig. 8-9"),
+                series("disturbance", "true disturbance on the pendulum (N)"),
+                series("position/z_m", "z vs reference (m)"),
+                series("thrust", "collective thrust (normalised)"),
+                series("timing", "loop timing (ms)"),
+                grid_columns=2,
+            ),
+            column_shares=[2, 3],
+        ),
+        rrb.TimePanel(state="collapsed"),
+        collapse_panels=False,
+    )
+
+
+class Telemetry:
+    """Rerun telemetry off the control path: a queue, a logging thread, batched columns.
+
+    `log_frame` and `log_event` never block (frames beyond `queue_max` are dropped and
+    counted in `dropped`); `close` drains the queue, flushes the sink and stops the thread.
+    """
+
+    def __init__(
+        self,
+        sink: str = "off",
+        app_id: str = "flypend",
+        *,
+        recording_name: str | None = None,
+        batch_s: float = 0.2,
+        queue_max: int = 200_000,
+        trail_s: float = 5.0,
+        pendulum_length_m: float = 0.39,
+        pivot_offset_m: float = 0.07,
+    ) -> None:
+        self.sink = parse_sink(sink)
+        self.dropped = 0
+        self.frames_logged = 0
+        self.url: str | None = None
+        self._closed = False
+        self._server: subprocess.Popen[bytes] | None = None
+        self._thread: threading.Thread | None = None
+        self._batch_s = batch_s
+        self._queue: queue.Queue[Any] = queue.Queue(maxsize=queue_max)
+        self._trail: deque[tuple[float, float, float, float]] = deque()
+        self._trail_s = trail_s
+        self._L = pendulum_length_m
+        self._pivot_offset = np.array([0.0, 0.0, pivot_offset_m])
+        self._last_state: str | None = None
+        if self.sink.kind == "off":
+            self._rec = None
+            return
+        import rerun as rr
+
+        self._rr = rr
+        self._rec = rr.RecordingStream(app_id)
+        if recording_name:
+            self._rec.send_recording_name(recording_name)
+        self._open_sink()
+        self._log_static()
+        self._thread = threading.Thread(target=self._run, name="telemetry", daemon=True)
+        self._thread.start()
+
+    # --- the control path: enqueue only -------------------------------------------------
+
+    @property
+    def enabled(self) -> bool:
+        return self._rec is not None
+
+    def log_frame(self, frame: TelemetryFrame) -> None:
+        if self._rec is None or self._closed:
+            return
+        try:
+            self._queue.put_nowait(frame)
+        except queue.Full:
+            self.dropped += 1
+
+    def log_event(self, t_s: float, text: str, level: str = "INFO") -> None:
+        if self._rec is None or self._closed:
+            return
+        try:
+            self._queue.put_nowait(("event", t_s, text, level))
+        except queue.Full:
+            self.dropped += 1
+
+    def close(self, timeout_s: float = 10.0) -> None:
+        """Drain, flush and disconnect (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._thread is not None:
+            self._queue.put(None)
+            self._thread.join(timeout_s)
+        if self._rec is not None:
+            self._rec.flush(timeout_sec=timeout_s)
+            self._rec.disconnect()
+        if self._server is not None:
+            self._server.terminate()
+            try:
+                self._server.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                self._server.kill()
+                self._server.wait()
+
+    def __enter__(self) -> Telemetry:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- sinks ------------------------------------------------------------------------
+
+    def _open_sink(self) -> None:
+        rec, kind, target = self._rec, self.sink.kind, self.sink.target
+        bp = blueprint()
+        if kind == "save":
+            path = Path(target)  # type: ignore[arg-type]
+            if path.parent and not path.parent.exists():
+                path.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                rec.save(path, default_blueprint=bp)
+            except Exception as exc:  # rerun raises its own error types
+                raise TelemetryError(f"cannot write recording {path}: {exc}") from None
+            self.url = str(path)
+        elif kind == "spawn":
+            rec.spawn(default_blueprint=bp)
+        elif kind == "connect":
+            self.url = target or DEFAULT_CONNECT_URL
+            rec.connect_grpc(self.url, default_blueprint=bp)
+        elif kind == "serve":
+            host, port = _serve_address(target)
+            web_port = DEFAULT_WEB_PORT if target is None else port + 1
+            self._server = _start_web_server(host, port, web_port)
+            self.url = (
+                f"http://{_url_host(host)}:{web_port}/?url=rerun+http://"
+                f"{_url_host(host)}:{port}/proxy"
+            )
+            rec.connect_grpc(f"rerun+http://{_url_host(host)}:{port}/proxy", default_blueprint=bp)
+
+    def _log_static(self) -> None:
+        rr, rec = self._rr, self._rec
+        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        rec.log(
+            "world/vehicle/body",
+            rr.Boxes3D(half_sizes=[_VEHICLE_HALF_SIZE_M], colors=[(90, 140, 220)]),
+            static=True,
+        )
+        series = {
+            "pendulum/r_mm/measured": "r measured",
+            "pendulum/r_mm/true": "r true",
+            "pendulum/s_mm/measured": "s measured",
+            "pendulum/s_mm/true": "s true",
+            "attitude/roll_deg/commanded": "roll commanded",
+            "attitude/roll_deg/measured": "roll measured",
+            "attitude/pitch_deg/commanded": "pitch commanded",
+            "attitude/pitch_deg/measured": "pitch measured",
+        }
+        for axis in "xyz":
+            for kind in ("measured", "reference", "true"):
+                series[f"position/{axis}_m/{kind}"] = f"{axis} {kind}"
+        for path, name in series.items():
+            rec.log(path, rr.SeriesLines(names=name), static=True)
+
+    # --- the logging thread -------------------------------------------------------------
+
+    def _run(self) -> None:
+        batch: list[TelemetryFrame] = []
+        deadline = time.monotonic() + self._batch_s
+        while True:
+            timeout = max(0.0, deadline - time.monotonic())
+            try:
+                item = self._queue.get(timeout=timeout)
+            except queue.Empty:
+                item = ()
+            if item is None:
+                self._send(batch)
+                return
+            if isinstance(item, TelemetryFrame):
+                batch.append(item)
+            elif item:
+                self._send(batch)
+                batch = []
+                self._event(*item[1:])
+            if len(batch) >= 2000 or time.monotonic() >= deadline:
+                self._send(batch)
+                batch = []
+                deadline = time.monotonic() + self._batch_s
+
+    def _event(self, t_s: float, text: str, level: str) -> None:
+        rr, rec = self._rr, self._rec
+        rec.set_time(TIMELINE, duration=t_s)
+        rec.log("events", rr.TextLog(text, level=level))
+
+    def _send(self, batch: list[TelemetryFrame]) -> None:
+        if not batch:
+            return
+        try:
+            self._send_columns(batch)
+        except Exception as exc:  # never let the viewer kill the flight
+            self.dropped += len(batch)
+            self._last_error = repr(exc)
+        else:
+            self.frames_logged += len(batch)
+
+    def _send_columns(self, batch: list[TelemetryFrame]) -> None:
+        rr, rec = self._rr, self._rec
+        n = len(batch)
+        t = np.array([f.t_s for f in batch], dtype=float)
+        pos = np.array([np.asarray(f.pos_m, dtype=float) for f in batch]).reshape(n, 3)
+        quat = np.array([np.asarray(f.quat_wxyz, dtype=float) for f in batch]).reshape(n, 4)
+        ref = np.array([np.asarray(f.ref_pos_m, dtype=float) for f in batch]).reshape(n, 3)
+        r = np.array([f.r_m for f in batch], dtype=float)
+        s = np.array([f.s_m for f in batch], dtype=float)
+
+        def scalars(path: str, values: Any, times: np.ndarray = t) -> None:
+            v = np.asarray(values, dtype=float)
+            keep = np.isfinite(v)
+            if not np.any(keep):
+                return
+            rec.send_columns(
+                path,
+                indexes=[rr.TimeColumn(TIMELINE, duration=times[keep])],
+                columns=rr.Scalars.columns(scalars=v[keep]),
+            )
+
+        def optional(getter: Any) -> np.ndarray:
+            return np.array([_nan_if_none(getter(f)) for f in batch], dtype=float)
+
+        index = [rr.TimeColumn(TIMELINE, duration=t)]
+        ok = np.all(np.isfinite(pos), axis=1) & np.all(np.isfinite(quat), axis=1)
+        if np.any(ok):
+            rec.send_columns(
+                "world/vehicle",
+                indexes=[rr.TimeColumn(TIMELINE, duration=t[ok])],
+                columns=rr.Transform3D.columns(
+                    translation=pos[ok], quaternion=quat[ok][:, [1, 2, 3, 0]]
+                ),
+            )
+        rec.send_columns(
+            "world/reference", indexes=index, columns=rr.Points3D.columns(positions=ref)
+        )
+        strips = self._pendulum_strips(batch, pos, quat, r, s)
+        good = np.all(np.isfinite(strips), axis=(1, 2))
+        if np.any(good):
+            rec.send_columns(
+                "world/pendulum",
+                indexes=[rr.TimeColumn(TIMELINE, duration=t[good])],
+                columns=rr.LineStrips3D.columns(strips=strips[good]),
+            )
+        self._log_trail(t, pos)
+
+        scalars("pendulum/r_mm/measured", 1e3 * r)
+        scalars("pendulum/s_mm/measured", 1e3 * s)
+        scalars("pendulum/r_mm/true", 1e3 * optional(lambda f: f.true_r_m))
+        scalars("pendulum/s_mm/true", 1e3 * optional(lambda f: f.true_s_m))
+        true_pos = np.array(
+            [np.asarray(f.true_pos_m, float) if f.true_pos_m is not None else [math.nan] * 3
+             for f in batch]
+        ).reshape(n, 3)  # fmt: skip
+        for i, axis in enumerate("xyz"):
+            scalars(f"position/{axis}_m/measured", pos[:, i])
+            scalars(f"position/{axis}_m/reference", ref[:, i])
+            scalars(f"position/{axis}_m/true", true_pos[:, i])
+        scalars("attitude/roll_deg/commanded", np.degrees([f.cmd_roll_rad for f in batch]))
+        scalars("attitude/roll_deg/measured", np.degrees([f.roll_rad for f in batch]))
+        scalars("attitude/pitch_deg/commanded", np.degrees([f.cmd_pitch_rad for f in batch]))
+        scalars("attitude/pitch_deg/measured", np.degrees([f.pitch_rad for f in batch]))
+        scalars("attitude/yaw_deg/commanded", np.degrees([f.cmd_yaw_rad for f in batch]))
+        scalars("thrust/commanded_norm", [f.cmd_thrust_norm for f in batch])
+        scalars("thrust/level_norm", optional(lambda f: f.cmd_thrust_level_norm))
+
+        keys = sorted({k for f in batch for k in f.estimates})
+        for key in keys:
+            scalars(f"observer/{key}/estimate", optional(lambda f, k=key: f.estimates.get(k)))
+        true_keys = sorted({k for f in batch for k in f.true_estimates})
+        for key in true_keys:
+            scalars(f"observer/{key}/true", optional(lambda f, k=key: f.true_estimates.get(k)))
+        if any(f.true_disturbance_force_N is not None for f in batch):
+            force = np.array(
+                [np.asarray(f.true_disturbance_force_N, float)
+                 if f.true_disturbance_force_N is not None else [math.nan] * 3 for f in batch]
+            ).reshape(n, 3)  # fmt: skip
+            for i, axis in enumerate("xyz"):
+                scalars(f"disturbance/force_N/{axis}", force[:, i])
+
+        scalars("timing/compute_ms", 1e3 * optional(lambda f: f.compute_s))
+        scalars("timing/frame_age_ms", 1e3 * optional(lambda f: f.frame_age_s))
+        scalars("timing/jitter_ms", 1e3 * optional(lambda f: f.jitter_s))
+
+        for f in batch:
+            if f.supervisor_state is not None and f.supervisor_state != self._last_state:
+                self._last_state = f.supervisor_state
+                rec.set_time(TIMELINE, duration=f.t_s)
+                rec.log("supervisor/state", rr.TextLog(f.supervisor_state, level="INFO"))
+
+    def _pendulum_strips(
+        self,
+        batch: list[TelemetryFrame],
+        pos: np.ndarray,
+        quat: np.ndarray,
+        r: np.ndarray,
+        s: np.ndarray,
+    ) -> np.ndarray:
+        """(n, 2, 3) pivot -> tip of a uniform rod whose centre of mass is L from the pivot."""
+        n = len(batch)
+        strips = np.full((n, 2, 3), math.nan)
+        L = self._L
+        for i, f in enumerate(batch):
+            if not (math.isfinite(r[i]) and math.isfinite(s[i])):
+                continue
+            if f.pivot_m is not None:
+                pivot = np.asarray(f.pivot_m, dtype=float)
+            elif np.all(np.isfinite(quat[i])):
+                pivot = pos[i] + frames.rotate(quat[i], self._pivot_offset)
+            else:
+                continue
+            zeta = math.sqrt(max(0.0, L * L - r[i] ** 2 - s[i] ** 2))
+            strips[i, 0] = pivot
+            strips[i, 1] = pivot + 2.0 * np.array([r[i], s[i], zeta])
+        return strips
+
+    def _log_trail(self, t: np.ndarray, pos: np.ndarray) -> None:
+        rr, rec = self._rr, self._rec
+        trail = self._trail
+        for ti, p in zip(t, pos, strict=True):
+            if np.all(np.isfinite(p)):
+                trail.append((float(ti), float(p[0]), float(p[1]), float(p[2])))
+        while trail and trail[0][0] < t[-1] - self._trail_s:
+            trail.popleft()
+        if len(trail) >= 2:
+            rec.set_time(TIMELINE, duration=float(t[-1]))
+            points = np.array([row[1:] for row in trail])
+            rec.log("world/trail", rr.LineStrips3D([points], colors=[(230, 160, 40)]))
+
+
+def _nan_if_none(value: float | None) -> float:
+    return math.nan if value is None else float(value)
+
+
+def _url_host(host: str) -> str:
+    return f"[{host}]" if ":" in host else host
+
+
+def _start_web_server(host: str, port: int, web_port: int) -> subprocess.Popen[bytes]:
+    exe = shutil.which("rerun")
+    if exe is None:
+        raise TelemetryError("telemetry sink serve needs the `rerun` command (rerun-sdk) on PATH")
+    cmd = [
+        exe,
+        "--serve-web",
+        "--bind",
+        host,
+        "--port",
+        str(port),
+        "--web-viewer-port",
+        str(web_port),
+    ]
+    try:
+        server = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    except OSError as exc:
+        raise TelemetryError(f"cannot start the Rerun web server: {exc}") from None
+    time.sleep(0.5)
+    if server.poll() is not None:
+        raise TelemetryError(f"the Rerun web server on {host}:{port} exited at once (port in use?)")
+    return server
