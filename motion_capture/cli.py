@@ -29,7 +29,15 @@ import numpy as np
 
 from motion_capture import frames
 from motion_capture.emitter import MocapNoise, MocapSampler, MocapStream, ViconEmitter
-from motion_capture.receiver import DEFAULT_BIND, ReceivedFrame, ReceiverCounters, ViconReceiver
+from motion_capture.libmocap import KNOWN_SYSTEMS, LibMotionCaptureSource, MocapBackendError
+from motion_capture.receiver import (
+    DEFAULT_BIND,
+    MocapSource,
+    ReceivedFrame,
+    ReceiverCounters,
+    ViconReceiver,
+)
+from motion_capture.sources import VICON_UDP
 from motion_capture.vicon_udp import BLOCK_SIZES, DEFAULT_PORT
 
 PROG = "flypend-mocap"
@@ -83,6 +91,13 @@ def _positive(text: str) -> float:
     return value
 
 
+def _key_value(text: str) -> tuple[str, str]:
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"{text!r} is not KEY=VALUE")
+    return key, value
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, description="Look at (or emit) a Vicon UDP object stream.")
     sub = parser.add_subparsers(dest="command", metavar="{listen,emit}", parser_class=_Parser)
@@ -100,6 +115,18 @@ def build_parser() -> argparse.ArgumentParser:
         "--count", type=_positive_int, metavar="N", help="stop after N frames (default: Ctrl-C)"
     )
     listen.add_argument("--json", action="store_true", help="one JSON object per frame and line")
+    listen.add_argument(
+        "--system", default=VICON_UDP, metavar="NAME",
+        help=f"{VICON_UDP} (default: Tracker's UDP stream), or a libmotioncapture system: "
+        f"{', '.join(KNOWN_SYSTEMS)} (needs flypend[mocap])",
+    )  # fmt: skip
+    listen.add_argument(
+        "--host", metavar="HOST", help="the mocap server, for --system other than vicon-udp"
+    )
+    listen.add_argument(
+        "--option", action="append", default=[], metavar="KEY=VALUE", type=_key_value,
+        help="a libmotioncapture option (repeatable), e.g. rigid_bodies=... for mock",
+    )  # fmt: skip
 
     emit = sub.add_parser("emit", help="stream a test signal: a vehicle with its pendulum")
     emit.add_argument(
@@ -188,23 +215,46 @@ class RateMeter:
         return (len(times) - 1) / (times[-1] - times[0])
 
 
+def open_listener(args: argparse.Namespace, err: TextIO) -> MocapSource:
+    """The source `listen` reads; tells on stderr where it listens."""
+    if args.system == VICON_UDP:
+        if args.host is not None or args.option:
+            raise UsageError("--host and --option are for --system other than vicon-udp")
+        try:
+            receiver = ViconReceiver(args.bind, source=args.source)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+        except OSError as exc:
+            raise UsageError(f"cannot listen on {args.bind}: {exc.strerror or exc}") from None
+        host, port = receiver.address[:2]
+        where = f"listening on {host}:{port}" + (f", source {args.source}" if args.source else "")
+    else:
+        if args.source is not None:
+            raise UsageError("--source filters the vicon-udp stream only")
+        try:
+            receiver = LibMotionCaptureSource(args.system, args.host, dict(args.option))
+        except MocapBackendError as exc:
+            raise UsageError(str(exc)) from None
+        where = f"listening to {args.system}" + (f" at {args.host}" if args.host else "")
+    print(where, file=err, flush=True)
+    return receiver
+
+
 def listen(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
-    try:
-        receiver = ViconReceiver(args.bind, source=args.source)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-    except OSError as exc:
-        raise UsageError(f"cannot listen on {args.bind}: {exc.strerror or exc}") from None
+    receiver = open_listener(args, err)
     meter = RateMeter()
     shown = 0
+    status = 0
     summary_out = err if args.json else out
-    host, port = receiver.address[:2]
-    print(f"listening on {host}:{port}" + (f", source {args.source}" if args.source else ""),
-          file=err, flush=True)  # fmt: skip
     try:
         while args.count is None or shown < args.count:
             readable, _, _ = select.select([receiver], [], [], 0.5)
             if not readable:
+                stopped = getattr(receiver, "error", None)
+                if stopped:
+                    print(f"{PROG}: the {args.system} stream stopped: {stopped}", file=err)
+                    status = 1
+                    break
                 continue
             received = receiver.poll()
             if received is None:
@@ -221,7 +271,7 @@ def listen(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
         counters = receiver.counters
         receiver.close()
     print(f"{shown} frames shown; {counters_line(counters)}", file=summary_out, flush=True)
-    return 0
+    return status
 
 
 # --- emit --------------------------------------------------------------------------------
