@@ -18,6 +18,7 @@ import io
 import math
 import os
 import re
+import socket
 import stat
 import struct
 import time
@@ -190,7 +191,9 @@ def _open(endpoint: Endpoint, conn: str) -> mavutil.mavfile:
         try:
             if endpoint.kind == "serial":
                 return mavutil.mavserial(endpoint.device, baud=endpoint.baud, **ids)
-            address = f"{endpoint.host}:{endpoint.port}"
+            # pymavlink resolves UDP hosts lazily and drops send errors: resolve now.
+            host = socket.gethostbyname(endpoint.host)
+            address = f"{host}:{endpoint.port}"
             if endpoint.kind == "tcp":
                 return mavutil.mavtcp(address, retries=0, reconnect_delay=0.2, **ids)
             if endpoint.kind == "tcpin":
@@ -343,6 +346,7 @@ class MavLink:
         signing_link_id: int = 0,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
+        key = signing.validate_key(signing_key) if signing_key is not None else None
         self.endpoint = parse_endpoint(conn)
         self.conn_str = conn
         self._clock = clock
@@ -363,8 +367,7 @@ class MavLink:
 
         self._signing_timestamp_path = signing_timestamp_path
         self.signed = signing_key is not None
-        if signing_key is not None:
-            key = signing.validate_key(signing_key)
+        if key is not None:
             self._mav.signing.secret_key = key
             self._mav.signing.sign_outgoing = True
             self._mav.signing.allow_unsigned_callback = signing.allow_unsigned
@@ -401,6 +404,7 @@ class MavLink:
         self._stream_start_s: float | None = None
         self._stream_last_s: float | None = None
         self._closed = False
+        self._peer_closed = False
         self._handlers: dict[str, Callable[[Any, float], None]] = {
             "HEARTBEAT": self._on_heartbeat,
             "COMMAND_ACK": self._on_command_ack,
@@ -534,6 +538,9 @@ class MavLink:
             self._write_tlog(msg.get_msgbuf())
         if msg._header.msgId < 0:  # MAVLink_unknown
             self.counters.unknown += 1
+            return
+        if mtype == "RADIO_STATUS":  # from the radio (its own ids), not the vehicle
+            self.messages[mtype] = msg
             return
         vehicle = self.vehicle
         if vehicle is not None:
@@ -871,7 +878,15 @@ class MavLink:
     # -- shutdown ---------------------------------------------------------------------------
 
     def _on_tcp_closed(self) -> None:
-        self.counters.link_closed += 1
+        # pymavlink calls this on every read once the peer is gone: count the event once.
+        if not self._peer_closed:
+            self._peer_closed = True
+            self.counters.link_closed += 1
+
+    @property
+    def peer_closed(self) -> bool:
+        """A TCP vehicle closed the connection (no reconnect is attempted)."""
+        return self._peer_closed
 
     def close(self) -> None:
         """Flush and close the tlog, keep the signing timestamp, close the connection."""

@@ -20,6 +20,9 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs.control.types import AttitudeCommand
+from motion_capture import frames
+
 AUTOPILOT_IDS = {"px4": 12, "ardupilot": 3, "generic": 0}
 PX4_OFFBOARD_CUSTOM_MODE = 6 << 16
 PX4_POSCTL_CUSTOM_MODE = 3 << 16
@@ -56,6 +59,7 @@ class FakeVehicle:
     # Parameters the vehicle refuses to change (PARAM_SET answered with the old value).
     read_only_params: frozenset[str] = frozenset()
     silent: bool = False  # sends no heartbeats at all
+    telemetry: bool = False  # ATTITUDE and LOCAL_POSITION_NED on every pump
     received: list[Received] = field(default_factory=list)
     armed: bool = False
     custom_mode: int = PX4_POSCTL_CUSTOM_MODE
@@ -114,16 +118,20 @@ class FakeVehicle:
         )
 
     def pump(self, now_s: float) -> None:
-        if not self.silent and (self._next_hb_s is None or now_s >= self._next_hb_s):
-            self._next_hb_s = now_s + self.heartbeat_period_s
-            self.heartbeat()
-            self.mav.extended_sys_state_send(0, self.landed_state)
         for _ in range(1000):
             data = self._c.recv()
             if not data:
                 break
             for msg in self.mav.parse_buffer(data) or []:
                 self._handle(msg, now_s)
+        if not self.silent and (self._next_hb_s is None or now_s >= self._next_hb_s):
+            self._next_hb_s = now_s + self.heartbeat_period_s
+            self.heartbeat()
+            self.mav.extended_sys_state_send(0, self.landed_state)
+        if self.telemetry:
+            ms = int(now_s * 1000) & 0xFFFFFFFF
+            self.mav.attitude_send(ms, 0.01, -0.02, 0.3, 0.0, 0.0, 0.0)
+            self.mav.local_position_ned_send(ms, 0.1, -0.2, -0.8, 0.0, 0.0, 0.0)
 
     def _handle(self, msg: Any, now_s: float) -> None:
         mtype = msg.get_type()
@@ -218,6 +226,36 @@ class FakeVehicle:
         )
         if result == mavlink2.MAV_RESULT_ACCEPTED:
             self.heartbeat()  # report the new mode / arming state at once, like PX4 does
+
+
+def attitude_command(roll=0.0, pitch=0.0, yaw=0.0, thrust=0.62, level=0.55, t_s=0.0):
+    return AttitudeCommand(
+        t_s=t_s,
+        quat_wxyz=frames.euler_to_quat(roll, pitch, yaw),
+        roll_rad=roll,
+        pitch_rad=pitch,
+        yaw_rad=yaw,
+        thrust_norm=thrust,
+        thrust_norm_level=level,
+    )
+
+
+def fly(link, vehicle, t0_s, duration_s, dt_s=0.02, *, each=None, until=None) -> float:
+    """Alternate link.poll / vehicle.pump on a simulated clock; returns the end time.
+
+    `each(t)` runs every step after the poll (the control loop's work); `until(t)` stops
+    early when true.
+    """
+    t = t0_s
+    for _ in range(round(duration_s / dt_s)):
+        link.poll(t)
+        if each is not None:
+            each(t)
+        vehicle.pump(t)
+        if until is not None and until(t):
+            break
+        t += dt_s
+    return t
 
 
 # --- tests of the fake itself -----------------------------------------------------------------
