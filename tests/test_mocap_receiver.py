@@ -215,3 +215,18 @@ def test_added_latency_follows_the_injected_clock():
         assert len(arrivals) == 100 - 3  # the last 3.5 frames are still in flight
         for number, t_sent in arrivals.items():
             assert t_sent == pytest.approx(0.01 * number + 0.035, abs=1.01e-3)
+
+
+def test_dual_stack_bind_accepts_ipv4_and_filters_by_its_mapped_address():
+    with ViconReceiver("[::]:0", source="127.0.0.1") as rx:
+        port = rx.address[1]
+        with ViconEmitter(f"127.0.0.1:{port}") as v4, ViconEmitter(f"[::1]:{port}") as v6:
+            v6.send_frame(ViconFrame(99, {}))
+            v4.send_frame(ViconFrame(7, {}))
+            got = None
+            for _ in range(20):
+                got = wait_poll(rx, 0.1) or got
+                if rx.counters.received == 2:
+                    break
+        assert got is not None and got.frame.frame_number == 7
+        assert (rx.counters.decoded, rx.counters.filtered) == (1, 1)
