@@ -285,7 +285,6 @@ class PendingCommand:
     result: int | None = None  # MAV_RESULT, None until ACKed
     progress: int = 0
     timed_out: bool = False
-    superseded: bool = False
 
     @property
     def accepted(self) -> bool:
@@ -293,8 +292,6 @@ class PendingCommand:
 
     @property
     def result_name(self) -> str:
-        if self.superseded:
-            return "SUPERSEDED"
         return "TIMEOUT" if self.timed_out else result_name(self.result)
 
 
@@ -396,7 +393,8 @@ class MavLink:
         self.params: dict[str, float] = {}
         self.param_types: dict[str, int] = {}
         self._listeners: dict[str, list[Callable[[Any], None]]] = {}
-        self._commands: dict[int, PendingCommand] = {}
+        # In flight, oldest first; an ACK answers the oldest command of its id.
+        self._commands: list[PendingCommand] = []
         self._param_ops: dict[str, PendingParam] = {}
         self._next_heartbeat_s: float | None = None
         self._now_s: float | None = None
@@ -497,6 +495,9 @@ class MavLink:
 
         if self._next_heartbeat_s is None or now_s >= self._next_heartbeat_s:
             self._heartbeat_tick(now_s)
+        last_hb_s = self.status.last_heartbeat_s
+        if last_hb_s is not None:
+            self.status.link_lost = now_s - last_hb_s > LINK_LOST_AFTER_S
         if self._commands or self._param_ops:
             self._advance_pending(now_s)
         return n_read
@@ -519,9 +520,6 @@ class MavLink:
             mavlink2.MAV_STATE_ACTIVE,
         )
         self.counters.heartbeats_sent += 1
-        if self.vehicle is not None:
-            lost = self.status.heartbeat_age_s(now_s) > LINK_LOST_AFTER_S
-            self.status.link_lost = lost
         if self._tlog is not None:
             self._tlog.flush()
 
@@ -693,12 +691,8 @@ class MavLink:
         values = tuple(float(p) for p in params) + (0.0,) * (7 - len(params))
         if len(values) != 7:
             raise ValueError(f"COMMAND_LONG takes at most 7 params, got {len(params)}")
-        previous = self._commands.get(cmd)
-        if previous is not None:
-            previous.done = True
-            previous.superseded = True
         pending = PendingCommand(command=cmd, params=values, timeout_s=timeout_s, retries=retries)
-        self._commands[cmd] = pending
+        self._commands.append(pending)
         self._send_command(pending, confirmation=0)
         return pending
 
@@ -707,7 +701,12 @@ class MavLink:
         self._mav.command_long_send(ts, tc, pending.command, confirmation & 0xFF, *pending.params)
 
     def _on_command_ack(self, msg: Any, now_s: float) -> None:
-        pending = self._commands.get(msg.command)
+        if msg.target_system not in (0, GCS_SYSTEM_ID) or msg.target_component not in (
+            0,
+            GCS_COMPONENT_ID,
+        ):
+            return  # the answer to another ground station's command
+        pending = next((c for c in self._commands if c.command == msg.command), None)
         if pending is None:
             return
         if msg.result == MAV_RESULT_IN_PROGRESS:
@@ -716,7 +715,7 @@ class MavLink:
             return
         pending.result = msg.result
         pending.done = True
-        del self._commands[msg.command]
+        self._commands.remove(pending)
 
     def arm(self, force: bool = False) -> PendingCommand:
         return self.command_long(
@@ -846,7 +845,7 @@ class MavLink:
     # -- retries and timeouts ---------------------------------------------------------------
 
     def _advance_pending(self, now_s: float) -> None:
-        for cmd_id, pending in list(self._commands.items()):
+        for pending in list(self._commands):
             if pending.deadline_s is None:
                 pending.deadline_s = now_s + pending.timeout_s
             elif now_s >= pending.deadline_s:
@@ -859,7 +858,7 @@ class MavLink:
                     pending.done = True
                     pending.timed_out = True
                     self.counters.command_timeouts += 1
-                    del self._commands[cmd_id]
+                    self._commands.remove(pending)
         for name, op in list(self._param_ops.items()):
             if op.deadline_s is None:
                 op.deadline_s = now_s + op.timeout_s

@@ -197,6 +197,45 @@ def test_command_times_out_after_its_retries(px4):
     assert link.counters.command_timeouts == 1 and link.counters.command_retries == 2
 
 
+def test_ack_addressed_to_another_gcs_does_not_complete_our_command(px4):
+    link, vehicle = px4
+    t = connect(link, vehicle)
+    vehicle.answer = lambda *_: None
+    cmd = link.arm()
+    vehicle.mav.command_ack_send(ARM, mavlink2.MAV_RESULT_ACCEPTED, 0, 0, 254, 190)
+    t = fly(link, vehicle, t, 0.1)
+    assert not cmd.done
+    vehicle.mav.command_ack_send(ARM, mavlink2.MAV_RESULT_ACCEPTED, 0, 0, 255, 190)
+    fly(link, vehicle, t, 0.1)
+    assert cmd.accepted
+
+
+def test_command_in_progress_extends_the_wait(px4):
+    link, vehicle = px4
+    t = connect(link, vehicle)
+    vehicle.answer = lambda *_: None
+    cmd = link.command_long(ARM, (1,), timeout_s=0.3, retries=0)
+    for _ in range(4):  # 0.8 s of IN_PROGRESS, longer than the timeout
+        vehicle.mav.command_ack_send(ARM, mavlink2.MAV_RESULT_IN_PROGRESS, 40, 0, 255, 190)
+        t = fly(link, vehicle, t, 0.2)
+    assert not cmd.done and cmd.progress == 40
+    vehicle.mav.command_ack_send(ARM, mavlink2.MAV_RESULT_ACCEPTED, 0, 0, 255, 190)
+    fly(link, vehicle, t, 0.1)
+    assert cmd.accepted and len(vehicle.commands(ARM)) == 1
+
+
+def test_acks_answer_same_id_commands_oldest_first(px4):
+    link, vehicle = px4
+    t = connect(link, vehicle)
+    user_1 = mavlink2.MAV_CMD_USER_1
+    first = link.command_long(user_1, (1.0,), retries=0)
+    second = link.command_long(user_1, (2.0,), retries=0)
+    vehicle.answer = lambda cmd, params, conf: 0 if params[0] == 1.0 else mavlink2.MAV_RESULT_FAILED
+    fly(link, vehicle, t, 0.1)
+    assert first.accepted
+    assert second.done and second.result_name == "FAILED"
+
+
 def test_command_denied_is_done_not_accepted(px4):
     link, vehicle = px4
     t = connect(link, vehicle)
