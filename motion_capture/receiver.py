@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import socket
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Protocol, runtime_checkable
 
@@ -131,7 +132,7 @@ class ViconReceiver:
         source: str | None = None,
         *,
         max_datagrams_per_poll: int = 10_000,
-        clock=time.monotonic,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self._tracker = StreamTracker(source)
         endpoint = resolve_udp(bind, passive=True)

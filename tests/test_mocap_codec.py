@@ -71,6 +71,25 @@ def test_round_trip_is_bit_exact(frame_number, bodies, block):
     assert encode(back, block) == data
 
 
+@settings(max_examples=500, deadline=None)
+@given(st.binary(max_size=1100))
+def test_any_bytes_decode_or_raise_malformed(data):
+    try:
+        frame = decode(data)
+    except MalformedDatagram:
+        return
+    assert isinstance(frame, ViconFrame) and 0 <= frame.frame_number < 2**32
+
+
+@settings(max_examples=200, deadline=None)
+@given(bodies=st.dictionaries(names, six, min_size=1, max_size=13), data=st.data())
+def test_any_truncation_into_the_items_is_malformed(bodies, data):
+    datagram = encode(ViconFrame(1, {n: ViconObject(n, v[:3], v[3:]) for n, v in bodies.items()}))
+    cut = data.draw(st.integers(0, len(datagram) - 1))
+    with pytest.raises(MalformedDatagram):
+        decode(datagram[:cut])
+
+
 def test_layout_matches_the_spec_table():
     a = (1.5, -2.25, 800.0, 0.1, -0.2, 0.3)
     b = (-10.0, 20.0, 1260.5, -1.0, 0.5, 3.0)
