@@ -1,0 +1,270 @@
+"""`flypend-sim`: the bundled quadrotor-pendulum simulator as a MAVLink vehicle.
+
+    flypend-sim [--mavlink STR]... [--mocap-out HOST:PORT] [--start hover|ground]
+                [--autopilot px4|ardupilot] [--latency PROFILE|MS] [--noise-mm X]
+                [--seed N] [--knock T:J[:AXIS]]... [--signing-key KEY] [--speed X]
+                [--config FILE]
+
+Prints one `flypend-sim ready: ...` line once its sockets are open, runs until SIGINT
+or SIGTERM, then prints one `flypend-sim stopped: ...` line of counters and exits 0.
+Bad flags or configuration: one line on stderr, exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import signal
+import sys
+import tomllib
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, NoReturn
+
+from vehicle_sim.disturbances import parse_knock
+from vehicle_sim.profiles import parse_latency
+from vehicle_sim.signing import SigningKeyError, key_fingerprint, parse_signing_key
+
+PROG = "flypend-sim"
+CONFIG_KEYS = (
+    "mavlink",
+    "mocap_out",
+    "start",
+    "autopilot",
+    "latency",
+    "noise_mm",
+    "seed",
+    "knock",
+    "signing_key",
+    "speed",
+)
+
+
+class UsageError(Exception):
+    """A bad flag, value or configuration file: one line, exit 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(message)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(
+        prog=PROG,
+        description="Quadrotor with an inverted pendulum that speaks MAVLink like a PX4 "
+        "(or ArduPilot) vehicle and streams Vicon-format poses of itself.",
+    )
+    p.add_argument(
+        "--mavlink",
+        action="append",
+        metavar="STR",
+        help="pymavlink connection string, repeatable (default udpout:127.0.0.1:14540 and "
+        "udpout:127.0.0.1:14550); 'off' for none",
+    )
+    p.add_argument(
+        "--mocap-out",
+        metavar="HOST:PORT",
+        help="Vicon stream destination (default 127.0.0.1:51001); 'off' for none",
+    )
+    p.add_argument("--start", choices=("hover", "ground"), help="start state (default hover)")
+    p.add_argument("--autopilot", choices=("px4", "ardupilot"), help="semantics (default px4)")
+    p.add_argument(
+        "--latency",
+        metavar="PROFILE|MS",
+        help="paper (default: 10 ms mocap + 30 ms link), ideal, or total ms",
+    )
+    p.add_argument(
+        "--noise-mm",
+        type=float,
+        metavar="X",
+        help="mocap position noise sigma in mm (default 0.5; rotation noise "
+        "scales with it, 0.2 deg at 0.5 mm)",
+    )
+    p.add_argument("--seed", type=int, metavar="N", help="noise seed (default 0)")
+    p.add_argument(
+        "--knock",
+        action="append",
+        metavar="T:J[:AXIS]",
+        help="knock the pendulum with J N*s along x|y|z (default x) T s after "
+        "balancing can start; repeatable",
+    )
+    p.add_argument(
+        "--signing-key", metavar="KEY", help="MAVLink 2 signing key: 64 hex digits or @FILE"
+    )
+    p.add_argument("--speed", type=float, metavar="X", help="simulated/wall time (default 1)")
+    p.add_argument(
+        "--config",
+        metavar="FILE",
+        help="TOML file with the same keys "
+        "(mavlink, mocap_out, start, autopilot, latency, noise_mm, seed, knock, "
+        "signing_key, speed); flags override it",
+    )
+    return p
+
+
+def _read_config(path: str) -> dict[str, Any]:
+    try:
+        with Path(path).open("rb") as f:
+            table = tomllib.load(f)
+    except OSError as exc:
+        raise UsageError(f"cannot read config {path!r}: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise UsageError(f"config {path!r} is not valid TOML: {exc}") from None
+    for key in table:
+        if key not in CONFIG_KEYS:
+            raise UsageError(
+                f"config {path!r}: unknown key {key!r} (known: {', '.join(CONFIG_KEYS)})"
+            )
+    return table
+
+
+def _as_list(value: Any, key: str) -> list[str]:
+    if isinstance(value, str):
+        return [value]
+    if isinstance(value, list) and all(isinstance(v, str) for v in value):
+        return list(value)
+    raise UsageError(f"config key {key!r} must be a string or a list of strings")
+
+
+def _typed(value: Any, key: str, kind: type) -> Any:
+    if kind is float and isinstance(value, int | float) and not isinstance(value, bool):
+        return float(value)
+    if kind is int and isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if kind is str and isinstance(value, str):
+        return value
+    raise UsageError(f"config key {key!r} must be a {kind.__name__}, got {value!r}")
+
+
+def options_from_args(argv: Sequence[str] | None):
+    """Parse flags (and `--config`) into `SimOptions`; UsageError for anything bad."""
+    from vehicle_sim.realtime import DEFAULT_MAVLINK, DEFAULT_MOCAP_OUT, SimOptions
+
+    args = build_parser().parse_args(argv)
+    cfg = _read_config(args.config) if args.config else {}
+
+    def pick(name: str, kind: type, default: Any) -> Any:
+        flag = getattr(args, name)
+        if flag is not None:
+            return flag
+        if name in cfg:
+            return _typed(cfg[name], name, kind)
+        return default
+
+    mavlink = args.mavlink or (
+        _as_list(cfg["mavlink"], "mavlink") if "mavlink" in cfg else list(DEFAULT_MAVLINK)
+    )
+    if "off" in mavlink:
+        if len(mavlink) > 1:
+            raise UsageError("--mavlink off cannot be combined with endpoints")
+        mavlink = []
+    for url in mavlink:
+        if not url.strip():
+            raise UsageError("--mavlink needs a connection string such as udpout:HOST:PORT")
+    mocap_out = pick("mocap_out", str, DEFAULT_MOCAP_OUT)
+    if mocap_out == "off":
+        mocap_out = None
+    elif mocap_out is not None:
+        from motion_capture.addresses import parse_host_port
+
+        try:
+            parse_host_port(mocap_out)
+        except ValueError as exc:
+            raise UsageError(f"--mocap-out: {exc}") from None
+    latency_value = args.latency if args.latency is not None else cfg.get("latency", "paper")
+    if isinstance(latency_value, bool) or not isinstance(latency_value, str | int | float):
+        raise UsageError("config key 'latency' must be a profile name or milliseconds")
+    try:
+        latency = parse_latency(str(latency_value))
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    knock_texts = args.knock or (_as_list(cfg["knock"], "knock") if "knock" in cfg else [])
+    try:
+        knocks = tuple(parse_knock(k) for k in knock_texts)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    key_text = pick("signing_key", str, None)
+    try:
+        key = parse_signing_key(key_text) if key_text is not None else None
+    except SigningKeyError as exc:
+        raise UsageError(str(exc)) from None
+    noise_mm = pick("noise_mm", float, 0.5)
+    speed = pick("speed", float, 1.0)
+    seed = pick("seed", int, 0)
+    for name, value in (("--noise-mm", noise_mm), ("--speed", speed)):
+        if not math.isfinite(value):
+            raise UsageError(f"{name} must be a finite number")
+    try:
+        return SimOptions(
+            mavlink=tuple(mavlink),
+            mocap_out=mocap_out,
+            start=pick("start", str, "hover"),
+            autopilot=pick("autopilot", str, "px4"),
+            latency=latency,
+            noise_mm=noise_mm,
+            seed=seed,
+            knocks=knocks,
+            signing_key=key,
+            speed=speed,
+        )
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def startup_line(options, mocap_port: int | None) -> str:
+    lat = options.latency
+    mocap = "off" if options.mocap_out is None else options.mocap_out
+    signing = (
+        "off" if options.signing_key is None else f"on(key {key_fingerprint(options.signing_key)})"
+    )
+    knocks = ",".join(f"{k.t_s:g}:{k.impulse_Ns:g}:{k.axis}" for k in options.knocks) or "none"
+    return (
+        f"{PROG} ready: autopilot={options.autopilot} sysid=1 compid=1 "
+        f"mavlink={','.join(options.mavlink) or 'off'} mocap={mocap} "
+        f"start={options.start} latency={lat.name}(mocap {lat.mocap_s * 1e3:g} ms, "
+        f"link {lat.link_s * 1e3:g} ms) noise_mm={options.noise_mm:g} seed={options.seed} "
+        f"knocks={knocks} signing={signing} speed={options.speed:g} pid={os.getpid()}"
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        options = options_from_args(argv)
+    except UsageError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+
+    from vehicle_sim.realtime import RealtimeSimulator
+
+    stop = {"signal": None}
+
+    def on_signal(signum: int, _frame: object) -> None:
+        stop["signal"] = signum
+
+    try:
+        sim = RealtimeSimulator(options)
+    except Exception as exc:  # bad connection strings, ports in use, unresolvable hosts
+        print(f"{PROG}: error: cannot open endpoints: {exc}".splitlines()[0], file=sys.stderr)
+        return 2
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        print(startup_line(options, None), flush=True)
+        sim.run(lambda: stop["signal"] is not None)
+    except Exception as exc:
+        if os.environ.get("FLYPEND_DEBUG"):
+            raise
+        print(f"{PROG}: internal error: {exc!r}".splitlines()[0], file=sys.stderr)
+        return 1
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        summary = sim.summary()
+        sim.close()
+        print(f"{PROG} stopped: {summary}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,442 @@
+"""`flypend-sim`'s loop: physics, autopilot, MAVLink and the mocap stream in real time.
+
+One thread, one loop. Each pass asks the `Pacer` how many 1 ms steps are due, reads the
+MAVLink links once (non-blocking), then advances the physics in chunks cut at every
+event inside the pass — a message arriving after the link latency, an autopilot update
+(every `STACK_PERIOD_STEPS`), a camera frame or its release, a knock — so each of
+them happens at its exact simulated time. Then it sends the telemetry that is due and
+sleeps until the next step.
+
+Start states:
+
+- `hover`: at `START_HOVER` (0.8 m, pendulum at r = +20 mm, s = −15 mm), the physics
+  frozen (time runs, nothing moves) until the vehicle is armed in OFFBOARD (PX4) or
+  GUIDED / GUIDED_NOGPS (ArduPilot) with set-points streaming; then released for good.
+- `ground`: landed at the origin, motors stopped, the pendulum held upright by a stand
+  (it still loads the vehicle) until the vehicle is `STAND_RELEASE_HEIGHT_M` up; then
+  free for the rest of the run.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from motion_capture import frames
+from vehicle_sim.ardupilot import ArduCopterFlightStack, add_ardupilot_params
+from vehicle_sim.disturbances import AXES, Knock, KnockSchedule, axis_vector, check_impulse
+from vehicle_sim.flight_stack import (
+    MAV_SEVERITY_CRITICAL,
+    MAV_SEVERITY_INFO,
+    FlightStack,
+    VehicleCommand,
+)
+from vehicle_sim.mavlink_vehicle import MavlinkVehicle
+from vehicle_sim.mocap_out import MocapOut
+from vehicle_sim.pacing import Pacer, PacingStats
+from vehicle_sim.params import SimParams
+from vehicle_sim.profiles import START_HOVER, LatencyProfile, NoiseProfile, parse_latency
+from vehicle_sim.px4 import Px4FlightStack, add_px4_params
+from vehicle_sim.sim_params import MAV_PARAM_TYPE_INT32, Param, ParamTable
+from vehicle_sim.vehicle import GroundTruth, QuadPendulumSim
+
+DEFAULT_MAVLINK = ("udpout:127.0.0.1:14540", "udpout:127.0.0.1:14550")
+DEFAULT_MOCAP_OUT = "127.0.0.1:51001"
+STARTS = ("hover", "ground")
+AUTOPILOTS = ("px4", "ardupilot")
+STACK_PERIOD_STEPS = 4
+STAND_RELEASE_HEIGHT_M = 0.3
+# The paper's profile: 0.5 mm and 0.2° per axis; --noise-mm scales both together.
+PAPER_NOISE = NoiseProfile()
+PAPER_NOISE_MM = PAPER_NOISE.pos_sigma_m * 1000.0
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """Everything `flypend-sim` can be told (CLI flags and `--config` keys)."""
+
+    mavlink: tuple[str, ...] = DEFAULT_MAVLINK
+    mocap_out: str | None = DEFAULT_MOCAP_OUT
+    start: str = "hover"
+    autopilot: str = "px4"
+    latency: LatencyProfile = field(default_factory=lambda: parse_latency("paper"))
+    noise_mm: float = PAPER_NOISE_MM
+    seed: int = 0
+    knocks: tuple[Knock, ...] = ()
+    signing_key: bytes | None = None
+    speed: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.start not in STARTS:
+            raise ValueError(f"start must be one of {', '.join(STARTS)}, got {self.start!r}")
+        if self.autopilot not in AUTOPILOTS:
+            raise ValueError(
+                f"autopilot must be one of {', '.join(AUTOPILOTS)}, got {self.autopilot!r}"
+            )
+        if not (math.isfinite(self.noise_mm) and 0.0 <= self.noise_mm <= 100.0):
+            raise ValueError(f"noise must be 0..100 mm, got {self.noise_mm!r}")
+        if not (math.isfinite(self.speed) and 0.01 <= self.speed <= 100.0):
+            raise ValueError(f"speed must be 0.01..100, got {self.speed!r}")
+
+    @property
+    def noise(self) -> NoiseProfile:
+        scale = self.noise_mm / PAPER_NOISE_MM
+        return NoiseProfile(PAPER_NOISE.pos_sigma_m * scale, PAPER_NOISE.rot_sigma_rad * scale)
+
+
+def _tick_of(t_s: float | None, dt_s: float) -> int | None:
+    return None if t_s is None else math.ceil(t_s / dt_s - 1e-6)
+
+
+class RealtimeSimulator:
+    """The simulated vehicle as a process: build it, `run(should_stop)`, `close()`."""
+
+    def __init__(
+        self,
+        options: SimOptions,
+        *,
+        sim_params: SimParams | None = None,
+        pacer: Pacer | None = None,
+        connect: Callable[..., object] | None = None,
+    ) -> None:
+        self.options = options
+        self.sim = QuadPendulumSim(sim_params or SimParams(), seed=options.seed)
+        self.dt_s = self.sim.params.dt_s
+        self.pacer = pacer or Pacer(self.dt_s, options.speed)
+        hover = self.sim.params.hover_thrust_norm
+        self.params = ParamTable(bytewise_ints=options.autopilot == "px4")
+        self.stack: FlightStack
+        if options.autopilot == "px4":
+            add_px4_params(self.params, hover)
+            self.stack = Px4FlightStack(self.params, hover)
+        else:
+            add_ardupilot_params(self.params, hover)
+            self.stack = ArduCopterFlightStack(self.params, hover)
+        self._add_knob_params()
+        self.knocks = KnockSchedule(list(options.knocks))
+        self.mocap: MocapOut | None = None
+        self.vehicle: MavlinkVehicle | None = None
+        self._tick = 0
+        self._next_stack_tick = 0
+        self._truth: GroundTruth | None = None
+        self._rate_quat: np.ndarray | None = None
+        self._rate_tick = 0
+        self._released_at_s: float | None = None
+        self._stand_released_at_s: float | None = None
+        self._fallen_reported = False
+        self.counters: dict[str, int] = {"knocks": 0}
+        try:
+            if options.mocap_out is not None:
+                self.mocap = MocapOut(
+                    options.mocap_out,
+                    latency_s=options.latency.mocap_s,
+                    noise=options.noise,
+                    seed=options.seed,
+                )
+            kwargs = {} if connect is None else {"connect": connect}
+            self.vehicle = MavlinkVehicle(
+                list(options.mavlink),
+                self.stack,
+                self.params,
+                signing_key=options.signing_key,
+                link_latency_s=options.latency.link_s,
+                knock=self._knock_command,
+                **kwargs,
+            )
+        except Exception:
+            self.close()
+            raise
+        self._warm_up()
+        self._reset_start_state()
+
+    # --- set-up ---------------------------------------------------------------------
+
+    def _warm_up(self) -> None:
+        """Load the JIT-compiled kernels now, not in the first paced pass."""
+        scratch = QuadPendulumSim(self.sim.params)
+        scratch.step(1)
+        scratch.truth()
+
+    def _reset_start_state(self) -> None:
+        sim = self.sim
+        if self.options.start == "hover":
+            sim.reset(START_HOVER.pos_m, START_HOVER.r_m, START_HOVER.s_m, landed=False)
+            sim.freeze(True)
+        else:
+            sim.reset((0.0, 0.0, 0.0), 0.0, 0.0, landed=True)
+            sim.hold_pendulum(True)
+        sim.set_armed(False)
+
+    def _add_knob_params(self) -> None:
+        o = self.options
+        lat = o.latency
+        noise = o.noise
+        self.params.add(
+            Param(
+                "SIM_MOCAP_LAT_MS",
+                lat.mocap_s * 1e3,
+                min_value=0.0,
+                max_value=1000.0,
+                description="mocap latency, ms",
+                on_set=self._set_mocap_latency,
+            )
+        )
+        self.params.add(
+            Param(
+                "SIM_LINK_LAT_MS",
+                lat.link_s * 1e3,
+                min_value=0.0,
+                max_value=1000.0,
+                description="command-link latency, ms",
+                on_set=self._set_link_latency,
+            )
+        )
+        self.params.add(
+            Param(
+                "SIM_NOISE_MM",
+                noise.pos_sigma_m * 1e3,
+                min_value=0.0,
+                max_value=100.0,
+                description="mocap position noise, mm",
+                on_set=self._set_noise_mm,
+            )
+        )
+        self.params.add(
+            Param(
+                "SIM_NOISE_DEG",
+                math.degrees(noise.rot_sigma_rad),
+                min_value=0.0,
+                max_value=10.0,
+                description="mocap rotation noise, deg",
+                on_set=self._set_noise_deg,
+            )
+        )
+        self.params.add(
+            Param(
+                "SIM_KNOCK_J",
+                0.0,
+                min_value=-10.0,
+                max_value=10.0,
+                description="set: knock the pendulum now, N s",
+                on_set=self._knock_param,
+            )
+        )
+        self.params.add(
+            Param("SIM_KNOCK_AX", 0, MAV_PARAM_TYPE_INT32, 0, 2, "knock axis 0 x, 1 y, 2 z")
+        )
+        for i, axis in enumerate(AXES):
+            self.params.add(
+                Param(
+                    f"SIM_WIND_{axis.upper()}",
+                    0.0,
+                    min_value=-20.0,
+                    max_value=20.0,
+                    description=f"wind force on the vehicle along {axis}, N",
+                    on_set=lambda _v, i=i: self._set_wind(),
+                )
+            )
+
+    def _set_mocap_latency(self, ms: float) -> None:
+        if self.mocap is not None:
+            self.mocap.latency_s = ms / 1000.0
+
+    def _set_link_latency(self, ms: float) -> None:
+        if self.vehicle is not None:
+            self.vehicle.link_latency_s = ms / 1000.0
+
+    def _set_noise_mm(self, mm: float) -> None:
+        if self.mocap is not None:
+            self.mocap.set_noise(pos_sigma_m=mm / 1000.0)
+
+    def _set_noise_deg(self, deg: float) -> None:
+        if self.mocap is not None:
+            self.mocap.set_noise(rot_sigma_rad=math.radians(deg))
+
+    def _set_wind(self) -> None:
+        wind = [self.params.value(f"SIM_WIND_{a.upper()}") for a in AXES]
+        self.sim.set_wind(np.array(wind))
+
+    def _knock_param(self, impulse_Ns: float) -> None:
+        if impulse_Ns != 0.0:
+            refusal = self.knock(impulse_Ns, AXES[int(self.params.value("SIM_KNOCK_AX"))])
+            if refusal is not None:
+                self.stack.say(MAV_SEVERITY_CRITICAL, refusal)
+
+    def _knock_command(self, impulse_Ns: float, axis_index: int, target: int) -> str | None:
+        """MAV_CMD_USER_1: param1 J (0: SIM_KNOCK_J), param2 axis (0 x, 1 y, 2 z; other:
+        SIM_KNOCK_AX), param3 target (0 pendulum, 1 vehicle)."""
+        if not math.isfinite(impulse_Ns) or impulse_Ns == 0.0:
+            impulse_Ns = self.params.value("SIM_KNOCK_J")
+        if impulse_Ns == 0.0:
+            return "knock refused: no impulse (param1 or SIM_KNOCK_J)"
+        if axis_index not in (0, 1, 2):
+            axis_index = int(self.params.value("SIM_KNOCK_AX"))
+        if target not in (0, 1):
+            return f"knock refused: target {target} is not 0 or 1"
+        return self.knock(impulse_Ns, AXES[axis_index], "vehicle" if target else "pendulum")
+
+    # --- disturbances ---------------------------------------------------------------
+
+    def knock(self, impulse_Ns: float, axis: str, target: str = "pendulum") -> str | None:
+        """Knock now; a one-line refusal when the physics cannot take it."""
+        try:
+            check_impulse(impulse_Ns)
+        except ValueError as exc:
+            return f"knock refused: {exc}"
+        if self.sim.frozen:
+            return "knock refused: physics held until armed with set-points"
+        if target == "pendulum" and self.sim.holding_pendulum:
+            return "knock refused: the pendulum is on its stand"
+        self.sim.apply_impulse(axis_vector(axis) * impulse_Ns, 0.01, target)
+        self.counters["knocks"] += 1
+        self.stack.say(MAV_SEVERITY_INFO, f"knock {impulse_Ns:g} Ns along {axis} ({target})")
+        return None
+
+    # --- the loop -------------------------------------------------------------------
+
+    @property
+    def t_s(self) -> float:
+        return self._tick * self.dt_s
+
+    def truth(self) -> GroundTruth:
+        if self._truth is None:
+            self._truth = self.sim.truth()
+        return self._truth
+
+    def run(self, should_stop: Callable[[], bool], max_sim_s: float | None = None) -> None:
+        """Run in real time until `should_stop()` (checked every pass) or `max_sim_s`."""
+        if not self.pacer.started:
+            self.pacer.start()
+        while not should_stop():
+            if max_sim_s is not None and self.t_s >= max_sim_s:
+                break
+            self.run_pass()
+            self.pacer.sleep_until_next_step()
+
+    def run_pass(self) -> int:
+        """One loop pass: read links, run the due steps with their events, send telemetry."""
+        n = self.pacer.due_steps()
+        assert self.vehicle is not None
+        self.vehicle.receive(self.t_s)
+        self.advance(n)
+        self.pacer.advance(n)
+        self.vehicle.send_telemetry(self.t_s, self.truth)
+        return n
+
+    def advance(self, n_steps: int) -> None:
+        """Advance n_steps physics steps, handling every event at its own step."""
+        assert self.vehicle is not None
+        target = self._tick + n_steps
+        while True:
+            self._handle_events()
+            if self._tick >= target:
+                return
+            candidates = [
+                target,
+                self._next_stack_tick,
+                _tick_of(self.vehicle.next_arrival_s(), self.dt_s),
+                _tick_of(self.knocks.next_s(), self.dt_s),
+                _tick_of(self.mocap.next_event_s(), self.dt_s) if self.mocap else None,
+            ]
+            nxt = min(c for c in candidates if c is not None)
+            k = max(1, nxt - self._tick)
+            self.sim.step(k)
+            self._tick += k
+            self._truth = None
+
+    def _handle_events(self) -> None:
+        assert self.vehicle is not None
+        t = self.t_s
+        arrived = self.vehicle.process(t, self.truth)
+        for knock in self.knocks.pop_due(t):
+            refusal = self.knock(knock.impulse_Ns, knock.axis)
+            if refusal is not None:
+                self.stack.say(MAV_SEVERITY_CRITICAL, refusal)
+        if arrived or self._tick >= self._next_stack_tick:
+            self._update_stack(t)
+            self._next_stack_tick = self._tick + STACK_PERIOD_STEPS
+        if self.mocap is not None:
+            nxt = self.mocap.next_event_s()
+            if nxt is None or t >= nxt - 1e-9:
+                self.mocap.tick(t, self.truth)
+
+    def _update_stack(self, t: float) -> None:
+        truth = self.truth()
+        command = self.stack.update(t, truth)
+        if self.sim.frozen and self.stack.under_external_control(t):
+            self.sim.freeze(False)
+            self._released_at_s = t
+            self.knocks.start(t)
+            self.stack.say(MAV_SEVERITY_INFO, "sim: physics released")
+        if self.sim.holding_pendulum and truth.pos_m[2] >= STAND_RELEASE_HEIGHT_M:
+            self.sim.hold_pendulum(False)
+            self._stand_released_at_s = t
+            self.knocks.start(t)
+            self.stack.say(MAV_SEVERITY_INFO, "sim: stand released the pendulum")
+        if truth.fallen and not self._fallen_reported:
+            self._fallen_reported = True
+            self.stack.say(MAV_SEVERITY_CRITICAL, "sim: pendulum fell")
+        self.sim.set_armed(self.stack.armed)
+        self._apply(command, truth)
+
+    def _apply(self, command: VehicleCommand, truth: GroundTruth) -> None:
+        if command.quat_wxyz is not None:
+            self._rate_quat = None
+            self.sim.set_attitude_target(
+                command.quat_wxyz, command.thrust_norm, command.body_rates_rad_s
+            )
+            return
+        # Rate mode: the attitude set-point integrates the commanded body rates.
+        rates = np.asarray(command.body_rates_rad_s, dtype=float)
+        if self._rate_quat is None:
+            self._rate_quat = np.asarray(truth.quat_wxyz, dtype=float)
+        else:
+            angle = float(np.linalg.norm(rates)) * (self._tick - self._rate_tick) * self.dt_s
+            if angle > 0.0:
+                step = frames.quat_from_axis_angle(rates, angle)
+                self._rate_quat = frames.quat_normalize(frames.quat_mul(self._rate_quat, step))
+        self._rate_tick = self._tick
+        self.sim.set_attitude_target(self._rate_quat, command.thrust_norm, rates)
+
+    # --- reporting ------------------------------------------------------------------
+
+    def pacing(self) -> PacingStats:
+        return self.pacer.stats()
+
+    def summary(self) -> str:
+        """One line of counters (printed at shutdown)."""
+        p = self.pacing()
+        v = self.vehicle
+        c = self.stack.counters
+        vc = v.counters if v is not None else {}
+        sc = v.signing_counters if v is not None else None
+        items = {
+            "sim_s": f"{p.sim_s:.3f}",
+            "wall_s": f"{p.wall_s:.3f}",
+            "steps": p.steps,
+            "overruns": p.overruns,
+            "max_lag_ms": f"{p.max_lag_s * 1e3:.2f}",
+            "slipped_ms": f"{p.slipped_s * 1e3:.1f}",
+            "rx": sum(link.received for link in v.links) if v else 0,
+            "bad_data": vc.get("bad_data", 0),
+            "setpoints_accepted": c["setpoints_accepted"],
+            "setpoints_rejected": c["setpoints_rejected"],
+            "setpoints_ignored": c["setpoints_ignored"],
+            "rejected_unsigned": sum(sc.unsigned.values()) if sc else 0,
+            "rejected_bad_signature": sum(sc.bad_signature.values()) if sc else 0,
+            "commands": vc.get("commands", 0),
+            "commands_unsupported": vc.get("commands_unsupported", 0),
+            "failsafes": c["failsafes"],
+            "knocks": self.counters["knocks"],
+            "mocap_frames": self.mocap.frames_sent if self.mocap else 0,
+        }
+        return " ".join(f"{k}={val}" for k, val in items.items())
+
+    def close(self) -> None:
+        if self.vehicle is not None:
+            self.vehicle.close()
+        if self.mocap is not None:
+            self.mocap.close()
