@@ -1,0 +1,403 @@
+"""The lockstep loop of `flypend-eval`: simulator, mocap, controller and link in one process.
+
+Time advances in whole physics steps (`SimParams.dt_s`, 1 ms). Between events the physics
+runs in one `QuadPendulumSim.step(n)` call; the events are
+
+- a camera frame every `1 / station.mocap_rate_hz` (100 Hz): both bodies sampled from the
+  truth with seeded noise, encoded as a Vicon datagram (`mocap_model.py`);
+- its arrival at the station `latency.mocap_s` later: decoded, `observe()`d, stamped with
+  the arrival time and given to the controller, which schedules its own loops from those
+  stamps; the scenario's reference is sampled at the same time;
+- the command link (`link_model.py`, `station.link_rate_hz`, 50 Hz) sending the newest
+  command, which reaches the vehicle `latency.link_s` later;
+- the scenario's knocks (`apply_impulse` on the pendulum's centre of mass).
+
+Latencies are rounded to whole physics steps. The metrics come from the simulator's
+ground truth, one `FlightLog` row per control frame. A run stops early when the
+pendulum falls (the simulator's 45° latch) or the vehicle leaves the geofence.
+
+`run_scenario` is the one entry point for the CLI and for sweeps; `run_many` runs a list
+of `RunSpec`s on a process pool.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import multiprocessing
+import os
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gcs.config import FlypendConfig
+from gcs.control.config import ControllerConfig
+from gcs.control.types import AttitudeCommand, Measurement
+from gcs.eval.link_model import CommandLink
+from gcs.eval.mocap_model import MocapModel
+from gcs.metrics import FlightLog, Geofence, compute_metrics
+from gcs.scenarios import Scenario, get_scenario
+from gcs.telemetry import Telemetry, TelemetryFrame
+from motion_capture import frames
+from vehicle_sim.params import SimParams
+from vehicle_sim.profiles import (
+    NOISE_PAPER,
+    START_HOVER,
+    LatencyProfile,
+    NoiseProfile,
+    StartState,
+    parse_latency,
+)
+from vehicle_sim.vehicle import QuadPendulumSim
+
+CONTROLLERS = ("adrc", "lqr")
+
+
+@dataclass
+class RunResult:
+    """One run: its metrics (the public keys), the flight log and what was run."""
+
+    scenario: str
+    controller: str
+    metrics: dict[str, Any]
+    log: FlightLog
+    settings: dict[str, Any] = field(default_factory=dict)
+
+    def row(self) -> dict[str, Any]:
+        """`{"scenario", "controller", <metric keys>}`: one entry of the CLI's JSON runs."""
+        return {"scenario": self.scenario, "controller": self.controller, **self.metrics}
+
+
+def make_controller(kind: str, config: ControllerConfig) -> Any:
+    """A `CascadeADRC` or `LQRController` on `config` (its `controller` field set to kind)."""
+    if kind not in CONTROLLERS:
+        raise ValueError(f"unknown controller {kind!r} (known: {', '.join(CONTROLLERS)})")
+    config = dataclasses.replace(config, controller=kind)
+    if kind == "adrc":
+        from gcs.control.cascade import CascadeADRC
+
+        return CascadeADRC(config)
+    from gcs.control.lqr import LQRController
+
+    return LQRController(config)
+
+
+def controller_config(
+    base: ControllerConfig,
+    *,
+    delay_comp: bool = True,
+    tau_hat_s: float | None = None,
+    hover_thrust_norm: float | None = None,
+) -> ControllerConfig:
+    """`base` with the evaluator's overrides: compensation off, τ̂, hover-thrust estimate."""
+    delay = base.delay
+    if not delay_comp:
+        delay = dataclasses.replace(delay, method="none")
+    if tau_hat_s is not None:
+        delay = dataclasses.replace(delay, latency_s=float(tau_hat_s))
+    altitude = base.altitude
+    if hover_thrust_norm is not None:
+        altitude = dataclasses.replace(altitude, hover_thrust_norm=float(hover_thrust_norm))
+    return dataclasses.replace(base, delay=delay, altitude=altitude)
+
+
+def _as_flypend_config(config: FlypendConfig | ControllerConfig | None) -> FlypendConfig:
+    if config is None:
+        return FlypendConfig()
+    if isinstance(config, ControllerConfig):
+        return FlypendConfig(control=config)
+    return config
+
+
+def _steps(seconds: float, dt_s: float) -> int:
+    return max(0, round(seconds / dt_s))
+
+
+def run_scenario(
+    scenario: Scenario | str,
+    controller: str = "adrc",
+    latency: LatencyProfile | str = "paper",
+    seed: int = 0,
+    *,
+    sim_params: SimParams | None = None,
+    config: FlypendConfig | ControllerConfig | None = None,
+    delay_comp: bool = True,
+    tau_hat_s: float | None = None,
+    hover_thrust_norm: float | None = None,
+    knock_impulse_Ns: float | None = None,
+    noise: NoiseProfile = NOISE_PAPER,
+    mocap_drop_prob: float = 0.0,
+    start: StartState = START_HOVER,
+    rrd_path: str | Path | None = None,
+    telemetry: Telemetry | None = None,
+    stop_early: bool = True,
+) -> RunResult:
+    """Fly one scenario in lockstep and compute its metrics.
+
+    `latency`: a `LatencyProfile` or `paper` / `ideal` / milliseconds. `tau_hat_s`: the
+    compensation's latency estimate τ̂ (default: `control.delay.latency_s` from the
+    config, 40 ms); `delay_comp=False` turns compensation off (`delay.method = "none"`).
+    `hover_thrust_norm`: the controller's hover-thrust estimate (default: the config's),
+    independent of the simulated vehicle's true value (`sim_params`). `rrd_path` (or an
+    open `telemetry`) records the run with the shared Rerun layout. Deterministic given
+    `seed` (mocap noise).
+    """
+    wall_start = time.perf_counter()
+    if isinstance(scenario, str):
+        scenario = get_scenario(scenario)
+    if knock_impulse_Ns is not None:
+        scenario = scenario.with_knock_impulse(knock_impulse_Ns)
+    profile = parse_latency(latency) if isinstance(latency, str) else latency
+    params = sim_params if sim_params is not None else SimParams()
+    flypend = _as_flypend_config(config)
+    control = controller_config(
+        flypend.control,
+        delay_comp=delay_comp,
+        tau_hat_s=tau_hat_s,
+        hover_thrust_norm=hover_thrust_norm,
+    )
+    ctrl = make_controller(controller, control)
+    station = flypend.station
+    dt = params.dt_s
+
+    sim = QuadPendulumSim(params, seed=seed)
+    sim.reset(pos_m=start.pos_m, r_m=start.r_m, s_m=start.s_m)
+    mocap = MocapModel(
+        flypend.mocap,
+        noise,
+        period_steps=max(1, _steps(1.0 / station.mocap_rate_hz, dt)),
+        latency_steps=_steps(profile.mocap_s, dt),
+        dt_s=dt,
+        seed=seed,
+        drop_prob=mocap_drop_prob,
+    )
+    link = CommandLink(max(1, _steps(1.0 / station.link_rate_hz, dt)), _steps(profile.link_s, dt))
+    knocks = [(_steps(k.t_s, dt), k) for k in scenario.knocks]
+    end_step = _steps(scenario.duration_s, dt)
+
+    own_telemetry = telemetry is None and rrd_path is not None
+    if own_telemetry:
+        telemetry = Telemetry(
+            f"save={rrd_path}",
+            "flypend-eval",
+            recording_name=f"{scenario.name} {controller} {profile.name}",
+            pendulum_length_m=params.pendulum.com_length_m,
+            pivot_offset_m=params.vehicle.pivot_offset_m,
+        )
+    recorder = _Recorder(telemetry, params) if telemetry is not None and telemetry.enabled else None
+
+    log = FlightLog()
+    reference = scenario.reference
+    fence = Geofence()
+    L = params.pendulum.com_length_m
+    step = 0
+    stopped = False
+    try:
+        while True:
+            while knocks and knocks[0][0] <= step:
+                knock = knocks.pop(0)[1]
+                sim.apply_impulse(knock.impulse_vec_Ns, knock.duration_s, target="pendulum")
+                if recorder is not None:
+                    recorder.event(step * dt, f"knock {knock.impulse_Ns:g} N·s along {knock.axis}")
+            for cmd in link.deliveries(step):
+                sim.set_attitude_target(cmd.quat_wxyz, cmd.thrust_norm)
+            truth = None
+            if step >= mocap.next_capture_step:
+                truth = sim.truth()
+                mocap.capture(step, truth)
+            for arrival in mocap.arrivals(step):
+                meas = arrival.measurement
+                ref = reference.sample(meas.t_s)
+                cmd = ctrl.update(meas, ref)
+                link.offer(step, cmd)
+                if truth is None:
+                    truth = sim.truth()
+                log.append(
+                    meas.t_s,
+                    truth.pos_m,
+                    ref.pos_m,
+                    truth.r_m,
+                    truth.s_m,
+                    frames.tilt_rad(truth.pendulum_quat_wxyz),
+                    cmd.roll_rad,
+                    cmd.pitch_rad,
+                    frames.tilt_rad(truth.quat_wxyz),
+                )
+                if recorder is not None:
+                    age_s = (step - arrival.captured_step) * dt
+                    recorder.frame(meas, ref.pos_m, cmd, ctrl, truth, age_s)
+                if stop_early and (truth.fallen or not _inside(truth.pos_m, fence)):
+                    stopped = True
+            # a zero-latency link delivers in the same step
+            for cmd in link.deliveries(step):
+                sim.set_attitude_target(cmd.quat_wxyz, cmd.thrust_norm)
+            if stopped or step >= end_step:
+                break
+            nxt = min(
+                s
+                for s in (
+                    mocap.next_capture_step,
+                    mocap.next_arrival_step(),
+                    link.next_delivery_step(),
+                    knocks[0][0] if knocks else None,
+                    end_step,
+                )
+                if s is not None
+            )
+            sim.step(nxt - step)
+            step = nxt
+    finally:
+        if own_telemetry and telemetry is not None:
+            telemetry.close()
+
+    final = sim.truth()
+    log.fallen = bool(final.fallen)
+    log.finished = not stopped and step >= end_step
+    log.sim_seconds = step * dt
+    log.wall_seconds = time.perf_counter() - wall_start
+    metrics = compute_metrics(log, scenario)
+    settings = {
+        "latency": profile.name,
+        "latency_ms": 1e3 * profile.total_s,
+        "delay_comp": delay_comp,
+        "tau_hat_ms": 1e3 * control.delay.latency_s,
+        "delay_method": control.delay.method,
+        "hover_thrust_norm": control.altitude.hover_thrust_norm,
+        "seed": seed,
+        "knock_impulse_Ns": scenario.knocks[0].impulse_Ns if scenario.knocks else None,
+        "pendulum_length_m": L,
+    }
+    return RunResult(scenario.name, controller, metrics, log, settings)
+
+
+def _inside(pos_m: np.ndarray, fence: Geofence) -> bool:
+    x, y, z = pos_m
+    inside_xy = abs(x) <= fence.xy_max_m and abs(y) <= fence.xy_max_m
+    return inside_xy and fence.z_min_m <= z <= fence.z_max_m
+
+
+class _Recorder:
+    """Builds `TelemetryFrame`s with the truth beside the controller's estimates.
+
+    The truth counterpart of the pendulum observers' total disturbance (`r_z3`, `s_z3`)
+    is the paper's Fig. 9 "calculated unmodelled dynamics": f_r = r̈ - b_r ẍ/g from the
+    simulator's r̈ (differenced between frames), its vehicle acceleration ẍ and
+    b_r = -¾g ζ²/(L² - s²) at the true (r, s); likewise for s.
+    """
+
+    def __init__(self, telemetry: Telemetry, params: SimParams) -> None:
+        self.telemetry = telemetry
+        self.L = params.pendulum.com_length_m
+        self.g = params.g_m_s2
+        self._prev: tuple[float, float, float] | None = None
+
+    def event(self, t_s: float, text: str) -> None:
+        self.telemetry.log_event(t_s, text, "WARN")
+
+    def frame(
+        self,
+        meas: Measurement,
+        ref_pos_m: np.ndarray,
+        cmd: AttitudeCommand,
+        ctrl: Any,
+        truth: Any,
+        frame_age_s: float,
+    ) -> None:
+        roll, pitch, _ = frames.quat_to_euler(meas.quat_wxyz)
+        estimates = ctrl.estimates()
+        true_estimates = {
+            "r_z1": truth.r_m,
+            "s_z1": truth.s_m,
+            "r_z2": truth.r_dot_m_s,
+            "s_z2": truth.s_dot_m_s,
+            "x_z1": float(truth.pos_m[0]),
+            "y_z1": float(truth.pos_m[1]),
+            "x_z2": float(truth.vel_m_s[0]),
+            "y_z2": float(truth.vel_m_s[1]),
+        }
+        t = truth.t_s
+        if self._prev is not None and t > self._prev[0]:
+            t0, rd0, sd0 = self._prev
+            r_dd = (truth.r_dot_m_s - rd0) / (t - t0)
+            s_dd = (truth.s_dot_m_s - sd0) / (t - t0)
+            L2, g = self.L**2, self.g
+            zeta2 = max(L2 - truth.r_m**2 - truth.s_m**2, 0.25 * L2)
+            b_r = -0.75 * g * zeta2 / max(L2 - truth.s_m**2, 0.25 * L2)
+            b_s = -0.75 * g * zeta2 / max(L2 - truth.r_m**2, 0.25 * L2)
+            true_estimates["r_z3"] = r_dd - b_r * float(truth.acc_m_s2[0]) / g
+            true_estimates["s_z3"] = s_dd - b_s * float(truth.acc_m_s2[1]) / g
+        self._prev = (t, truth.r_dot_m_s, truth.s_dot_m_s)
+        self.telemetry.log_frame(
+            TelemetryFrame(
+                t_s=meas.t_s,
+                pos_m=meas.pos_m,
+                quat_wxyz=meas.quat_wxyz,
+                r_m=meas.r_m,
+                s_m=meas.s_m,
+                ref_pos_m=ref_pos_m,
+                cmd_roll_rad=cmd.roll_rad,
+                cmd_pitch_rad=cmd.pitch_rad,
+                cmd_yaw_rad=cmd.yaw_rad,
+                cmd_thrust_norm=cmd.thrust_norm,
+                cmd_thrust_level_norm=cmd.thrust_norm_level,
+                roll_rad=roll,
+                pitch_rad=pitch,
+                estimates=estimates,
+                true_estimates=true_estimates,
+                true_r_m=truth.r_m,
+                true_s_m=truth.s_m,
+                true_pos_m=truth.pos_m,
+                true_disturbance_force_N=truth.disturbance_force_N,
+                supervisor_state="balancing" if getattr(ctrl, "balancing", False) else "hover",
+                frame_age_s=frame_age_s,
+            )
+        )
+
+
+# --- many runs on a process pool ---------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """Arguments of one `run_scenario` call, picklable for the process pool."""
+
+    scenario: Scenario | str
+    controller: str = "adrc"
+    latency: LatencyProfile | str = "paper"
+    seed: int = 0
+    options: dict[str, Any] = field(default_factory=dict)
+
+    def run(self) -> RunResult:
+        return run_scenario(self.scenario, self.controller, self.latency, self.seed, **self.options)
+
+
+def _execute(spec: RunSpec) -> RunResult:
+    return spec.run()
+
+
+def default_workers() -> int:
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+def run_many(
+    specs: Sequence[RunSpec],
+    workers: int | None = None,
+    *,
+    fn: Callable[[Any], Any] = _execute,
+) -> list[Any]:
+    """`fn(spec)` for every spec, in order, on `workers` processes (2 by default).
+
+    The workers are forked after the simulator kernel is compiled in the parent, so each
+    starts warm.
+    """
+    workers = default_workers() if workers is None else max(1, workers)
+    if workers == 1 or len(specs) <= 1:
+        return [fn(spec) for spec in specs]
+    QuadPendulumSim().step(1)  # compile (or load) the numba kernel once, before forking
+    context = multiprocessing.get_context("fork")
+    with ProcessPoolExecutor(max_workers=min(workers, len(specs)), mp_context=context) as pool:
+        return list(pool.map(fn, specs))
