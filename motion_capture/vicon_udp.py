@@ -130,7 +130,8 @@ def encode(frame: ViconFrame, block_size: int | None = None) -> bytes:
     """The datagram of `frame`; padded with zeros to `block_size` bytes when given.
 
     Raises ValueError when the frame does not fit (more than 255 objects, or more than
-    the block holds: 3, 6 or 13 objects for 256, 512 or 1024 bytes).
+    the block holds: 3, 6 or 13 objects for 256, 512 or 1024 bytes), or when a name
+    could not be decoded again (empty, not printable, or equal to another once cut).
     """
     objects = frame.objects.values() if isinstance(frame.objects, Mapping) else frame.objects
     objects = list(objects)
@@ -139,14 +140,18 @@ def encode(frame: ViconFrame, block_size: int | None = None) -> bytes:
     if not 0 <= frame.frame_number <= 0xFFFFFFFF:
         raise ValueError(f"frame_number {frame.frame_number} is not a uint32")
     parts = [_HEADER.pack(frame.frame_number, len(objects))]
+    seen: set[bytes] = set()
     for obj in objects:
+        raw_name = encode_name(obj.name)
+        if not raw_name or not obj.name.isprintable() or raw_name in seen:
+            raise ValueError(
+                f"object name {obj.name!r} is empty, not printable, or twice in the frame "
+                "(after cutting to 23 bytes)"
+            )
+        seen.add(raw_name)
         parts.append(
             _OBJECT_ITEM.pack(
-                OBJECT_ITEM_ID,
-                OBJECT_PAYLOAD_BYTES,
-                encode_name(obj.name),
-                *obj.trans_mm,
-                *obj.rot_rad,
+                OBJECT_ITEM_ID, OBJECT_PAYLOAD_BYTES, raw_name, *obj.trans_mm, *obj.rot_rad
             )
         )
     data = b"".join(parts)

@@ -130,6 +130,13 @@ def test_long_names_are_cut_to_23_bytes_without_splitting_characters():
     assert list(back.objects) == ["x" * 22]
 
 
+@pytest.mark.parametrize("names", [[""], ["tab\there"], ["a" * 23 + "1", "a" * 23 + "2"]])
+def test_encode_refuses_names_the_decoder_would_reject(names):
+    objects = {n: ViconObject(n, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)) for n in names}
+    with pytest.raises(ValueError, match="name"):
+        encode(ViconFrame(1, objects))
+
+
 def test_units_are_converted_at_the_boundary():
     rng = np.random.default_rng(7)
     for _ in range(200):
