@@ -1,0 +1,141 @@
+"""What both controllers share: the attitude/thrust command, the altitude loop, the rates.
+
+World-frame horizontal commands are "virtual tilts" v = (ẍ, ÿ)/g: at yaw 0 and level
+flight v = (tan θ, -tan φ / cos θ) (Eq. 12). With a yaw ψ they are rotated into the
+yaw frame first, a = Rz(-ψ) v, then θ = atan(a₁), φ = atan(-a₂ cos θ), which makes the
+thrust axis of Rz(ψ)·Ry(θ)·Rx(φ) point along (v_x, v_y, 1) exactly.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from gcs.control.config import AltitudeLoopConfig, DelayCompensationConfig, Discretisation
+from gcs.control.ladrc import LADRCLoop
+from gcs.control.types import AttitudeCommand
+from motion_capture import frames
+
+
+def limit_tilt(v_x: float, v_y: float, tilt_limit_rad: float) -> tuple[float, float]:
+    """Scale (v_x, v_y) so that the thrust axis (v_x, v_y, 1) tilts at most tilt_limit_rad."""
+    limit = math.tan(tilt_limit_rad)
+    norm = math.hypot(v_x, v_y)
+    if norm > limit:
+        scale = limit / norm
+        return v_x * scale, v_y * scale
+    return v_x, v_y
+
+
+def virtual_tilt_to_euler(v_x: float, v_y: float, yaw_rad: float) -> tuple[float, float]:
+    """(roll, pitch) in radians whose thrust axis at yaw `yaw_rad` points along (v_x, v_y, 1)."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    a1 = c * v_x + s * v_y
+    a2 = -s * v_x + c * v_y
+    pitch = math.atan(a1)
+    roll = math.atan(-a2 * math.cos(pitch))
+    return roll, pitch
+
+
+def make_command(
+    t_s: float,
+    v_x: float,
+    v_y: float,
+    mapping_yaw_rad: float,
+    yaw_setpoint_rad: float,
+    thrust_norm_level: float,
+    thrust_max_norm: float = 1.0,
+) -> AttitudeCommand:
+    """The attitude command for virtual tilts (v_x, v_y) and a level-flight thrust."""
+    roll, pitch = virtual_tilt_to_euler(v_x, v_y, mapping_yaw_rad)
+    quat = frames.euler_to_quat(roll, pitch, yaw_setpoint_rad)
+    tilt_cos = math.cos(roll) * math.cos(pitch)
+    thrust = min(thrust_norm_level / tilt_cos, thrust_max_norm)
+    return AttitudeCommand(
+        t_s=t_s,
+        quat_wxyz=quat,
+        roll_rad=roll,
+        pitch_rad=pitch,
+        yaw_rad=yaw_setpoint_rad,
+        thrust_norm=thrust,
+        thrust_norm_level=thrust * tilt_cos,
+    )
+
+
+class RateGate:
+    """Decides, from measurement time stamps, when a loop of `rate_hz` is due.
+
+    A loop runs at the first sample at or after its due time (with a quarter-period of
+    tolerance for jitter); after a gap it restarts from the sample that ran it.
+    """
+
+    def __init__(self, rate_hz: float) -> None:
+        self.period_s = 1.0 / rate_hz
+        self._due_s: float | None = None
+
+    def reset(self) -> None:
+        self._due_s = None
+
+    def due(self, t_s: float) -> bool:
+        if self._due_s is None or t_s >= self._due_s - 0.25 * self.period_s:
+            if self._due_s is None or t_s - self._due_s > self.period_s:
+                self._due_s = t_s + self.period_s
+            else:
+                self._due_s += self.period_s
+            return True
+        return False
+
+
+class AltitudeLoop:
+    """Independent LADRC on z: z̈ = (g / hover_thrust) · thrust_level + f (f ≈ -g at hover)."""
+
+    def __init__(
+        self,
+        config: AltitudeLoopConfig,
+        delay: DelayCompensationConfig,
+        discretisation: Discretisation,
+        gravity_m_s2: float,
+    ) -> None:
+        self.config = config
+        self.gravity_m_s2 = gravity_m_s2
+        self.b0 = gravity_m_s2 / config.hover_thrust_norm
+        self._delay = delay
+        self._discretisation = discretisation
+        self.gate = RateGate(config.rate_hz)
+        self.reset()
+
+    def reset(self) -> None:
+        self.loop = LADRCLoop(self.config, self._delay, self._discretisation)
+        self.gate.reset()
+        self.thrust_norm_level = self.config.hover_thrust_norm
+
+    def update(self, t_s: float, z_m: float, z_ref_m: float, vz_ref: float, az_ref: float) -> float:
+        """Level-flight normalised thrust (before the tilt compensation)."""
+        if not self.loop.initialised:
+            hover = self.config.hover_thrust_norm
+            self.loop.reset(t_s, z_m, 0.0, -self.gravity_m_s2, self.b0 * hover)
+            self.loop.apply(t_s, self.b0 * hover)
+            self.gate.due(t_s)
+            return hover
+        if not self.gate.due(t_s):
+            return self.thrust_norm_level
+        self.loop.update(t_s, z_m)
+        u = self.loop.control(z_ref_m, vz_ref, self.b0, az_ref)
+        self.thrust_norm_level = min(
+            max(u, self.config.thrust_min_norm), self.config.thrust_max_norm
+        )
+        return self.thrust_norm_level
+
+    def applied(self, t_s: float, thrust_norm_level: float) -> None:
+        """Record the level thrust actually commanded (after the thrust_norm clamp)."""
+        self.thrust_norm_level = thrust_norm_level
+        self.loop.apply(t_s, self.b0 * thrust_norm_level)
+
+    def estimates(self) -> dict[str, float]:
+        z1, z2, z3 = self.loop.eso.state
+        return {"z_z1": z1, "z_z2": z2, "z_z3": z3}
+
+
+def yaw_of(quat_wxyz: np.ndarray) -> float:
+    return frames.quat_to_euler(quat_wxyz)[2]

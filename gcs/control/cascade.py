@@ -1,0 +1,308 @@
+"""The paper's three-loop cascade linear ADRC (Section 3), run from mocap time stamps.
+
+- Middle (pendulum) loop, Eq. 13-19, `pendulum.rate_hz` (100 Hz): r̈ = b_r v_x + f_r,
+  s̈ = b_s v_y + f_s with b_r = -¾g ζ²/(L² - s²), b_s = -¾g ζ²/(L² - r²) from the
+  measured (r, s) every sample. v = (ẍ, ÿ)/g are the world-frame virtual tilts; at yaw 0
+  v_x = tan θ and v_y = -tan φ / cos θ, so this is the paper's pair (tan θ, tan φ) with its
+  1/cos θ factor moved from b_s into the mapping (`attitude.py`), which also handles yaw.
+- Outer (position) loop, Eq. 20-23, `position.rate_hz` (50 Hz): ẍ = b_x r_d + f_x with
+  b_x = +g/ζ. Sign: Eq. 4 at r̈ ≈ 0, s = 0 gives ¾(ζ²/L²) ẍ = ¾ r ζ g / L², i.e.
+  ẍ = g r / ζ: to accelerate towards +x the pendulum must lean towards +x. The paper's
+  printed -g/ζ makes the outer loop positive feedback (`tests/test_control_cascade.py`).
+  Velocity and acceleration feed-forward from the reference; optionally (default) the
+  flat output x + 4r/3 instead of x, and the derivatives of r_d fed to the middle loop
+  (`PositionLoopConfig`).
+- Altitude: an independent LADRC commanding collective thrust (`attitude.AltitudeLoop`).
+- Switch-on (Section 4.2): until |r|, |s| < `switch_on_window_m` the vehicle holds
+  position without balancing (`no_pendulum_position` loop driving attitude directly);
+  then the cascade engages bumplessly (the first command equals the last hover command).
+- `no_pendulum=True`: only that position loop; the pendulum is ignored.
+"""
+
+from __future__ import annotations
+
+import math
+
+from gcs.control.attitude import AltitudeLoop, RateGate, limit_tilt, make_command, yaw_of
+from gcs.control.config import ControllerConfig
+from gcs.control.ladrc import LADRCLoop
+from gcs.control.types import AttitudeCommand, Measurement, RefSample
+
+# b_r, b_s, b_x are evaluated with ζ² no smaller than this fraction of L² (a 60° lean).
+_MIN_ZETA_SQ_FRACTION = 0.25
+
+
+class PendulumGains:
+    """The adaptive input gains of Eq. 15/17/21 from a measured (r, s)."""
+
+    def __init__(self, length_m: float, gravity_m_s2: float) -> None:
+        self.length_m = length_m
+        self.gravity_m_s2 = gravity_m_s2
+        self.update(0.0, 0.0)
+
+    def update(self, r_m: float, s_m: float) -> None:
+        L2 = self.length_m**2
+        floor = _MIN_ZETA_SQ_FRACTION * L2
+        zeta_sq = max(L2 - r_m * r_m - s_m * s_m, floor)
+        g = self.gravity_m_s2
+        self.b_r = -0.75 * g * zeta_sq / max(L2 - s_m * s_m, floor)
+        self.b_s = -0.75 * g * zeta_sq / max(L2 - r_m * r_m, floor)
+        self.b_x = g / math.sqrt(zeta_sq)
+
+
+class OuterAxis:
+    """One horizontal axis of the outer loop: position (or flat output) -> pendulum ref."""
+
+    def __init__(self, config: ControllerConfig) -> None:
+        self.config = config.position
+        self.length_m = config.pendulum_length_m
+        self.gravity_m_s2 = config.gravity_m_s2
+        self.flat_gain = 4.0 / 3.0 if self.config.output == "flat" else 0.0
+        self.loop = LADRCLoop(config.position, config.delay, config.eso_discretisation)
+        self.ref_m = 0.0
+        self.ref_rate_m_s = 0.0
+        self.ref_acc_m_s2 = 0.0
+        self.t_s = 0.0
+
+    def output(self, pos_m: float, lean_m: float) -> float:
+        return pos_m + self.flat_gain * lean_m
+
+    def reset(self, t_s: float, pos_m: float, vel_m_s: float, lean_m: float) -> None:
+        self.loop.reset(t_s, self.output(pos_m, lean_m), vel_m_s)
+        self.ref_m, self.ref_rate_m_s, self.ref_acc_m_s2, self.t_s = 0.0, 0.0, 0.0, t_s
+
+    def step(
+        self,
+        t_s: float,
+        pos_m: float,
+        lean_m: float,
+        lean_rate_m_s: float,
+        ref_pos_m: float,
+        ref_vel_m_s: float,
+        ref_acc_m_s2: float,
+        b_x: float,
+    ) -> float:
+        """Observer update and the Eq. 22 law; returns the (unlimited) pendulum reference."""
+        cfg = self.config
+        lp = self.loop
+        lp.update(t_s, self.output(pos_m, lean_m))
+        acc = ref_acc_m_s2 if cfg.acceleration_feedforward else 0.0
+        vel = ref_vel_m_s if cfg.velocity_feedforward else 0.0
+        # the flat output's reference carries the steady lean L·a/g of the reference
+        target = ref_pos_m + self.flat_gain * self.length_m * acc / self.gravity_m_s2
+        r_d = lp.control(target, vel, b_x, acc)
+        if cfg.pendulum_ref_derivatives:
+            _, rate, f = lp.state
+            acc_hat = b_x * lean_m + f
+            self.ref_rate_m_s = (lp.kp * (vel - rate) + lp.kd * (acc - acc_hat)) / b_x
+            self.ref_acc_m_s2 = (lp.kp * (acc - acc_hat) - lp.kd * b_x * lean_rate_m_s) / b_x
+        self.ref_m = r_d
+        self.t_s = t_s
+        return r_d
+
+    def reference_at(self, t_s: float) -> tuple[float, float, float]:
+        """(r_d, dr_d/dt, d²r_d/dt²) for the middle loop at `t_s` (first-order hold)."""
+        dt = t_s - self.t_s
+        return self.ref_m + self.ref_rate_m_s * dt, self.ref_rate_m_s, self.ref_acc_m_s2
+
+
+class CascadeADRC:
+    """Cascade LADRC: `update(meas, ref) -> AttitudeCommand` once per mocap sample."""
+
+    def __init__(self, config: ControllerConfig | None = None) -> None:
+        self.config = config if config is not None else ControllerConfig()
+        self.reset()
+
+    # --- lifecycle -------------------------------------------------------------------
+
+    def reset(self) -> None:
+        c = self.config
+        disc = c.eso_discretisation
+        pendulum_pole_1_s2 = 0.75 * c.gravity_m_s2 / c.pendulum_length_m
+        self._r = LADRCLoop(c.pendulum, c.delay, disc, linear_gain_1_s2=pendulum_pole_1_s2)
+        self._s = LADRCLoop(c.pendulum, c.delay, disc, linear_gain_1_s2=pendulum_pole_1_s2)
+        self._x = OuterAxis(c)
+        self._y = OuterAxis(c)
+        self._xh = LADRCLoop(c.no_pendulum_position, c.delay, disc)
+        self._yh = LADRCLoop(c.no_pendulum_position, c.delay, disc)
+        self._alt = AltitudeLoop(c.altitude, c.delay, disc, c.gravity_m_s2)
+        self._middle_gate = RateGate(c.pendulum.rate_hz)
+        self._outer_gate = RateGate(c.position.rate_hz)
+        self._hover_gate = RateGate(c.no_pendulum_position.rate_hz)
+        self._gains = PendulumGains(c.pendulum_length_m, c.gravity_m_s2)
+        self._requested = c.auto_engage and not c.no_pendulum
+        self._balancing = False
+        self._yaw_setpoint_rad: float | None = c.yaw_setpoint_rad
+        self._t_last_s: float | None = None
+        self._v = (0.0, 0.0)
+        self._pendulum_ref_m = (0.0, 0.0)
+        self._last_cmd: AttitudeCommand | None = None
+
+    @property
+    def balancing(self) -> bool:
+        """True while the pendulum loops are engaged (after the switch-on rule)."""
+        return self._balancing
+
+    def set_balancing(self, enabled: bool) -> None:
+        """Request balancing (engages once |r|, |s| < window) or drop back to hovering."""
+        if self.config.no_pendulum:
+            enabled = False
+        self._requested = bool(enabled)
+        if not enabled and self._balancing:
+            self._disengage()
+
+    # --- the step ----------------------------------------------------------------------
+
+    def update(self, meas: Measurement, ref: RefSample) -> AttitudeCommand:
+        t = float(meas.t_s)
+        if self._last_cmd is not None and self._t_last_s is not None and t <= self._t_last_s:
+            return self._last_cmd
+        c = self.config
+        g = c.gravity_m_s2
+        x, y, z = (float(v) for v in meas.pos_m)
+        yaw_m = yaw_of(meas.quat_wxyz)
+        r, s = float(meas.r_m), float(meas.s_m)
+        pendulum_ok = (
+            not c.no_pendulum and meas.pendulum_valid and math.isfinite(r) and math.isfinite(s)
+        )
+        first = self._t_last_s is None
+        self._t_last_s = t
+        if self._yaw_setpoint_rad is None:
+            self._yaw_setpoint_rad = yaw_m
+        if first:
+            self._xh.reset(t, x)
+            self._yh.reset(t, y)
+        if pendulum_ok:
+            self._gains.update(r, s)
+            if not self._r.initialised:
+                self._r.reset(t, r)
+                self._s.reset(t, s)
+        gains = self._gains
+
+        if (
+            not self._balancing
+            and self._requested
+            and pendulum_ok
+            and abs(r) < c.switch_on_window_m
+            and abs(s) < c.switch_on_window_m
+        ):
+            self._engage(t, r, s)
+
+        if self._hover_gate.due(t):
+            self._xh.update(t, x)
+            self._yh.update(t, y)
+            if not self._balancing:
+                hover_v = (
+                    self._xh.control(ref.pos_m[0], ref.vel_m_s[0], g, ref.acc_m_s2[0]),
+                    self._yh.control(ref.pos_m[1], ref.vel_m_s[1], g, ref.acc_m_s2[1]),
+                )
+                self._v = limit_tilt(*hover_v, c.tilt_limit_rad)
+
+        if self._balancing and self._outer_gate.due(t):
+            self._outer_step(t, x, y, r, s, ref)
+
+        if pendulum_ok and self._middle_gate.due(t):
+            self._r.update(t, r)
+            self._s.update(t, s)
+            if self._balancing:
+                r_d, r_d_rate, r_d_acc = self._x.reference_at(t)
+                s_d, s_d_rate, s_d_acc = self._y.reference_at(t)
+                self._pendulum_ref_m = (r_d, s_d)
+                u_r = self._r.control(r_d, r_d_rate, gains.b_r, r_d_acc)
+                u_s = self._s.control(s_d, s_d_rate, gains.b_s, s_d_acc)
+                self._v = limit_tilt(u_r, u_s, c.tilt_limit_rad)
+            if self._balancing and c.position.observer_input == "pendulum":
+                self._x.loop.apply(t, gains.b_x * r)
+                self._y.loop.apply(t, gains.b_x * s)
+
+        v_x, v_y = self._v
+        if pendulum_ok:
+            self._r.apply(t, gains.b_r * v_x)
+            self._s.apply(t, gains.b_s * v_y)
+        self._xh.apply(t, g * v_x)
+        self._yh.apply(t, g * v_y)
+
+        thrust_level = self._alt.update(t, z, ref.pos_m[2], ref.vel_m_s[2], ref.acc_m_s2[2])
+        cmd = make_command(
+            t,
+            v_x,
+            v_y,
+            yaw_m if c.tilt_yaw_source == "measured" else self._yaw_setpoint_rad,
+            self._yaw_setpoint_rad,
+            thrust_level,
+            c.altitude.thrust_max_norm,
+        )
+        self._alt.applied(t, cmd.thrust_norm_level)
+        self._last_cmd = cmd
+        return cmd
+
+    def _outer_step(self, t: float, x: float, y: float, r: float, s: float, ref: RefSample):
+        c = self.config
+        gains = self._gains
+        r_rate = self._r.state[1]
+        s_rate = self._s.state[1]
+        r_d = self._x.step(
+            t, x, r, r_rate, ref.pos_m[0], ref.vel_m_s[0], ref.acc_m_s2[0], gains.b_x
+        )
+        s_d = self._y.step(
+            t, y, s, s_rate, ref.pos_m[1], ref.vel_m_s[1], ref.acc_m_s2[1], gains.b_x
+        )
+        limit = c.position.pendulum_ref_limit_m
+        norm = math.hypot(r_d, s_d)
+        if norm > limit:
+            r_d, s_d = r_d * limit / norm, s_d * limit / norm
+            self._x.ref_m, self._y.ref_m = r_d, s_d
+        if c.position.observer_input == "pendulum_ref":
+            self._x.loop.apply(t, gains.b_x * r_d)
+            self._y.loop.apply(t, gains.b_x * s_d)
+
+    # --- switching ---------------------------------------------------------------------
+
+    def _engage(self, t: float, r: float, s: float) -> None:
+        """Start the cascade so that its first command equals what is applied now.
+
+        The outer observers start from the hover loop's position and velocity with no
+        disturbance (a fictitious one would make the vehicle wander while it decays at
+        the slow outer bandwidth); the pendulum observers, warm from running during the
+        hover, get their disturbance estimate shifted so that the first tilt command
+        equals the hover command, a shift they remove at the fast middle-loop bandwidth.
+        """
+        c = self.config
+        gains = self._gains
+        for outer, hover, lean in ((self._x, self._xh, r), (self._y, self._yh, s)):
+            pos, vel, _ = hover.state
+            outer.reset(t, pos, vel, lean)
+            w = gains.b_x * lean if c.position.observer_input == "pendulum" else 0.0
+            outer.loop.apply(t, w)
+        self._pendulum_ref_m = (0.0, 0.0)
+        self._r.match_output(self._v[0], gains.b_r, 0.0)
+        self._s.match_output(self._v[1], gains.b_s, 0.0)
+        self._outer_gate.reset()
+        self._middle_gate.reset()
+        self._balancing = True
+
+    def _disengage(self) -> None:
+        g = self.config.gravity_m_s2
+        self._xh.match_output(self._v[0], g, self._xh.state[0])
+        self._yh.match_output(self._v[1], g, self._yh.state[0])
+        self._balancing = False
+
+    # --- telemetry ---------------------------------------------------------------------
+
+    def estimates(self) -> dict[str, float]:
+        """Observer states (z1 output, z2 its rate, z3 total disturbance) of every loop,
+        the pendulum references and the adaptive gains."""
+        out: dict[str, float] = {}
+        for name, loop in (
+            ("r", self._r),
+            ("s", self._s),
+            ("x", self._x.loop if self._balancing else self._xh),
+            ("y", self._y.loop if self._balancing else self._yh),
+        ):
+            z1, z2, z3 = loop.eso.state
+            out[f"{name}_z1"], out[f"{name}_z2"], out[f"{name}_z3"] = z1, z2, z3
+        out.update(self._alt.estimates())
+        out["r_ref_m"], out["s_ref_m"] = self._pendulum_ref_m
+        out["b_r"], out["b_s"], out["b_x"] = self._gains.b_r, self._gains.b_s, self._gains.b_x
+        out["balancing"] = 1.0 if self._balancing else 0.0
+        return out

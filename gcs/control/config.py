@@ -1,0 +1,239 @@
+"""Controller configuration: every gain in bandwidth terms, every rate, limit and delay.
+
+Frozen dataclasses validated in `__post_init__` (a `ValueError` naming the field). The
+`[control]` table of the TOML config maps onto `ControllerConfig` through
+`gcs.config_loader.build(ControllerConfig, table, "control")`; unknown keys are a
+`ConfigError` naming the dotted key. The defaults are the tuned values (see
+`docs/readme/control.md`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+Discretisation = Literal["zoh", "euler"]
+DelayMethod = Literal["model", "td", "none"]
+ControllerKind = Literal["adrc", "lqr"]
+YawSource = Literal["measured", "setpoint"]
+OuterObserverInput = Literal["pendulum", "pendulum_ref"]
+OuterOutput = Literal["flat", "vehicle"]
+
+
+def _positive(name: str, value: float) -> None:
+    if not (math.isfinite(value) and value > 0.0):
+        raise ValueError(f"{name} must be positive and finite, got {value!r}")
+
+
+def _non_negative(name: str, value: float) -> None:
+    if not (math.isfinite(value) and value >= 0.0):
+        raise ValueError(f"{name} must be >= 0 and finite, got {value!r}")
+
+
+@dataclass(frozen=True)
+class LoopBandwidths:
+    """A second-order LADRC loop: controller bandwidth ω_c, observer bandwidth ω_o, rate.
+
+    k_p = ω_c², k_d = 2ω_c; observer poles all at -ω_o (s-plane), z = exp(-ω_o h).
+    """
+
+    omega_c_rad_s: float
+    omega_o_rad_s: float
+    rate_hz: float
+
+    def __post_init__(self) -> None:
+        _positive("omega_c_rad_s", self.omega_c_rad_s)
+        _positive("omega_o_rad_s", self.omega_o_rad_s)
+        _positive("rate_hz", self.rate_hz)
+        if self.rate_hz > 1000.0:
+            raise ValueError(f"rate_hz must be <= 1000, got {self.rate_hz!r}")
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+@dataclass(frozen=True)
+class PendulumLoopConfig(LoopBandwidths):
+    """Middle loop (Eq. 13-19): (r, s) -> tan(pitch), tan(roll)."""
+
+    omega_c_rad_s: float = 6.0
+    omega_o_rad_s: float = 24.0
+    rate_hz: float = 100.0
+
+
+@dataclass(frozen=True)
+class PositionLoopConfig(LoopBandwidths):
+    """Outer loop (Eq. 20-23): (x, y) -> pendulum references (r_d, s_d), b_x = +g/ζ.
+
+    `output` is what the outer observer tracks: "vehicle" is the paper's x; "flat" is
+    x + (4/3)·r, the flat output of the vehicle-and-rod pair: from the linearised Eq. 4,
+    d²/dt²(x + 4r/3) = (g/L)·r exactly, so the outer plant is a clean double integrator
+    in r, without the right-half-plane zero at sqrt(3g/4L) that x has (x responds to a
+    fast change of r with -(4/3)·r̈ first). At rest r = 0 and the two coincide.
+    `observer_input` is what the outer observer is told drives it: "pendulum_ref" is
+    the paper's b_x·r_d, "pendulum" is b_x·r with the measured lean (exact for "flat").
+    `pendulum_ref_derivatives` feeds dr_d/dt and d²r_d/dt² (from the outer law and the
+    observers' states) to the middle loop's ref_dot/ref_ddot terms, so the middle loop
+    follows r_d without lag and the two loops' poles stay where each was placed.
+    """
+
+    omega_c_rad_s: float = 0.9
+    omega_o_rad_s: float = 4.0
+    rate_hz: float = 50.0
+    pendulum_ref_limit_m: float = 0.12
+    velocity_feedforward: bool = True
+    acceleration_feedforward: bool = True
+    output: OuterOutput = "flat"
+    observer_input: OuterObserverInput = "pendulum"
+    pendulum_ref_derivatives: bool = True
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _positive("pendulum_ref_limit_m", self.pendulum_ref_limit_m)
+        if self.output not in ("flat", "vehicle"):
+            raise ValueError(f"output {self.output!r}: expected 'flat' or 'vehicle'")
+        if self.observer_input not in ("pendulum", "pendulum_ref"):
+            raise ValueError(
+                f"observer_input {self.observer_input!r}: expected 'pendulum' or 'pendulum_ref'"
+            )
+
+
+@dataclass(frozen=True)
+class NoPendulumLoopConfig(LoopBandwidths):
+    """Position loop that drives attitude directly (no pendulum, or before engaging)."""
+
+    omega_c_rad_s: float = 1.5
+    omega_o_rad_s: float = 6.0
+    rate_hz: float = 50.0
+
+
+@dataclass(frozen=True)
+class AltitudeLoopConfig(LoopBandwidths):
+    """Independent LADRC on z commanding collective thrust (b0 = g / hover_thrust_norm)."""
+
+    omega_c_rad_s: float = 2.0
+    omega_o_rad_s: float = 10.0
+    rate_hz: float = 100.0
+    hover_thrust_norm: float = 0.6
+    thrust_min_norm: float = 0.05
+    thrust_max_norm: float = 0.95
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("hover_thrust_norm", "thrust_min_norm", "thrust_max_norm"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0.0 < value <= 1.0):
+                raise ValueError(f"{name} must be in (0, 1], got {value!r}")
+        if not self.thrust_min_norm < self.hover_thrust_norm < self.thrust_max_norm:
+            raise ValueError(
+                "need thrust_min_norm < hover_thrust_norm < thrust_max_norm, got "
+                f"{self.thrust_min_norm} / {self.hover_thrust_norm} / {self.thrust_max_norm}"
+            )
+
+
+@dataclass(frozen=True)
+class DelayCompensationConfig:
+    """Latency compensation (Section 3.3 and beyond).
+
+    method "td": the paper's Eq. 24-26, a tracking differentiator on each measured channel
+    and the prediction y + τ̂·dy/dt fed to the observers. "model": a Smith-style
+    predictor, the observers see the raw measurement with the command delayed by τ̂ and
+    the control law acts on the model run forward over τ̂ with the commands already sent.
+    "none": raw measurements, no prediction.
+    """
+
+    method: DelayMethod = "model"
+    latency_s: float = 0.040
+    td_r0_m_s2: float = 300.0
+    td_h0_s: float = 0.02
+
+    def __post_init__(self) -> None:
+        if self.method not in ("model", "td", "none"):
+            raise ValueError(f"method {self.method!r}: expected 'model', 'td' or 'none'")
+        _non_negative("latency_s", self.latency_s)
+        if self.latency_s > 0.5:
+            raise ValueError(f"latency_s must be <= 0.5, got {self.latency_s!r}")
+        _positive("td_r0_m_s2", self.td_r0_m_s2)
+        _positive("td_h0_s", self.td_h0_s)
+
+
+@dataclass(frozen=True)
+class LQRConfig:
+    """The Section 4.1 baseline: Q over [r ṙ s ṡ x ẋ y ẏ], R over [tan θ, -tan φ].
+
+    The continuous-time gain (scipy's CARE) is applied at `rate_hz`; velocities come
+    from a steady-state Kalman filter of the Eq. 27 model (process noise: white
+    acceleration `process_accel_sigma_m_s2` on every velocity; measurement noise
+    `meas_sigma_m` on r, s, x, y).
+    """
+
+    q_diag: tuple[float, float, float, float, float, float, float, float] = (
+        10.0, 0.0, 10.0, 0.0, 1.0, 0.0, 1.0, 0.0,
+    )  # fmt: skip
+    r_diag: tuple[float, float] = (1.0, 1.0)
+    rate_hz: float = 100.0
+    process_accel_sigma_m_s2: float = 2.0
+    meas_sigma_m: float = 0.001
+
+    def __post_init__(self) -> None:
+        if len(self.q_diag) != 8 or any(not (math.isfinite(q) and q >= 0) for q in self.q_diag):
+            raise ValueError(f"q_diag must be 8 numbers >= 0, got {self.q_diag!r}")
+        if len(self.r_diag) != 2 or any(not (math.isfinite(r) and r > 0) for r in self.r_diag):
+            raise ValueError(f"r_diag must be 2 positive numbers, got {self.r_diag!r}")
+        _positive("rate_hz", self.rate_hz)
+        _positive("process_accel_sigma_m_s2", self.process_accel_sigma_m_s2)
+        _positive("meas_sigma_m", self.meas_sigma_m)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Everything the ground station's control laws need (the `[control]` TOML table)."""
+
+    controller: ControllerKind = "adrc"
+    pendulum_length_m: float = 0.39
+    gravity_m_s2: float = 9.81
+    tilt_limit_deg: float = 35.0
+    yaw_setpoint_rad: float | None = None
+    tilt_yaw_source: YawSource = "measured"
+    switch_on_window_m: float = 0.03
+    auto_engage: bool = True
+    no_pendulum: bool = False
+    eso_discretisation: Discretisation = "zoh"
+    pendulum: PendulumLoopConfig = field(default_factory=PendulumLoopConfig)
+    position: PositionLoopConfig = field(default_factory=PositionLoopConfig)
+    no_pendulum_position: NoPendulumLoopConfig = field(default_factory=NoPendulumLoopConfig)
+    altitude: AltitudeLoopConfig = field(default_factory=AltitudeLoopConfig)
+    delay: DelayCompensationConfig = field(default_factory=DelayCompensationConfig)
+    lqr: LQRConfig = field(default_factory=LQRConfig)
+
+    def __post_init__(self) -> None:
+        if self.controller not in ("adrc", "lqr"):
+            raise ValueError(f"controller {self.controller!r}: expected 'adrc' or 'lqr'")
+        if self.eso_discretisation not in ("zoh", "euler"):
+            raise ValueError(
+                f"eso_discretisation {self.eso_discretisation!r}: expected 'zoh' or 'euler'"
+            )
+        _positive("pendulum_length_m", self.pendulum_length_m)
+        _positive("gravity_m_s2", self.gravity_m_s2)
+        if not (math.isfinite(self.tilt_limit_deg) and 0.0 < self.tilt_limit_deg < 80.0):
+            raise ValueError(f"tilt_limit_deg must be in (0, 80), got {self.tilt_limit_deg!r}")
+        if self.yaw_setpoint_rad is not None and not math.isfinite(self.yaw_setpoint_rad):
+            raise ValueError(f"yaw_setpoint_rad must be finite, got {self.yaw_setpoint_rad!r}")
+        if self.tilt_yaw_source not in ("measured", "setpoint"):
+            raise ValueError(
+                f"tilt_yaw_source {self.tilt_yaw_source!r}: expected 'measured' or 'setpoint'"
+            )
+        _positive("switch_on_window_m", self.switch_on_window_m)
+        if self.switch_on_window_m >= self.pendulum_length_m:
+            raise ValueError("switch_on_window_m must be smaller than pendulum_length_m")
+        if self.pendulum.omega_c_rad_s <= self.position.omega_c_rad_s:
+            raise ValueError(
+                "pendulum.omega_c_rad_s must exceed position.omega_c_rad_s "
+                "(the cascade needs time-scale separation)"
+            )
+
+    @property
+    def tilt_limit_rad(self) -> float:
+        return math.radians(self.tilt_limit_deg)

@@ -1,0 +1,108 @@
+"""Second-order linear ADRC loop: observer + state-error feedback, with delay compensation.
+
+Plant ÿ = f + b·u. Law (DESIGN.md's corrected Eq. 16/22):
+
+    u = (k_p (ref - ẑ1) + k_d (ref_dot - ẑ2) + ref_ddot - ẑ3) / b,  k_p = ω_c², k_d = 2ω_c
+
+where ẑ is the observer's state, or the state predicted over the loop delay (method
+"model", `predictor.py`), and the observer is fed the measurement (method "model" /
+"none") or the paper's TD prediction ŷ = ỹ + τ̂ dỹ/dt (method "td", `td.py`). The
+observer always receives the *applied* input acceleration b·u after saturation (`apply`),
+so limits do not wind it up. `b` may change every sample (the adaptive b_r, b_s).
+"""
+
+from __future__ import annotations
+
+from gcs.control.config import DelayCompensationConfig, Discretisation, LoopBandwidths
+from gcs.control.eso import ExtendedStateObserver
+from gcs.control.predictor import InputHistory, propagate
+from gcs.control.td import TrackingDifferentiator
+
+
+class LADRCLoop:
+    """One channel: measured y, input gain b, command u (with optional limits)."""
+
+    def __init__(
+        self,
+        bandwidths: LoopBandwidths,
+        delay: DelayCompensationConfig,
+        discretisation: Discretisation = "zoh",
+        linear_gain_1_s2: float = 0.0,
+        u_limits: tuple[float, float] | None = None,
+    ) -> None:
+        self.period_s = bandwidths.period_s
+        self.kp = bandwidths.omega_c_rad_s**2
+        self.kd = 2.0 * bandwidths.omega_c_rad_s
+        self.eso = ExtendedStateObserver(bandwidths.omega_o_rad_s, self.period_s, discretisation)
+        self.method = delay.method
+        self.latency_s = delay.latency_s
+        self.linear_gain_1_s2 = float(linear_gain_1_s2)
+        self.u_limits = u_limits
+        self.td = TrackingDifferentiator(delay.td_r0_m_s2, delay.td_h0_s, self.period_s)
+        self.history = InputHistory(keep_s=delay.latency_s + 4.0 * self.period_s)
+        self._t_last_s: float | None = None
+        self.state = (0.0, 0.0, 0.0)
+
+    @property
+    def initialised(self) -> bool:
+        return self._t_last_s is not None
+
+    def reset(
+        self, t_s: float, y: float, y_dot: float = 0.0, f: float = 0.0, w_hold: float = 0.0
+    ) -> None:
+        """Start (or restart) the channel at a known state with input w_hold applied."""
+        self.eso.reset(y, y_dot, f)
+        self.td.reset(y, y_dot)
+        self.history.reset(w_hold)
+        self._t_last_s = float(t_s)
+        self.state = (float(y), float(y_dot), float(f))
+
+    def match_output(
+        self, u_now: float, b: float, ref: float, ref_dot: float = 0.0, ref_ddot: float = 0.0
+    ) -> None:
+        """Bumpless engage: shift the disturbance estimate so the law outputs `u_now` now.
+
+        The observer then pulls ẑ3 back to the true disturbance at its own bandwidth,
+        so the command moves away from `u_now` smoothly instead of jumping.
+        """
+        y, v, f = self.state
+        f_new = self.kp * (ref - y) + self.kd * (ref_dot - v) + ref_ddot - b * u_now
+        self.eso.z3 += f_new - f
+        self.state = (y, v, f_new)
+
+    def update(self, t_s: float, y: float) -> tuple[float, float, float]:
+        """Feed a measurement taken at `t_s`; returns the state the law acts on."""
+        if self._t_last_s is None:
+            self.reset(t_s, y)
+            return self.state
+        dt = t_s - self._t_last_s
+        if dt <= 0.0:
+            return self.state
+        if self.method == "model":
+            w = self.history.mean(self._t_last_s - self.latency_s, t_s - self.latency_s)
+            self.eso.update(y, w, dt)
+        elif self.method == "td":
+            self.td.update(y, dt)
+            w = self.history.mean(self._t_last_s, t_s)
+            self.eso.update(self.td.predict(self.latency_s), w, dt)
+        else:
+            self.eso.update(y, self.history.mean(self._t_last_s, t_s), dt)
+        self._t_last_s = t_s
+        z1, z2, z3 = self.eso.state
+        if self.method == "model" and self.latency_s > 0.0:
+            segments = self.history.segments(t_s - self.latency_s, t_s)
+            z1, z2 = propagate(z1, z2, z3, self.linear_gain_1_s2, segments)
+        self.state = (z1, z2, z3)
+        return self.state
+
+    def control(self, ref: float, ref_dot: float, b: float, ref_ddot: float = 0.0) -> float:
+        """The LADRC law on the current state (unsaturated unless u_limits were given)."""
+        y, v, f = self.state
+        u = (self.kp * (ref - y) + self.kd * (ref_dot - v) + ref_ddot - f) / b
+        if self.u_limits is not None:
+            u = min(max(u, self.u_limits[0]), self.u_limits[1])
+        return u
+
+    def apply(self, t_s: float, w_applied: float) -> None:
+        """Record the input acceleration b·u actually applied from `t_s` on."""
+        self.history.record(t_s, w_applied)
