@@ -156,6 +156,7 @@ class Supervisor:
         self.failsafes: list[str] = []
         self.interrupted = False
         self.fell = False
+        self.mission_completed = False
         self.events: list[Event] = []
         self._vehicle = _BodyTrack(config.preflight_window_s)
         self._pendulum = _BodyTrack(config.preflight_window_s)
@@ -450,6 +451,7 @@ class Supervisor:
                 self._failsafe(t_s, Phase.LAND, f"not balancing after {cfg.balance_wait_s:g} s")
         elif self.phase is Phase.MISSION:
             if t_s - self._mission_t0_s >= self.mission_duration_s + cfg.post_mission_hover_s:
+                self.mission_completed = True
                 self._go(t_s, Phase.LAND, "mission complete")
         elif self.phase is Phase.HOVER:
             if in_phase_s >= cfg.fall_hover_s:

@@ -97,6 +97,7 @@ def test_nominal_flight_from_hover_to_disarm():
     assert f.sup.phase is Phase.DONE
     assert Action.DISARM in f.actions()
     assert f.sup.exit_code == 0 and f.sup.failsafes == []
+    assert f.sup.mission_completed
     phases = [t.split(":")[0] for t in f.texts() if "->" in t]
     assert phases == [
         "preflight -> arming",
@@ -251,6 +252,7 @@ def test_pendulum_fallen_hovers_without_balancing_then_lands():
     assert f.sup.phase is Phase.HOVER
     f.run(0.2)
     assert f.sup.phase is Phase.LAND and f.sup.exit_code == 1
+    assert not f.sup.mission_completed
 
 
 def test_geofence_breach_lands_inside_the_fence():

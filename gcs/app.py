@@ -1,0 +1,572 @@
+"""The realtime ground station: mocap frames in, SET_ATTITUDE_TARGET out, supervised.
+
+One thread runs the loop; it sleeps in `select` on the mocap socket and the MAVLink link
+(with a timeout, so that the failsafes and the 50 Hz command stream run even when the
+mocap stalls). Each mocap frame is turned into a `Measurement` stamped with its arrival
+time, fed to the controller (which schedules its middle and outer loops by those time
+stamps and compensates the latency), and at the link rate the newest command is written.
+Telemetry goes through `gcs.telemetry.Telemetry`'s queue, off the control path.
+
+Per frame the loop records the compute time (datagram received -> command ready and, on
+frames that send one, written), the frame age (time since the newest datagram when a
+set-point is written) and the arrival jitter.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+import select
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from gcs.config import FlypendConfig
+from gcs.control.types import AttitudeCommand, Measurement, RefSample
+from gcs.flight_log import EventLog, FrameRecorder, RunFiles, timing_summary, write_json
+from gcs.metrics import FlightLog, compute_metrics, pendulum_tilt_from_rs
+from gcs.mission import MAV_CMD_USER_1, KnockSchedule, knock_command_params, start_position
+from gcs.scenarios import Scenario
+from gcs.supervisor import Action, Event, LinkState, Output, Phase, Supervisor
+from motion_capture import frames
+from motion_capture.pendulum import observe
+
+# Landed states of MAVLink's EXTENDED_SYS_STATE -> on the ground?
+_LANDED = {1: True, 2: False, 3: False, 4: False}
+# How long the loop waits for the named objects to show up in a running stream.
+OBJECT_CHECK_S = 3.0
+# Seconds the link keeps being polled after the end, so the last ACKs reach the tlog.
+DRAIN_S = 0.3
+
+
+class StationError(Exception):
+    """A usage problem found at run time (exit 2), e.g. object names not in the stream."""
+
+
+@dataclass
+class StationSettings:
+    config: FlypendConfig
+    mission: Scenario
+    telemetry_sink: str = "off"
+    run_files: RunFiles | None = None
+    no_pendulum: bool = False
+    echo: TextIO | None = field(default_factory=lambda: sys.stderr)
+    # Stop (interrupt -> land) after this much wall time, a guard for tests.
+    max_wall_s: float | None = None
+
+
+@dataclass
+class FlightResult:
+    exit_code: int
+    phase: Phase
+    failsafes: list[str]
+    events: list[Event]
+    log: FlightLog
+    metrics: dict[str, Any] | None
+    timing: dict[str, Any]
+    interrupted: bool
+    mission_completed: bool
+    frames: FrameRecorder
+
+
+def make_controller(config: FlypendConfig) -> Any:
+    if config.control.controller == "lqr":
+        from gcs.control.lqr import LQRController
+
+        return LQRController(config.control)
+    from gcs.control.cascade import CascadeADRC
+
+    return CascadeADRC(config.control)
+
+
+def _open_telemetry(sink: str, pendulum_length_m: float) -> Any:
+    from gcs.telemetry import Telemetry
+
+    return Telemetry(sink, "flypend-gcs", pendulum_length_m=pendulum_length_m)
+
+
+class GroundStation:
+    """The loop of one flight. `link` is a `gcs.link.MavLink`, `mocap` a `MocapSource`."""
+
+    def __init__(
+        self,
+        settings: StationSettings,
+        link: Any,
+        mocap: Any,
+        *,
+        telemetry: Any | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.settings = settings
+        cfg = settings.config
+        if settings.no_pendulum and not cfg.control.no_pendulum:
+            cfg = dataclasses.replace(
+                cfg, control=dataclasses.replace(cfg.control, no_pendulum=True)
+            )
+        if cfg.station.hover_thrust_norm is not None:
+            altitude = dataclasses.replace(
+                cfg.control.altitude, hover_thrust_norm=cfg.station.hover_thrust_norm
+            )
+            cfg = dataclasses.replace(
+                cfg, control=dataclasses.replace(cfg.control, altitude=altitude)
+            )
+        self.config = cfg
+        self.link = link
+        self.mocap = mocap
+        self.clock = clock
+        self.mission = settings.mission
+        self.require_pendulum = not settings.no_pendulum
+        self.supervisor = Supervisor(
+            cfg.station,
+            start_pos_m=start_position(self.mission),
+            mission_duration_s=self.mission.duration_s,
+            require_pendulum=self.require_pendulum,
+            pendulum_length_m=cfg.control.pendulum_length_m,
+        )
+        self.controller = make_controller(cfg)
+        self.telemetry = telemetry
+        self.events = (
+            EventLog(settings.run_files.events, echo=settings.echo)
+            if settings.run_files is not None
+            else None
+        )
+        self.frames = FrameRecorder()
+        self.log = FlightLog()
+        self.knocks = KnockSchedule(self.mission.knocks)
+        self.engage: Any | None = None
+        self._stop_requests = 0
+        self._hover_thrust = cfg.control.altitude.hover_thrust_norm
+        self._period_s = cfg.station.link_period_s
+        self._nominal_frame_s = 1.0 / cfg.station.mocap_rate_hz
+        self._t0_s = 0.0
+        self._last_send_s = -math.inf
+        self._last_recv_s: float | None = None
+        self._cmd: AttitudeCommand | None = None
+        self._out = None
+        self._meas: Measurement | None = None
+        self._names_seen: set[str] = set()
+        self._frames_seen = 0
+        self._first_frame_s: float | None = None
+        self._objects_ok = False
+        self._yaw_hold_rad = 0.0
+        self._balancing_allowed: bool | None = None
+        self._engage_history_seen = 0
+        if hasattr(link, "add_listener"):
+            link.add_listener("STATUSTEXT", self._on_statustext)
+        self._odometry_period_s = (
+            1.0 / cfg.station.odometry_rate_hz if cfg.station.odometry_rate_hz > 0 else None
+        )
+        self._last_odometry_s = -math.inf
+        self._knock_commands: list[Any] = []
+        self._armed_by_ack: tuple[float, bool] | None = None
+        self._disarm_command: Any | None = None
+
+    # ----------------------------------------------------------------- control
+
+    def request_stop(self) -> None:
+        """Ctrl-C: the first lands and finishes; a second one stops at once."""
+        self._stop_requests += 1
+
+    def now_s(self) -> float:
+        return self.clock() - self._t0_s
+
+    def run(self) -> FlightResult:
+        sup = self.supervisor
+        self._t0_s = self.clock()
+        wall_t0 = time.monotonic()
+        self._event(0.0, "info", f"mission {self.mission.name!r}, {self.mission.duration_s:g} s")
+        fds = [fd for fd in (self._fileno(self.mocap), self._fileno(self.link)) if fd is not None]
+        out = sup.step(0.0, self._link_state(self.clock()))
+        self._handle(out, 0.0)
+        try:
+            while not sup.finished and self._stop_requests < 2:
+                now = self.clock()
+                wait_s = self._period_s - (now - self._last_send_s)
+                wait_s = min(max(wait_s, 0.0), self._period_s)
+                if fds:
+                    select.select(fds, [], [], wait_s)
+                received = self.mocap.poll()
+                if received is not None:
+                    self._on_frame(received)
+                now = self.clock()
+                if (
+                    received is None
+                    and self._cmd is not None
+                    and now - self._last_send_s >= 1.25 * self._period_s
+                ):
+                    self._send(now)
+                self.link.poll(now)
+                t_s = now - self._t0_s
+                self._poll_engage(now)
+                if self._stop_requests == 1 and not sup.interrupted:
+                    sup.interrupt()
+                limit = self.settings.max_wall_s
+                if limit is not None and time.monotonic() - wall_t0 > limit and not sup.interrupted:
+                    self._event(t_s, "warn", f"wall-time limit of {limit:g} s reached")
+                    sup.interrupt()
+                out = sup.step(t_s, self._link_state(now), balancing=self.controller.balancing)
+                self._handle(out, t_s)
+            self._drain()
+        finally:
+            self._close()
+        wall_s = time.monotonic() - wall_t0
+        return self._result(wall_s)
+
+    # ------------------------------------------------------------------- frames
+
+    def _on_frame(self, received: Any) -> None:
+        t_recv = received.t_recv_s
+        t_s = t_recv - self._t0_s
+        objects = received.frame.objects
+        self._frames_seen += 1
+        if not self._objects_ok:
+            self._check_objects(objects, t_s)
+        obs = observe(objects, self.config.mocap)
+        sup = self.supervisor
+        if obs is None:
+            sup.on_mocap(t_s, vehicle_pos_m=None)
+            meas = None
+        else:
+            pos = obs.pos_m
+            sup.on_mocap(
+                t_s,
+                vehicle_pos_m=(pos[0], pos[1], pos[2]),
+                r_m=obs.r_m if obs.pendulum_seen else None,
+                s_m=obs.s_m if obs.pendulum_seen else None,
+            )
+            meas = Measurement(t_s, pos, obs.quat_wxyz, obs.r_m, obs.s_m, obs.pendulum_seen)
+            self._meas = meas
+        jitter = (
+            abs(t_recv - self._last_recv_s - self._nominal_frame_s)
+            if self._last_recv_s is not None
+            else math.nan
+        )
+        self._last_recv_s = t_recv
+
+        out = self._out
+        ref = self._reference(out, meas)
+        cmd = self._command(out, meas, ref, t_s)
+        sent = False
+        now = self.clock()
+        if cmd is not None:
+            self._cmd = cmd
+            if now - self._last_send_s >= 0.75 * self._period_s:
+                self._send(now)
+                sent = True
+                now = self.clock()
+        compute_s = now - t_recv
+        age_s = now - t_recv if sent else math.nan
+        cmd = self._cmd
+        self._record(t_s, meas, obs, ref, cmd, out, compute_s, age_s, jitter, sent)
+        self._forward_odometry(now, meas)
+
+    def _check_objects(self, objects: dict, t_s: float) -> None:
+        self._names_seen.update(objects)
+        if self._first_frame_s is None:
+            self._first_frame_s = t_s
+        mocap_cfg = self.config.mocap
+        wanted = [mocap_cfg.vehicle_object]
+        if self.require_pendulum:
+            wanted.append(mocap_cfg.pendulum_object)
+        missing = [name for name in wanted if name not in self._names_seen]
+        if not missing:
+            self._objects_ok = True
+            return
+        if t_s - self._first_frame_s > OBJECT_CHECK_S:
+            have = ", ".join(sorted(self._names_seen)) or "no objects"
+            raise StationError(
+                f"object {' and '.join(repr(n) for n in missing)} not in the mocap stream "
+                f"(it has: {have}); use --vehicle-object / --pendulum-object"
+            )
+
+    def _reference(self, out: Any, meas: Measurement | None) -> RefSample | None:
+        if out is None:
+            return None
+        if out.mission_time_s is not None:
+            return self.mission.reference.sample(out.mission_time_s)
+        if out.setpoint is not None:
+            return RefSample(np.asarray(out.setpoint.pos_m), np.asarray(out.setpoint.vel_m_s))
+        return None
+
+    def _level_command(self, t_s: float, thrust_norm: float) -> AttitudeCommand:
+        yaw = self._yaw_hold_rad
+        return AttitudeCommand(
+            t_s, frames.euler_to_quat(0.0, 0.0, yaw), 0.0, 0.0, yaw, thrust_norm, thrust_norm
+        )
+
+    def _command(
+        self, out: Any, meas: Measurement | None, ref: RefSample | None, t_s: float
+    ) -> AttitudeCommand | None:
+        if out is None or out.output is Output.NONE:
+            return None
+        if out.output is Output.IDLE:
+            return self._level_command(t_s, 0.0)
+        if out.phase is Phase.ARMING:
+            # Not flying yet: a level hover command (the controller starts at arming).
+            if meas is not None:
+                self._yaw_hold_rad = frames.quat_to_euler(meas.quat_wxyz)[2]
+            return self._level_command(t_s, self._hover_thrust)
+        if meas is None or ref is None:
+            return self._cmd  # flying on the estimate: hold the last command
+        return self.controller.update(meas, ref)
+
+    def _send(self, now: float) -> None:
+        if self._cmd is not None and self.link.can_transmit:
+            self.link.send_attitude_target(self._cmd)
+        self._last_send_s = now
+
+    def _forward_odometry(self, now: float, meas: Measurement | None) -> None:
+        if self._odometry_period_s is None or meas is None:
+            return
+        if now - self._last_odometry_s >= self._odometry_period_s and self.link.can_transmit:
+            self._last_odometry_s = now
+            self.link.send_odometry(meas.pos_m, meas.quat_wxyz)
+
+    def _record(self, t_s, meas, obs, ref, cmd, out, compute_s, age_s, jitter, sent) -> None:
+        nan = math.nan
+        if meas is not None:
+            x, y, z = meas.pos_m
+            r, s = meas.r_m, meas.s_m
+        else:
+            x = y = z = r = s = nan
+        roll = cmd.roll_rad if cmd is not None else nan
+        pitch = cmd.pitch_rad if cmd is not None else nan
+        thrust = cmd.thrust_norm if cmd is not None else nan
+        self.frames.add(
+            t_s, compute_s, age_s, jitter, 1.0 if sent else 0.0, x, y, z, r, s, roll, pitch, thrust
+        )
+        if (
+            out is not None
+            and out.mission_time_s is not None
+            and meas is not None
+            and ref is not None
+            and out.mission_time_s < self.mission.duration_s
+        ):
+            tilt = (
+                pendulum_tilt_from_rs(r, s, self.config.control.pendulum_length_m)
+                if meas.pendulum_valid
+                else nan
+            )
+            self.log.append(out.mission_time_s, meas.pos_m, ref.pos_m, r, s, tilt, roll, pitch)
+        if self.telemetry is not None and meas is not None:
+            from gcs.telemetry import TelemetryFrame
+
+            m_roll, m_pitch, _ = frames.quat_to_euler(meas.quat_wxyz)
+            self.telemetry.log_frame(
+                TelemetryFrame(
+                    t_s=t_s,
+                    pos_m=meas.pos_m,
+                    quat_wxyz=meas.quat_wxyz,
+                    r_m=r,
+                    s_m=s,
+                    ref_pos_m=ref.pos_m if ref is not None else meas.pos_m,
+                    cmd_roll_rad=roll,
+                    cmd_pitch_rad=pitch,
+                    cmd_yaw_rad=cmd.yaw_rad if cmd is not None else nan,
+                    cmd_thrust_norm=thrust,
+                    roll_rad=m_roll,
+                    pitch_rad=m_pitch,
+                    cmd_thrust_level_norm=cmd.thrust_norm_level if cmd is not None else None,
+                    pivot_m=obs.pivot_m if obs is not None else None,
+                    estimates=self.controller.estimates() if out is not None else {},
+                    supervisor_state=str(out.phase) if out is not None else None,
+                    compute_s=compute_s,
+                    frame_age_s=None if math.isnan(age_s) else age_s,
+                    jitter_s=None if math.isnan(jitter) else jitter,
+                )
+            )
+
+    # --------------------------------------------------------------- supervisor
+
+    def _link_state(self, now: float) -> LinkState:
+        status = self.link.status
+        age = status.heartbeat_age_s(now) if status.last_heartbeat_s is not None else None
+        engage = self.engage
+        armed = status.armed
+        if self._armed_by_ack is not None:
+            # The heartbeat (1 Hz) lags the ACK: trust the ACK until a newer heartbeat.
+            t_ack, value = self._armed_by_ack
+            if status.last_heartbeat_s is None or status.last_heartbeat_s <= t_ack:
+                armed = value
+        return LinkState(
+            heartbeat_age_s=age,
+            armed=armed,
+            landed=_LANDED.get(status.landed_state),
+            engaged=engage is not None and engage.engaged,
+            engage_error=(engage.reason or "engage failed")
+            if engage is not None and engage.failed
+            else None,
+        )
+
+    def _poll_engage(self, now: float) -> None:
+        engage = self.engage
+        if engage is not None and not engage.done:
+            engage.step(now)
+            if engage.engaged:
+                self._armed_by_ack = (now, True)
+        pending = self._disarm_command
+        if pending is not None and pending.done:
+            self._disarm_command = None
+            if pending.accepted:
+                self._armed_by_ack = (now, False)
+            else:
+                self._event(now - self._t0_s, "warn", f"disarm: {pending.result_name}")
+        if engage is not None:
+            history = engage.history
+            while self._engage_history_seen < len(history):
+                t, state, note = history[self._engage_history_seen]
+                self._engage_history_seen += 1
+                self._event(t - self._t0_s, "info", f"engage {state}: {note}")
+
+    def _on_statustext(self, msg: Any) -> None:
+        text = msg.text.decode("utf-8", "replace") if isinstance(msg.text, bytes) else msg.text
+        level = "warn" if msg.severity <= 4 else "info"
+        self._event(self.now_s(), level, f"vehicle says: {text.rstrip(chr(0))}")
+
+    def _handle(self, out: Any, t_s: float) -> None:
+        previous = self._out
+        self._out = out
+        for event in out.events:
+            self._event(event.t_s, event.level, event.text, event.phase)
+        for action in out.actions:
+            self._act(action, t_s)
+        if (
+            previous is not None
+            and previous.phase is Phase.ARMING
+            and out.phase is not Phase.ARMING
+        ):
+            self.controller.reset()
+        if out.balancing_allowed != self._balancing_allowed:
+            self._balancing_allowed = out.balancing_allowed
+            self.controller.set_balancing(out.balancing_allowed)
+        if out.mission_time_s is not None:
+            for knock in self.knocks.due(out.mission_time_s):
+                self._send_knock(knock, t_s)
+
+    def _act(self, action: Action, t_s: float) -> None:
+        link = self.link
+        if action is Action.ENGAGE:
+            from gcs.engage import EngageSequence
+
+            self.engage = EngageSequence(link)
+            self.engage.step(self.clock())
+        elif action is Action.RESET_CONTROLLER:
+            self.controller.reset()
+        elif action is Action.DISARM:
+            self._disarm_command = link.disarm()
+        elif action is Action.AUTOPILOT_LAND:
+            self._cmd = None
+            link.land()
+            self._event(t_s, "warn", "asked the autopilot to land on its own estimate")
+
+    def _send_knock(self, knock: Any, t_s: float) -> None:
+        for params in knock_command_params(knock):
+            pending = self.link.command_long(MAV_CMD_USER_1, params, retries=0)
+            self._knock_commands.append((knock, pending))
+        self._event(
+            t_s,
+            "info",
+            f"knock {knock.impulse_Ns:g} N·s along {tuple(round(a, 3) for a in knock.axis)}",
+        )
+
+    def _event(self, t_s: float, level: str, text: str, phase: Phase | None = None) -> None:
+        phase_name = str(phase or self.supervisor.phase)
+        if self.events is not None:
+            self.events.write(t_s, level, phase_name, text)
+        elif self.settings.echo is not None:
+            print(
+                f"flypend-gcs: {t_s:8.3f} {level:<5} [{phase_name}] {text}", file=self.settings.echo
+            )
+        if self.telemetry is not None:
+            self.telemetry.log_event(
+                t_s, f"[{phase_name}] {text}", _RERUN_LEVELS.get(level, "INFO")
+            )
+
+    # ------------------------------------------------------------------ the end
+
+    def _drain(self) -> None:
+        end = self.clock() + DRAIN_S
+        while self.clock() < end:
+            self.link.poll(self.clock())
+            time.sleep(0.01)
+
+    def _close(self) -> None:
+        if self.telemetry is not None:
+            try:
+                self.telemetry.close()
+            except Exception as exc:  # a viewer problem must not lose the logs
+                self._event(self.now_s(), "warn", f"telemetry close failed: {exc}")
+        with contextlib.suppress(Exception):  # closing a dead link
+            self.link.close()
+        with contextlib.suppress(Exception):
+            self.mocap.close()
+
+    def _result(self, wall_s: float) -> FlightResult:
+        sup = self.supervisor
+        self.log.finished = sup.mission_completed and not sup.failsafes
+        self.log.sim_seconds = float(self.log.t_s[-1]) if len(self.log) else 0.0
+        self.log.wall_seconds = wall_s
+        metrics = compute_metrics(self.log, self.mission) if len(self.log) else None
+        timing = timing_summary(self.frames)
+        timing["mocap"] = _as_dict(getattr(self.mocap, "counters", None))
+        timing["link"] = _as_dict(getattr(self.link, "counters", None))
+        exit_code = sup.exit_code
+        balanced = metrics is not None and bool(metrics.get("balanced"))
+        if exit_code == 0 and self.require_pendulum and not balanced:
+            exit_code = 1
+        files = self.settings.run_files
+        if files is not None:
+            self.frames.save(files.frames)
+            if metrics is not None:
+                write_json(files.metrics, metrics)
+            write_json(
+                files.folder / "timing.json",
+                {k: v for k, v in timing.items() if not isinstance(v, dict)},
+            )
+        if self.events is not None:
+            self.events.close()
+        return FlightResult(
+            exit_code=exit_code,
+            phase=sup.phase,
+            failsafes=list(sup.failsafes),
+            events=list(sup.events),
+            log=self.log,
+            metrics=metrics,
+            timing=timing,
+            interrupted=sup.interrupted,
+            mission_completed=sup.mission_completed,
+            frames=self.frames,
+        )
+
+    @staticmethod
+    def _fileno(obj: Any) -> int | None:
+        try:
+            fd = obj.fileno()
+        except (AttributeError, OSError, ValueError):
+            return None
+        return fd if isinstance(fd, int) and fd >= 0 else None
+
+
+_RERUN_LEVELS = {"info": "INFO", "warn": "WARN", "error": "ERROR"}
+
+
+def _as_dict(counters: Any) -> dict[str, Any]:
+    if counters is None:
+        return {}
+    if hasattr(counters, "as_dict"):
+        return counters.as_dict()
+    if dataclasses.is_dataclass(counters):
+        return dataclasses.asdict(counters)
+    return {}
+
+
+def open_run(runs_dir: str | Path) -> RunFiles:
+    from gcs.flight_log import new_run_dir
+
+    return RunFiles(new_run_dir(runs_dir))

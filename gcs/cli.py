@@ -1,0 +1,300 @@
+"""`flypend-gcs`: the ground station.
+
+    flypend-gcs [--link STR] [--mocap HOST:PORT] [--mocap-source IP]
+                [--vehicle-object NAME] [--pendulum-object NAME] [--controller adrc|lqr]
+                [--mission NAME|FILE] [--config FILE] [--rerun MODE] [--signing-key KEY]
+                [--duration S] [--no-pendulum] [--sim [--latency PROFILE] [--seed N]]
+
+Exit status: 0 the mission was flown and landed (with the pendulum balanced), 1 a
+failsafe, a fall or an abort, 2 bad usage, 130 interrupted (Ctrl-C: lands first).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import signal
+import sys
+from collections.abc import Sequence
+from typing import Any, NoReturn
+
+PROG = "flypend-gcs"
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    """Bad flags, configuration or environment: one line, exit 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(message)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(
+        prog=PROG,
+        description="Balance an inverted pendulum on a quadrotor: motion capture in, "
+        "cascade ADRC (or LQR), SET_ATTITUDE_TARGET out over MAVLink, live Rerun telemetry.",
+    )
+    p.add_argument(
+        "--link",
+        metavar="STR",
+        help="pymavlink connection string: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, "
+        "tcpin:HOST:PORT or a serial device DEV[:BAUD] (default udpin:0.0.0.0:14540)",
+    )
+    p.add_argument(
+        "--mocap",
+        metavar="HOST:PORT",
+        help="where to receive the Vicon UDP stream (default 0.0.0.0:51001)",
+    )
+    p.add_argument("--mocap-source", metavar="IP", help="accept mocap datagrams only from this IP")
+    p.add_argument(
+        "--vehicle-object", metavar="NAME", help="mocap object of the vehicle (default quad)"
+    )
+    p.add_argument(
+        "--pendulum-object", metavar="NAME", help="mocap object of the pendulum (default pendulum)"
+    )
+    p.add_argument("--controller", choices=("adrc", "lqr"), help="control law (default adrc)")
+    p.add_argument(
+        "--mission",
+        metavar="NAME|FILE",
+        help="hover, step, knock, paper, circle, circle-fast or a TOML mission file "
+        "(default hover; paper with --sim)",
+    )
+    p.add_argument(
+        "--config", metavar="FILE", help="TOML configuration ([control], [mocap], [station])"
+    )
+    p.add_argument(
+        "--rerun",
+        metavar="MODE",
+        help="telemetry: spawn, connect[=URL], serve[=[HOST:]PORT], save[=PATH] or off "
+        "(default: spawn the viewer when a display is there, else save runs/<time>/flight.rrd)",
+    )
+    p.add_argument(
+        "--signing-key", metavar="KEY", help="MAVLink 2 signing key: 64 hex digits or @FILE"
+    )
+    p.add_argument("--duration", type=float, metavar="S", help="fly the mission for S seconds only")
+    p.add_argument(
+        "--no-pendulum",
+        action="store_true",
+        help="position control without the pendulum (only the vehicle object is needed)",
+    )
+    p.add_argument(
+        "--sim",
+        action="store_true",
+        help="start the bundled simulator (flypend-sim) on free loopback ports and fly it",
+    )
+    p.add_argument("--latency", metavar="PROFILE", help="with --sim: paper (default), ideal or ms")
+    p.add_argument("--seed", type=int, metavar="N", help="with --sim: the simulator's noise seed")
+    return p
+
+
+def _has_display() -> bool:
+    if sys.platform == "darwin" or os.name == "nt":
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def resolve_rerun(mode: str, rrd_path: str) -> str:
+    """The telemetry sink for `--rerun MODE` (`auto`: spawn with a display, else save)."""
+    mode = mode.strip()
+    if mode == "auto":
+        return "spawn" if _has_display() else f"save={rrd_path}"
+    if mode == "save":
+        return f"save={rrd_path}"
+    return mode
+
+
+def _load(args: argparse.Namespace) -> tuple[Any, Any, bytes | None]:
+    from gcs.config import ConfigError, load_config, with_overrides
+    from gcs.mission import load_mission
+
+    if not args.sim and (args.latency is not None or args.seed is not None):
+        raise UsageError("--latency and --seed only apply with --sim")
+    if args.sim and (args.link is not None or args.mocap is not None or args.mocap_source):
+        raise UsageError("--sim picks its own loopback link and mocap ports; drop --link/--mocap")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise UsageError(f"--duration must be a positive number of seconds, got {args.duration!r}")
+    try:
+        config = load_config(args.config)
+        station: dict[str, Any] = {}
+        if args.link is not None:
+            station["link"] = args.link
+        if args.mocap is not None:
+            station["mocap_bind"] = args.mocap
+        if args.mocap_source is not None:
+            station["mocap_source"] = args.mocap_source
+        if args.rerun is not None:
+            station["rerun"] = args.rerun
+        mocap: dict[str, Any] = {}
+        if args.vehicle_object is not None:
+            mocap["vehicle_object"] = args.vehicle_object
+        if args.pendulum_object is not None:
+            mocap["pendulum_object"] = args.pendulum_object
+        control: dict[str, Any] = {}
+        if args.controller is not None:
+            control["controller"] = args.controller
+        if args.no_pendulum:
+            control["no_pendulum"] = True
+        if args.sim and config.station.hover_thrust_norm is None:
+            # The bundled simulator's vehicle is known exactly.
+            from vehicle_sim.params import SimParams
+
+            station["hover_thrust_norm"] = SimParams().hover_thrust_norm
+        config = with_overrides(config, station=station, mocap=mocap, control=control)
+        mission = load_mission(args.mission or ("paper" if args.sim else "hover"), args.duration)
+    except (ConfigError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    key = None
+    if args.signing_key is not None:
+        from gcs.signing import parse_signing_key
+
+        try:
+            key = parse_signing_key(args.signing_key)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+    if args.latency is not None:
+        from vehicle_sim.profiles import parse_latency
+
+        try:
+            parse_latency(args.latency)
+        except ValueError as exc:
+            raise UsageError(f"--latency: {exc}") from None
+    return config, mission, key
+
+
+def run(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    config, mission, key = _load(args)
+
+    from gcs.app import GroundStation, StationError, StationSettings, open_run
+    from gcs.link import LinkError, MavLink
+    from gcs.telemetry import Telemetry, TelemetryError
+    from motion_capture.receiver import ViconReceiver
+
+    try:
+        run_files = open_run(config.station.runs_dir)
+    except OSError as exc:
+        raise UsageError(
+            f"cannot create the run folder under {config.station.runs_dir}: {exc}"
+        ) from None
+    sink = resolve_rerun(config.station.rerun, str(run_files.rrd))
+    sim = None
+    link = receiver = telemetry = None
+    try:
+        try:
+            if args.sim:
+                link = MavLink("udpin:127.0.0.1:0", signing_key=key, tlog_path=run_files.tlog)
+                receiver = ViconReceiver("127.0.0.1:0")
+            else:
+                link = MavLink(config.station.link, signing_key=key, tlog_path=run_files.tlog)
+                receiver = ViconReceiver(
+                    config.station.mocap_bind, config.station.mocap_source or None
+                )
+        except LinkError as exc:
+            raise UsageError(str(exc)) from None
+        except (ValueError, OSError) as exc:
+            raise UsageError(
+                f"cannot receive mocap on {config.station.mocap_bind}: {exc}"
+            ) from None
+        try:
+            telemetry = Telemetry(
+                sink, "flypend-gcs", pendulum_length_m=config.control.pendulum_length_m
+            )
+        except TelemetryError as exc:
+            raise UsageError(str(exc)) from None
+        if args.sim:
+            from gcs.sim_launcher import SimLaunchError, sim_command, start_sim
+
+            cmd = sim_command(
+                mavlink_port=link.local_address[1],
+                mocap_port=receiver.address[1],
+                latency=args.latency,
+                seed=args.seed,
+                signing_key=args.signing_key,
+            )
+            try:
+                sim = start_sim(cmd, run_files.folder / "sim.log")
+            except SimLaunchError as exc:
+                print(f"{PROG}: {exc}", file=sys.stderr)
+                return 1
+            print(f"{PROG}: {sim.ready_line}", file=sys.stderr)
+        print(f"{PROG}: run folder {run_files.folder}, telemetry {sink}", file=sys.stderr)
+        settings = StationSettings(
+            config=config,
+            mission=mission,
+            telemetry_sink=sink,
+            run_files=run_files,
+            no_pendulum=args.no_pendulum,
+        )
+        station = GroundStation(settings, link, receiver, telemetry=telemetry)
+        link = receiver = telemetry = None  # the station closes them
+
+        def on_signal(signum: int, _frame: object) -> None:
+            station.request_stop()
+
+        previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            result = station.run()
+        except StationError as exc:
+            raise UsageError(str(exc)) from None
+        finally:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+    finally:
+        for obj in (telemetry, link, receiver):
+            if obj is not None:
+                obj.close()
+        if sim is not None:
+            sim.stop()
+    _print_summary(result, mission, run_files)
+    return result.exit_code
+
+
+def _print_summary(result: Any, mission: Any, run_files: Any) -> None:
+    reasons = "; ".join(result.failsafes) if result.failsafes else "none"
+    print(f"{PROG}: finished in {result.phase} (failsafes: {reasons}); exit {result.exit_code}")
+    print(f"run folder: {run_files.folder}")
+    if result.metrics is not None:
+        print(f"metrics of mission {mission.name!r} (from what the station measured):")
+        for key, value in result.metrics.items():
+            print(f"  {key:<18} {_fmt(value)}")
+    t = result.timing
+    if t.get("frames"):
+        print(
+            f"loop: {t['frames']} frames, {t['setpoints']} set-points; compute median "
+            f"{t['compute_median_ms']:.3f} ms, p99 {t['compute_p99_ms']:.3f} ms; frame age median "
+            f"{t.get('frame_age_median_ms', math.nan):.3f} ms"
+        )
+
+
+def _fmt(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        return run(argv)
+    except UsageError as exc:
+        print(f"{PROG}: error: {exc}".splitlines()[0], file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:
+        if os.environ.get("FLYPEND_DEBUG"):
+            raise
+        print(f"{PROG}: internal error: {exc!r}".splitlines()[0], file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,172 @@
+"""The run folder of one flight and its event log.
+
+runs/<YYYYmmdd-HHMMSS>/
+    flight.tlog     every MAVLink message sent and received (the link writes it;
+                    `mavlogdump.py flight.tlog` reads it)
+    flight.rrd      the Rerun recording (unless --rerun sends it elsewhere)
+    events.log      one line per supervisor event: time, level, phase, text
+    frames.npz      per-frame loop timing and what the station measured and commanded
+    metrics.json    the metrics of specs/scenarios.md (missions with a name or file)
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+
+def new_run_dir(runs_dir: str | Path, now: _dt.datetime | None = None) -> Path:
+    """A fresh `runs_dir/<timestamp>` (suffixed -2, -3, ... when the name is taken)."""
+    stamp = (now or _dt.datetime.now()).strftime("%Y%m%d-%H%M%S")
+    base = Path(runs_dir)
+    base.mkdir(parents=True, exist_ok=True)
+    for n in range(1, 1000):
+        path = base / (stamp if n == 1 else f"{stamp}-{n}")
+        try:
+            path.mkdir()
+        except FileExistsError:
+            continue
+        return path
+    raise OSError(f"cannot create a run folder under {base}")
+
+
+@dataclass(frozen=True)
+class RunFiles:
+    folder: Path
+
+    @property
+    def tlog(self) -> Path:
+        return self.folder / "flight.tlog"
+
+    @property
+    def rrd(self) -> Path:
+        return self.folder / "flight.rrd"
+
+    @property
+    def events(self) -> Path:
+        return self.folder / "events.log"
+
+    @property
+    def frames(self) -> Path:
+        return self.folder / "frames.npz"
+
+    @property
+    def metrics(self) -> Path:
+        return self.folder / "metrics.json"
+
+
+class EventLog:
+    """Append-only text log, flushed per line so that a crash loses nothing."""
+
+    def __init__(self, path: str | Path, echo: TextIO | None = None) -> None:
+        self.path = Path(path)
+        self._fh = open(self.path, "a", encoding="utf-8")  # noqa: SIM115 (closed in close())
+        self._echo = echo
+        self.count = 0
+
+    def write(self, t_s: float, level: str, phase: str, text: str) -> None:
+        line = f"{t_s:9.3f} {level:<5} [{phase}] {text}"
+        self._fh.write(line + "\n")
+        self._fh.flush()
+        self.count += 1
+        if self._echo is not None:
+            print(f"flypend-gcs: {line.strip()}", file=self._echo, flush=True)
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.close()
+
+
+def read_events(path: str | Path) -> list[tuple[float, str, str, str]]:
+    """(t_s, level, phase, text) of each line of an event log."""
+    out = []
+    for line in Path(path).read_text(encoding="utf-8").splitlines():
+        t_text, level, rest = line.split(None, 2)
+        phase, _, text = rest.partition("] ")
+        out.append((float(t_text), level, phase.lstrip("["), text))
+    return out
+
+
+FRAME_COLUMNS = (
+    "t_s",  # station time of the frame (datagram received), s since start
+    "compute_s",  # datagram received -> command ready (and written, when one was sent)
+    "frame_age_s",  # time since the newest datagram, when the command was written
+    "jitter_s",  # |inter-arrival time - nominal mocap period|
+    "sent",  # 1 when a set-point was written for this frame
+    "x_m",
+    "y_m",
+    "z_m",
+    "r_m",
+    "s_m",
+    "cmd_roll_rad",
+    "cmd_pitch_rad",
+    "cmd_thrust_norm",
+)
+
+
+@dataclass
+class FrameRecorder:
+    """Per-frame numbers in preallocated growth-by-doubling arrays (cheap on the hot path)."""
+
+    rows: list[tuple[float, ...]] = field(default_factory=list)
+
+    def add(self, *values: float) -> None:
+        self.rows.append(values)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def array(self) -> np.ndarray:
+        return np.array(self.rows, dtype=float).reshape(-1, len(FRAME_COLUMNS))
+
+    def column(self, name: str) -> np.ndarray:
+        return self.array()[:, FRAME_COLUMNS.index(name)]
+
+    def save(self, path: str | Path) -> None:
+        a = self.array()
+        np.savez_compressed(path, **{name: a[:, i] for i, name in enumerate(FRAME_COLUMNS)})
+
+
+def timing_summary(recorder: FrameRecorder) -> dict[str, float | int]:
+    """Median / p99 / max of compute time and frame age, in milliseconds."""
+    if not len(recorder):
+        return {"frames": 0}
+    a = recorder.array()
+    compute = a[:, FRAME_COLUMNS.index("compute_s")] * 1e3
+    sent = a[:, FRAME_COLUMNS.index("sent")] > 0.5
+    age = a[sent, FRAME_COLUMNS.index("frame_age_s")] * 1e3
+    jitter = a[:, FRAME_COLUMNS.index("jitter_s")] * 1e3
+    out: dict[str, float | int] = {
+        "frames": len(a),
+        "setpoints": int(np.count_nonzero(sent)),
+        "compute_median_ms": float(np.median(compute)),
+        "compute_p99_ms": float(np.percentile(compute, 99)),
+        "compute_max_ms": float(np.max(compute)),
+    }
+    if age.size:
+        out["frame_age_median_ms"] = float(np.median(age))
+        out["frame_age_p99_ms"] = float(np.percentile(age, 99))
+    finite = jitter[np.isfinite(jitter)]
+    if finite.size:
+        out["jitter_median_ms"] = float(np.median(finite))
+        out["jitter_p99_ms"] = float(np.percentile(finite, 99))
+    return out
+
+
+def write_json(path: str | Path, data: dict[str, Any]) -> None:
+    def clean(value: Any) -> Any:
+        if isinstance(value, float) and not math.isfinite(value):
+            return None
+        if isinstance(value, np.generic):
+            return clean(value.item())
+        return value
+
+    Path(path).write_text(
+        json.dumps({k: clean(v) for k, v in data.items()}, indent=2) + "\n", encoding="utf-8"
+    )
