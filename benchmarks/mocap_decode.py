@@ -1,6 +1,6 @@
 """Vicon stream benchmark: decode throughput and emitter-to-receiver latency on loopback.
 
-    python -m benchmarks.mocap_decode [--json] [--frames N] [--rate HZ]
+    python -m benchmarks.mocap_decode [--json] [--frames N] [--rate HZ] [--realtime]
 
 - decode: two-object datagrams (256-byte blocks, as Tracker pads them) decoded per
   second, alone and with the conversion to metres and quaternions that a consumer reads;
@@ -10,7 +10,9 @@
   select() on a `ViconReceiver` like the ground station does. Reported: from just before
   the emitter encodes and sends to the frame in hand after `poll()` ("frame in hand"), and
   to the receiver's monotonic stamp ("stamp"). Target p99 < 1 ms. Both processes read the
-  same CLOCK_MONOTONIC.
+  same CLOCK_MONOTONIC. On a loaded machine the tail is the scheduler's wake-up delay;
+  --realtime runs both ends under SCHED_FIFO (as a lab station could, e.g. `chrt -f 10`)
+  to show that. The 1-minute load average is reported with the figures.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
+import os
 import select
 import statistics
 import sys
@@ -83,8 +86,22 @@ def bench_decode(n: int) -> dict:
     }
 
 
-def _sender(port: int, n_frames: int, rate_hz: float, start_at: float, out) -> None:
+def set_fifo(enabled: bool) -> bool:
+    """SCHED_FIFO (priority 10) for this process, or back to normal; False if refused."""
+    try:
+        if enabled:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        else:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):
+        return False
+    return True
+
+
+def _sender(port: int, n_frames: int, rate_hz: float, start_at: float, realtime: bool, out) -> None:
     """Child process: stream n_frames at rate_hz; report when each was handed to the socket."""
+    if realtime:
+        set_fifo(True)
     poses = {
         "quad": (np.array([0.1, 0.2, 0.8]), frames.euler_to_quat(0.05, 0.0, 0.3)),
         "pendulum": (np.array([0.12, 0.185, 1.26]), frames.euler_to_quat(0.0, 0.05, 0.0)),
@@ -108,13 +125,27 @@ def _sender(port: int, n_frames: int, rate_hz: float, start_at: float, out) -> N
     out.close()
 
 
-def bench_latency(n_frames: int, rate_hz: float) -> dict:
+def bench_latency(n_frames: int, rate_hz: float, realtime: bool = False) -> dict:
     ctx = mp.get_context("spawn")
+    load_1min = os.getloadavg()[0]
+    fifo = set_fifo(True) if realtime else False
+    try:
+        result = _time_frames(ctx, n_frames, rate_hz, fifo)
+    finally:
+        if fifo:
+            set_fifo(False)
+    result["scheduling"] = "fifo" if fifo else ("normal (fifo refused)" if realtime else "normal")
+    result["load_avg_1min"] = load_1min
+    return result
+
+
+def _time_frames(ctx, n_frames: int, rate_hz: float, realtime: bool) -> dict:
     with ViconReceiver("127.0.0.1:0") as rx:
         parent_end, child_end = ctx.Pipe(duplex=False)
         start_at = time.monotonic() + 1.0  # after the child's imports
         child = ctx.Process(
-            target=_sender, args=(rx.address[1], n_frames, rate_hz, start_at, child_end)
+            target=_sender,
+            args=(rx.address[1], n_frames, rate_hz, start_at, realtime, child_end),
         )
         child.start()
         t_recv, t_hand = {}, {}
@@ -156,11 +187,11 @@ def bench_latency(n_frames: int, rate_hz: float) -> dict:
     }
 
 
-def run(n_decode: int, n_frames: int, rate_hz: float) -> dict:
+def run(n_decode: int, n_frames: int, rate_hz: float, realtime: bool = False) -> dict:
     result = bench_decode(n_decode)
     result["stream_rate_hz"] = STREAM_RATE_HZ
     result["decode_ratio_to_stream"] = result["decode_per_s"] / STREAM_RATE_HZ
-    result.update(bench_latency(n_frames, rate_hz))
+    result.update(bench_latency(n_frames, rate_hz, realtime))
     p99 = result["latency_ms"]["p99"]
     result["targets"] = {"decode_per_s": TARGET_DECODE_PER_S, "latency_p99_ms": TARGET_P99_MS}
     result["meets_targets"] = {
@@ -186,8 +217,9 @@ def print_table(r: dict) -> None:
         ("latency, frame in hand, max (ms)", ms(lat["max"]), ""),
         ("latency, receive stamp, median / p99 (ms)",
          f"{ms(stamp['median'])} / {ms(stamp['p99'])}", ""),
-        ("frames timed / sent", f"{r['frames_timed']} / {r['frames_sent']}", ""),
-        ("  (untimed: superseded before poll, or lost)", "", ""),
+        ("frames timed / sent (untimed: superseded before a poll)",
+         f"{r['frames_timed']} / {r['frames_sent']}", ""),
+        ("scheduling; 1-min load average", f"{r['scheduling']}; {r['load_avg_1min']:.2f}", ""),
     ]  # fmt: skip
     width = max(len(a) for a, _, _ in rows)
     print(f"{'measure':<{width}}  {'value':>16}  target")
@@ -204,10 +236,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--decodes", type=int, default=200_000, help="datagrams per decode run")
     parser.add_argument("--frames", type=int, default=2000, help="frames timed for latency")
     parser.add_argument("--rate", type=float, default=200.0, help="emitter rate for latency (Hz)")
+    parser.add_argument(
+        "--realtime", action="store_true", help="time latency under SCHED_FIFO (needs privilege)"
+    )
     args = parser.parse_args(argv)
     if args.decodes < 1 or args.frames < 1 or not args.rate > 0:
         parser.error("--decodes, --frames and --rate must be positive")
-    result = run(args.decodes, args.frames, args.rate)
+    result = run(args.decodes, args.frames, args.rate, args.realtime)
     if args.json:
         print(json.dumps(result))
     else:
