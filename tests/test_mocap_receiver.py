@@ -93,7 +93,7 @@ def test_bad_bind_and_source_are_value_errors():
 # --- Over loopback sockets ---------------------------------------------------------------
 
 
-def test_receiver_is_a_mocap_source_and_drains_to_the_newest():
+def test_receiver_is_a_mocap_source_and_skips_malformed_between_valid():
     with ViconReceiver("127.0.0.1:0") as rx:
         assert isinstance(rx, MocapSource)
         assert rx.poll() is None
