@@ -257,6 +257,7 @@ class LinkCounters:
     heartbeats_sent: int = 0
     setpoints_sent: int = 0
     invalid_setpoints: int = 0  # non-finite commands, dropped instead of sent
+    invalid_odometry: int = 0  # non-finite poses, dropped instead of sent
     command_retries: int = 0
     command_timeouts: int = 0
     param_retries: int = 0
@@ -397,7 +398,6 @@ class MavLink:
         self._commands: list[PendingCommand] = []
         self._param_ops: dict[str, PendingParam] = {}
         self._next_heartbeat_s: float | None = None
-        self._now_s: float | None = None
         self._setpoints_since_poll = 0
         self._stream_start_s: float | None = None
         self._stream_last_s: float | None = None
@@ -470,7 +470,6 @@ class MavLink:
         """Read and dispatch everything pending; heartbeat; commands. Returns messages read."""
         if self._closed:
             return 0
-        self._now_s = now_s
         n_read = 0
         recv = self._conn.recv
         parse = self._mav.parse_buffer
@@ -481,11 +480,16 @@ class MavLink:
                 data = b""
             if not data:
                 break
-            msgs = parse(data)
+            try:
+                msgs = parse(data)
+            except Exception:  # robust parsing returns BAD_DATA; anything else is still bad
+                self._mav.buf, self._mav.buf_index = bytearray(), 0
+                self.counters.bad_data += 1
+                continue
             if msgs:
                 for msg in msgs:
                     self._dispatch(msg, now_s)
-                n_read += len(msgs) if msgs else 0
+                n_read += len(msgs)
 
         if self._setpoints_since_poll:
             self._setpoints_since_poll = 0
@@ -524,7 +528,7 @@ class MavLink:
             self._tlog.flush()
 
     def _dispatch(self, msg: Any, now_s: float) -> None:
-        mtype = msg._type
+        mtype = msg.get_type()
         if mtype == "BAD_DATA":
             if msg.reason == "Invalid signature":
                 self.counters.signing_rejects += 1
@@ -534,7 +538,7 @@ class MavLink:
         self.counters.received += 1
         if self._tlog is not None:
             self._write_tlog(msg.get_msgbuf())
-        if msg._header.msgId < 0:  # MAVLink_unknown
+        if msg.get_msgId() < 0:  # MAVLink_unknown
             self.counters.unknown += 1
             return
         if mtype == "RADIO_STATUS":  # from the radio (its own ids), not the vehicle
@@ -542,11 +546,10 @@ class MavLink:
             return
         vehicle = self.vehicle
         if vehicle is not None:
-            header = msg._header
-            if header.srcSystem != vehicle.system_id:
+            if msg.get_srcSystem() != vehicle.system_id:
                 self.counters.foreign += 1
                 return
-            if mtype == "HEARTBEAT" and header.srcComponent != vehicle.component_id:
+            if mtype == "HEARTBEAT" and msg.get_srcComponent() != vehicle.component_id:
                 return  # a camera, gimbal or companion on the vehicle
         elif mtype != "HEARTBEAT":
             return
@@ -567,8 +570,8 @@ class MavLink:
                 return
             self.vehicle = VehicleInfo(
                 autopilot=AUTOPILOT_NAMES.get(msg.autopilot, "generic"),
-                system_id=msg._header.srcSystem,
-                component_id=msg._header.srcComponent,
+                system_id=msg.get_srcSystem(),
+                component_id=msg.get_srcComponent(),
                 mav_type=msg.type,
                 autopilot_id=msg.autopilot,
             )
@@ -614,7 +617,8 @@ class MavLink:
         """
         thrust = float(getattr(cmd, self.thrust_field))
         q = np.asarray(cmd.quat_wxyz, dtype=float)
-        if not (math.isfinite(thrust) and np.all(np.isfinite(q)) and float(q @ q) > 0.0):
+        norm2 = float(q @ q)
+        if not (math.isfinite(thrust) and math.isfinite(norm2) and norm2 > 0.0):
             self.counters.invalid_setpoints += 1
             return False
         q_ned = frames.quat_w_to_ned(frames.quat_normalize(q))
@@ -648,14 +652,20 @@ class MavLink:
         pos_m: Sequence[float],
         quat_wxyz: Sequence[float],
         vel_m_s: Sequence[float] | None = None,
-    ) -> None:
+    ) -> bool:
         """Forward a mocap pose (W/B) as ODOMETRY in LOCAL_FRD for the vehicle's estimator.
 
         W has an arbitrary heading, so after the NED flip it is an earth-fixed FRD frame;
-        velocity (if given) is in the same frame, otherwise NaN (unknown).
+        velocity (if given) is in the same frame, otherwise NaN (unknown). A non-finite
+        pose is dropped (False, counted in `invalid_odometry`).
         """
         p = frames.w_to_ned(pos_m)
-        q = frames.quat_w_to_ned(frames.quat_normalize(np.asarray(quat_wxyz, dtype=float)))
+        q_w = np.asarray(quat_wxyz, dtype=float)
+        norm2 = float(q_w @ q_w)
+        if not (np.isfinite(p).all() and math.isfinite(norm2) and norm2 > 0.0):
+            self.counters.invalid_odometry += 1
+            return False
+        q = frames.quat_w_to_ned(frames.quat_normalize(q_w))
         v = frames.w_to_ned(vel_m_s) if vel_m_s is not None else np.full(3, math.nan)
         usec = int((self._clock() - self._t0_s) * 1.0e6)
         self._mav.odometry_send(
@@ -677,6 +687,7 @@ class MavLink:
             0,
             mavlink2.MAV_ESTIMATOR_TYPE_VISION,
         )
+        return True
 
     # -- commands -------------------------------------------------------------------------
 
@@ -910,8 +921,7 @@ class MavLink:
 
 def _is_vehicle_heartbeat(msg: Any) -> bool:
     """An autopilot's heartbeat (not a GCS, gimbal, camera... nor system 0)."""
-    header = msg._header
-    if header.srcSystem == 0 or header.srcComponent != mavlink2.MAV_COMP_ID_AUTOPILOT1:
+    if msg.get_srcSystem() == 0 or msg.get_srcComponent() != mavlink2.MAV_COMP_ID_AUTOPILOT1:
         return False
     if msg.autopilot == mavlink2.MAV_AUTOPILOT_INVALID:
         return False

@@ -322,8 +322,11 @@ def test_odometry_forwarded_in_local_frd(px4):
     link, vehicle = px4
     t = connect(link, vehicle)
     q = frames.euler_to_quat(0.1, -0.2, 0.7)
-    link.send_odometry([1.0, 2.0, 0.8], q, vel_m_s=[0.3, -0.4, 0.5])
-    link.send_odometry([1.0, 2.0, 0.8], q)
+    assert link.send_odometry([1.0, 2.0, 0.8], q, vel_m_s=[0.3, -0.4, 0.5])
+    assert link.send_odometry([1.0, 2.0, 0.8], q)
+    assert not link.send_odometry([math.nan, 2.0, 0.8], q)
+    assert not link.send_odometry([1.0, 2.0, 0.8], [0.0, 0.0, 0.0, 0.0])
+    assert link.counters.invalid_odometry == 2
     fly(link, vehicle, t, 0.05)
     with_vel, without_vel = (r.msg for r in vehicle.of_type("ODOMETRY"))
     assert (with_vel.x, with_vel.y, with_vel.z) == pytest.approx((1.0, -2.0, -0.8))
@@ -479,15 +482,17 @@ def test_parameter_request_times_out(px4):
 
 
 def test_poll_is_cheap():
-    """Per-call cost with the vehicle streaming ATTITUDE + LOCAL_POSITION_NED every frame.
+    """Per-call cost of poll (the vehicle streaming ATTITUDE + LOCAL_POSITION_NED every
+    frame) and of send_attitude_target.
 
-    The station's whole per-frame budget is a median of 0.3 ms; the link may use a third.
+    The station's whole per-frame budget is a median of 0.3 ms; each may use a third.
     """
     vehicle = FakeVehicle("udpin:127.0.0.1:0", telemetry=True)
     link = MavLink(f"udpout:127.0.0.1:{vehicle.port}")
     try:
         t = connect(link, vehicle)
-        busy, idle = [], []
+        busy, idle, send = [], [], []
+        cmd = attitude_command(0.1, -0.2, 0.3)
         for _i in range(600):
             vehicle.pump(t)
             t0 = time.perf_counter()
@@ -497,12 +502,20 @@ def test_poll_is_cheap():
             t0 = time.perf_counter()
             link.poll(t)  # nothing pending
             idle.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            link.send_attitude_target(cmd)
+            send.append(time.perf_counter() - t0)
             t += 0.01
         busy_ms = statistics.median(busy) * 1e3
         idle_ms = statistics.median(idle) * 1e3
-        print(f"poll median: {busy_ms:.4f} ms with 2+ messages, {idle_ms:.4f} ms idle")
+        send_ms = statistics.median(send) * 1e3
+        print(
+            f"median: poll {busy_ms:.4f} ms with 2+ messages, {idle_ms:.4f} ms idle; "
+            f"send_attitude_target {send_ms:.4f} ms"
+        )
         assert busy_ms <= 0.1
         assert idle_ms <= 0.1
+        assert send_ms <= 0.1
     finally:
         link.close()
         vehicle.close()
