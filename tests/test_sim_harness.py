@@ -1,0 +1,271 @@
+"""Helpers for the `flypend-sim` tests: a simulator subprocess on free ports and a
+pymavlink ground-station client (system 255, component 190). No tests here.
+
+Every loop is bounded by a deadline; every port is a free loopback port.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections import defaultdict, deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil
+
+mavlink = mavutil.mavlink
+READY_TIMEOUT_S = 30.0
+HISTORY_PER_TYPE = 2000
+MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_TEMPORARILY_REJECTED = 1
+MAV_RESULT_DENIED = 2
+MAV_RESULT_UNSUPPORTED = 3
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def parse_summary(line: str) -> dict[str, float]:
+    """`flypend-sim stopped: k=v k=v ...` -> {k: float(v)}."""
+    _, _, rest = line.partition("stopped:")
+    return {k: float(v) for k, v in re.findall(r"(\w+)=([-0-9.]+)", rest)}
+
+
+class Client:
+    """A ground station on one of the simulator's links (udpin: waits for the vehicle)."""
+
+    def __init__(self, port: int, *, signing_key: bytes | None = None, link_id: int = 0) -> None:
+        self.port = port
+        self.conn = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{port}", source_system=255, source_component=190
+        )
+        if signing_key is not None:
+            self.conn.setup_signing(signing_key, sign_outgoing=True, link_id=link_id)
+        self.latest: dict[str, Any] = {}
+        self.history: dict[str, deque[Any]] = defaultdict(lambda: deque(maxlen=HISTORY_PER_TYPE))
+        self.counts: dict[str, int] = defaultdict(int)
+        self.texts: list[str] = []
+        self.acks: list[Any] = []
+        self.log: list[tuple[float, Any]] = []
+        self.keep_log = False
+
+    @property
+    def mav(self) -> Any:
+        return self.conn.mav
+
+    def _take(self, msg: Any) -> None:
+        kind = msg.get_type()
+        self.latest[kind] = msg
+        self.history[kind].append(msg)
+        self.counts[kind] += 1
+        if kind == "STATUSTEXT":
+            self.texts.append(msg.text)
+        elif kind == "COMMAND_ACK":
+            self.acks.append(msg)
+        if self.keep_log:
+            self.log.append((time.monotonic(), msg))
+
+    def pump(
+        self,
+        duration_s: float,
+        *,
+        until: Callable[[], bool] | None = None,
+        every: Callable[[], None] | None = None,
+    ) -> bool:
+        """Read for duration_s (calling `every` each pass); True as soon as `until()`."""
+        deadline = time.monotonic() + duration_s
+        while time.monotonic() < deadline:
+            got = False
+            while (msg := self.conn.recv_msg()) is not None:
+                got = True
+                if msg.get_type() != "BAD_DATA":
+                    self._take(msg)
+            if every is not None:
+                every()
+            if until is not None and until():
+                return True
+            if not got:
+                time.sleep(0.001)
+        return until() if until is not None else True
+
+    def wait_for(
+        self,
+        kind: str,
+        timeout_s: float = 5.0,
+        pred: Callable[[Any], bool] | None = None,
+        every: Callable[[], None] | None = None,
+        since: int | None = None,
+    ) -> Any:
+        """The next `kind` message (after the `since`-th one) matching `pred`, or None."""
+        before = self.counts[kind] if since is None else since
+        found: list[Any] = []
+        scanned = [before]
+
+        def check() -> bool:
+            history = self.history[kind]
+            first = self.counts[kind] - len(history)
+            for i in range(max(scanned[0], first), self.counts[kind]):
+                msg = history[i - first]
+                if pred is None or pred(msg):
+                    found.append(msg)
+                    return True
+            scanned[0] = self.counts[kind]
+            return False
+
+        self.pump(timeout_s, until=check, every=every)
+        return found[0] if found else None
+
+    def command(
+        self,
+        command: int,
+        *params: float,
+        timeout_s: float = 3.0,
+        every: Callable[[], None] | None = None,
+        target_component: int = 1,
+    ) -> Any:
+        """COMMAND_LONG to (1, target_component); the matching COMMAND_ACK or None."""
+        p = [float(v) for v in params] + [0.0] * (7 - len(params))
+        n_before = len(self.acks)
+        self.mav.command_long_send(1, target_component, command, 0, *p)
+        found: list[Any] = []
+
+        def acked() -> bool:
+            for ack in self.acks[n_before:]:
+                if ack.command == command:
+                    found.append(ack)
+                    return True
+            return False
+
+        self.pump(timeout_s, until=acked, every=every)
+        return found[0] if found else None
+
+    def send_setpoint(
+        self,
+        q_ned=(1.0, 0.0, 0.0, 0.0),
+        thrust: float = 0.6,
+        mask: int = 7,
+        rates=(0.0, 0.0, 0.0),
+        target=(1, 1),
+    ) -> None:
+        self.mav.set_attitude_target_send(
+            0, target[0], target[1], mask, list(q_ned), rates[0], rates[1], rates[2], thrust
+        )
+
+    def streamer(self, rate_hz: float = 50.0, **setpoint: Any) -> Callable[[], None]:
+        """A callable for `every=` that sends set-points at rate_hz."""
+        state = {"next": 0.0, "sent": 0, "kwargs": setpoint}
+
+        def tick() -> None:
+            now = time.monotonic()
+            if now >= state["next"]:
+                self.send_setpoint(**state["kwargs"])
+                state["sent"] += 1
+                state["next"] = now + 1.0 / rate_hz
+
+        tick.state = state  # type: ignore[attr-defined]
+        return tick
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+@dataclass
+class SimProcess:
+    proc: subprocess.Popen
+    ready_line: str
+    clients: list[Client]
+    mocap_port: int | None
+    stdout_tail: list[str] = field(default_factory=list)
+
+    def stop(self, sig: int = signal.SIGINT, timeout_s: float = 15.0) -> tuple[int, str, str]:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        try:
+            out, err = self.proc.communicate(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, err = self.proc.communicate()
+        for c in self.clients:
+            c.close()
+        return self.proc.returncode, out, err
+
+    def stop_and_summary(self, sig: int = signal.SIGINT) -> dict[str, float]:
+        rc, out, err = self.stop(sig)
+        assert rc == 0, (rc, out, err)
+        lines = [line for line in out.splitlines() if line.startswith("flypend-sim stopped:")]
+        assert len(lines) == 1, out
+        return parse_summary(lines[0])
+
+
+def start_sim(
+    *args: str,
+    n_clients: int = 1,
+    mocap: bool = True,
+    signing_keys: list[bytes | None] | None = None,
+) -> SimProcess:
+    """`flypend-sim` with one udpout link per client and a mocap port; waits until ready."""
+    ports = [free_udp_port() for _ in range(n_clients)]
+    keys = signing_keys or [None] * n_clients
+    clients = [
+        Client(p, signing_key=k, link_id=i)
+        for i, (p, k) in enumerate(zip(ports, keys, strict=True))
+    ]
+    mocap_port = free_udp_port() if mocap else None
+    cmd = [sys.executable, "-m", "vehicle_sim.cli"]
+    for p in ports:
+        cmd += ["--mavlink", f"udpout:127.0.0.1:{p}"]
+    if not ports:
+        cmd += ["--mavlink", "off"]
+    cmd += ["--mocap-out", f"127.0.0.1:{mocap_port}" if mocap else "off"]
+    cmd += list(args)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = _read_ready(proc)
+    sim = SimProcess(proc, line, clients, mocap_port)
+    for c in clients:
+        # udpin can transmit once the vehicle has spoken (its first datagram, even one
+        # this client cannot verify, gives the address).
+        if not c.pump(10.0, until=lambda c=c: bool(c.conn.clients)):
+            sim.stop()
+            raise AssertionError("flypend-sim sent nothing")
+    return sim
+
+
+def _read_ready(proc: subprocess.Popen) -> str:
+    import selectors
+
+    sel = selectors.DefaultSelector()
+    assert proc.stdout is not None
+    sel.register(proc.stdout, selectors.EVENT_READ)
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    while time.monotonic() < deadline:
+        if sel.select(timeout=0.2):
+            line = proc.stdout.readline()
+            if line.startswith("flypend-sim ready:"):
+                return line.strip()
+            if not line:
+                break
+        if proc.poll() is not None:
+            break
+    proc.kill()
+    out, err = proc.communicate()
+    raise AssertionError(f"flypend-sim did not start: {out!r} {err!r}")
+
+
+def engage_offboard(client: Client, stream: Callable[[], None], stream_s: float = 1.2) -> None:
+    """PX4 engage sequence: stream set-points, OFFBOARD, arm (asserting each ACK)."""
+    client.pump(stream_s, every=stream)
+    ack = client.command(176, 1, 6, every=stream)
+    assert ack is not None and ack.result == MAV_RESULT_ACCEPTED, ack
+    ack = client.command(400, 1, every=stream)
+    assert ack is not None and ack.result == MAV_RESULT_ACCEPTED, ack
