@@ -14,6 +14,7 @@ link's own clock, seconds since the link was opened.
 from __future__ import annotations
 
 import contextlib
+import errno
 import io
 import math
 import os
@@ -184,6 +185,20 @@ def _parse_serial(conn: str) -> Endpoint:
     return Endpoint(kind="serial", device=device, baud=baud)
 
 
+def _check_udp_port_free(host: str, port: int) -> None:
+    # pymavlink binds with SO_REUSEADDR, which on Linux lets a second station bind the same
+    # UDP port and silently share (or lose) the vehicle's datagrams; a plain bind detects it.
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        try:
+            probe.bind((host, port))
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                raise OSError(
+                    exc.errno, f"UDP port {port} is already in use (another ground station?)"
+                ) from None
+            raise
+
+
 def _open(endpoint: Endpoint, conn: str) -> mavutil.mavfile:
     ids = {"source_system": GCS_SYSTEM_ID, "source_component": GCS_COMPONENT_ID}
     # pymavlink prints reconnect chatter ("sleeping", "EOF on TCP socket") to stdout.
@@ -194,6 +209,8 @@ def _open(endpoint: Endpoint, conn: str) -> mavutil.mavfile:
             # pymavlink resolves UDP hosts lazily and drops send errors: resolve now.
             host = socket.gethostbyname(endpoint.host)
             address = f"{host}:{endpoint.port}"
+            if endpoint.kind in ("udpin", "udp") and endpoint.port != 0:
+                _check_udp_port_free(host, endpoint.port)
             if endpoint.kind == "tcp":
                 return mavutil.mavtcp(address, retries=0, reconnect_delay=0.2, **ids)
             if endpoint.kind == "tcpin":

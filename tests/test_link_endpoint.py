@@ -61,6 +61,16 @@ def test_bad_strings_are_one_line_link_errors(conn, words):
     assert "\n" not in message
 
 
+def test_udp_port_already_in_use_is_a_link_error():
+    first = MavLink("udpin:127.0.0.1:0")
+    try:
+        port = first.local_address[1]
+        with pytest.raises(LinkError, match=f"UDP port {port} is already in use"):
+            MavLink(f"udpin:127.0.0.1:{port}")
+    finally:
+        first.close()
+
+
 def test_a_regular_file_is_not_a_serial_device(tmp_path):
     path = tmp_path / "notaport"
     path.write_text("")
