@@ -69,6 +69,7 @@ class EngageSequence:
         self._param: PendingParam | None = None
         self._attempts = 0
         self._retry_at_s: float | None = None
+        self._waiting_since_s: float | None = None
 
     @property
     def done(self) -> bool:
@@ -141,7 +142,16 @@ class EngageSequence:
             if self._retry_at_s is not None and now_s < self._retry_at_s:
                 return self.state
             if not self._ready_to_request(now_s):
+                if self._waiting_since_s is None:
+                    self._waiting_since_s = now_s
+                elif now_s - self._waiting_since_s > self.stream_timeout_s:
+                    return self._fail(
+                        now_s,
+                        f"set-points stopped streaming for {self.stream_timeout_s:g} s "
+                        "before OFFBOARD",
+                    )
                 return self.state
+            self._waiting_since_s = None
             self._retry_at_s = None
             self._attempts += 1
             self._command = request()

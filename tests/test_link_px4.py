@@ -426,6 +426,25 @@ def test_px4_never_asks_for_offboard_without_a_setpoint_stream(px4):
     assert not vehicle.commands(SET_MODE) and not vehicle.commands(ARM)
 
 
+def test_px4_waits_and_fails_when_the_stream_stops_between_rejections(px4):
+    link, vehicle = px4
+    vehicle.offboard_needs_stream_s = 1e9
+    seq = EngageSequence(link, retry_delay_s=0.6, stream_timeout_s=1.0)  # retry > 0.5 s gap
+    cmd = attitude_command()
+    streaming = {"on": True}
+
+    def each(t):
+        if streaming["on"]:
+            link.send_attitude_target(cmd)
+        seq.step(t)
+        if vehicle.commands(SET_MODE):
+            streaming["on"] = False  # the loop stops streaming after the first request
+
+    fly(link, vehicle, 0.0, 5.0, each=each, until=lambda t: seq.done)
+    assert seq.failed and "stopped streaming" in seq.reason
+    assert len(vehicle.commands(SET_MODE)) == 1  # no request without a stream
+
+
 def test_engage_fails_without_a_vehicle():
     link = MavLink("udpin:127.0.0.1:0")
     try:
