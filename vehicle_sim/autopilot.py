@@ -31,11 +31,14 @@ A_QSP, A_THRUST, A_RATE_FF = 0, 4, 5
 NA = 8
 
 
-@njit(cache=True)
-def attitude_control(x, P, A, omega_prev, out_rpm):
-    """Motor speed commands for state x and set-point A; omega_prev is the last rate sample."""
+@njit(cache=True, inline="always", error_model="numpy")
+def attitude_control(x, P, a, omega_prev):
+    """Rotor speed commands (rpm, 4-tuple) for state tuple x and set-point tuple a.
+
+    omega_prev: the body rates of the previous sample (for the optional D term).
+    """
     q0, q1, q2, q3 = x[6], x[7], x[8], x[9]
-    s0, s1, s2, s3 = A[0], A[1], A[2], A[3]
+    s0, s1, s2, s3 = a[0], a[1], a[2], a[3]
     # q_err = conj(q) ⊗ q_sp (rotation from the body to the set-point, in B)
     e0 = q0 * s0 + q1 * s1 + q2 * s2 + q3 * s3
     e1 = q0 * s1 - q1 * s0 - q2 * s3 + q3 * s2
@@ -43,9 +46,9 @@ def attitude_control(x, P, A, omega_prev, out_rpm):
     e3 = q0 * s3 - q1 * s2 + q2 * s1 - q3 * s0
     sgn = 2.0 if e0 >= 0.0 else -2.0
     wx, wy, wz = x[10], x[11], x[12]
-    rx = P[P_KATT] * sgn * e1 + A[5]
-    ry = P[P_KATT + 1] * sgn * e2 + A[6]
-    rz = P[P_KATT + 2] * sgn * e3 + A[7]
+    rx = P[P_KATT] * sgn * e1 + a[5]
+    ry = P[P_KATT + 1] * sgn * e2 + a[6]
+    rz = P[P_KATT + 2] * sgn * e3 + a[7]
     jx, jy, jz = P[P_JX], P[P_JY], P[P_JZ]
     ax = P[P_KRATE] * (rx - wx) - P[P_KD] * (wx - omega_prev[0])
     ay = P[P_KRATE + 1] * (ry - wy) - P[P_KD + 1] * (wy - omega_prev[1])
@@ -53,8 +56,5 @@ def attitude_control(x, P, A, omega_prev, out_rpm):
     tx = jx * ax + (wy * jz * wz - wz * jy * wy)
     ty = jy * ay + (wz * jx * wx - wx * jz * wz)
     tz = jz * az + (wx * jy * wy - wy * jx * wx)
-    thrust = min(max(A[4], 0.0), 1.0) * P[P_TMAX]
-    allocate(tx, ty, tz, thrust, P[P_ARM], P[P_KF], P[P_KM], P[P_NMIN], P[P_NMAX], out_rpm)
-    omega_prev[0] = wx
-    omega_prev[1] = wy
-    omega_prev[2] = wz
+    thrust = min(max(a[4], 0.0), 1.0) * P[P_TMAX]
+    return allocate(tx, ty, tz, thrust, P[P_ARM], P[P_KF], P[P_KM], P[P_NMIN], P[P_NMAX])

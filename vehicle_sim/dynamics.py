@@ -30,6 +30,8 @@ import math
 import numpy as np
 from numba import njit
 
+from vehicle_sim._tuples import _load_params
+
 # --- state layout --------------------------------------------------------------------
 NX = 23
 X_POS, X_VEL, X_QUAT, X_OMEGA, X_N, X_W, X_RPM = 0, 3, 6, 10, 13, 16, 19
@@ -39,7 +41,9 @@ P_M, P_JX, P_JY, P_JZ, P_ARM, P_KF, P_KM, P_H = 0, 1, 2, 3, 4, 5, 6, 7
 P_TAU, P_NMIN, P_NMAX, P_DRAG, P_MP, P_L, P_G, P_DT = 8, 9, 10, 11, 12, 13, 14, 15
 P_REACT, P_GROUND, P_COS_FALL, P_TMAX = 16, 17, 18, 19
 P_KATT, P_KRATE, P_KD = 20, 23, 26
-NP = 29
+# reciprocals, so that the kernel multiplies instead of dividing
+P_IM, P_IMP, P_IJX, P_IJY, P_IJZ, P_ITAU, P_IIP = 29, 30, 31, 32, 33, 34, 35
+NP = 36
 
 # --- external loads for one derivative evaluation (constant over a step) -----------------
 # total vehicle force in W (wind + disturbance), the disturbance part alone and its point
@@ -49,7 +53,10 @@ E_FV, E_FVD, E_PB, E_FP, E_PP, E_CMD = 0, 3, 6, 9, 12, 15
 NE = 19
 
 
-@njit(cache=True, inline="always")
+_JIT = {"cache": True, "error_model": "numpy"}
+
+
+@njit(inline="always", **_JIT)
 def _rot(q0, q1, q2, q3):
     return (
         1.0 - 2.0 * (q2 * q2 + q3 * q3),
@@ -64,35 +71,45 @@ def _rot(q0, q1, q2, q3):
     )
 
 
-@njit(cache=True)
+@njit(inline="always", **_JIT)
 def pendulum_point_arm(nx, ny, nz, px, py, pz):
     """World vector from the rod's centre of mass to a point given in the pendulum frame.
 
-    The pendulum frame is the shortest-arc rotation of W taking Z_W onto n (no spin).
+    The pendulum frame is the shortest-arc rotation of W taking Z_W onto n (no spin);
+    hanging straight down it is a half turn about X.
     """
-    c1 = 1.0 + nz
-    if c1 < 1e-9:  # hanging straight down: rotate by pi about X
+    down = 1.0 + nz < 1e-9
+    ic = 1.0 / (1.0 if down else 1.0 + nz)
+    ax = (1.0 - nx * nx * ic) * px - nx * ny * ic * py + nx * pz
+    ay = -nx * ny * ic * px + (1.0 - ny * ny * ic) * py + ny * pz
+    az = -nx * px - ny * py + nz * pz
+    if down:
         return px, -py, -pz
-    return (
-        (1.0 - nx * nx / c1) * px - nx * ny / c1 * py + nx * pz,
-        -nx * ny / c1 * px + (1.0 - ny * ny / c1) * py + ny * pz,
-        -nx * px - ny * py + nz * pz,
-    )
+    return ax, ay, az
 
 
-@njit(cache=True)
-def derivative(x, P, E, landed, hold, xd, out_force):
-    """xd = dx/dt at state x under loads E; out_force[:] = joint force on the pendulum (W)."""
+@njit(inline="always", **_JIT)
+def deriv(x, P, e, landed, hold):
+    """(dx/dt as a 23-tuple, joint force on the pendulum (W) as a 3-tuple).
+
+    x: state tuple; e: loads tuple (layout E_*); landed, hold: 0.0 or 1.0.
+    """
     m = P[P_M]
-    mp = P[P_MP]
     L = P[P_L]
     g = P[P_G]
     h = P[P_H]
     jx = P[P_JX]
     jy = P[P_JY]
     jz = P[P_JZ]
-    react = P[P_REACT]
-    ip = mp * L * L / 3.0
+    im = P[P_IM]
+    imp = P[P_IMP]
+    ijx = P[P_IJX]
+    ijy = P[P_IJY]
+    ijz = P[P_IJZ]
+    iip = P[P_IIP]
+    free = 1.0 - landed
+    swing = 1.0 - hold
+    react = P[P_REACT] * free
 
     vx, vy, vz = x[3], x[4], x[5]
     q0, q1, q2, q3 = x[6], x[7], x[8], x[9]
@@ -101,9 +118,7 @@ def derivative(x, P, E, landed, hold, xd, out_force):
     ox, oy, oz = x[16], x[17], x[18]
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rot(q0, q1, q2, q3)
 
-    itau = 1.0 / P[P_TAU]
-    for k in range(4):
-        xd[19 + k] = (E[E_CMD + k] - x[19 + k]) * itau
+    itau = P[P_ITAU]
     u1 = x[19] * x[19]
     u2 = x[20] * x[20]
     u3 = x[21] * x[21]
@@ -116,98 +131,72 @@ def derivative(x, P, E, landed, hold, xd, out_force):
     tbz = P[P_KM] * (u1 - u2 + u3 - u4)
 
     # vehicle disturbance torque: point_b × (Rᵀ F)
-    fdx, fdy, fdz = E[E_FVD], E[E_FVD + 1], E[E_FVD + 2]
+    fdx, fdy, fdz = e[E_FVD], e[E_FVD + 1], e[E_FVD + 2]
     fbx = r00 * fdx + r10 * fdy + r20 * fdz
     fby = r01 * fdx + r11 * fdy + r21 * fdz
     fbz = r02 * fdx + r12 * fdy + r22 * fdz
-    pbx, pby, pbz = E[E_PB], E[E_PB + 1], E[E_PB + 2]
+    pbx, pby, pbz = e[E_PB], e[E_PB + 1], e[E_PB + 2]
     tbx += pby * fbz - pbz * fby
     tby += pbz * fbx - pbx * fbz
     tbz += pbx * fby - pby * fbx
 
     drag = P[P_DRAG]
-    fvx = r02 * thrust + E[E_FV] - drag * vx
-    fvy = r12 * thrust + E[E_FV + 1] - drag * vy
-    fvz = r22 * thrust + E[E_FV + 2] - drag * vz - m * g
+    fvx = r02 * thrust + e[E_FV] - drag * vx
+    fvy = r12 * thrust + e[E_FV + 1] - drag * vy
+    fvz = r22 * thrust + e[E_FV + 2] - drag * vz - m * g
 
     # free angular acceleration (body): J⁻¹ (τ - ω × Jω)
     hx, hy, hz = jx * wx, jy * wy, jz * wz
-    a0x = (tbx - (wy * hz - wz * hy)) / jx
-    a0y = (tby - (wz * hx - wx * hz)) / jy
-    a0z = (tbz - (wx * hy - wy * hx)) / jz
+    a0x = (tbx - (wy * hz - wz * hy)) * ijx
+    a0y = (tby - (wz * hx - wx * hz)) * ijy
+    a0z = (tbz - (wx * hy - wy * hx)) * ijz
 
-    if landed:
-        apx = 0.0
-        apy = 0.0
-        apz = 0.0
-    else:
-        # pivot acceleration without the joint force: a + R (α0 × d + ω × (ω × d))
-        cx = wy * h  # ω × d
-        cy = -wx * h
-        ccx = wy * 0.0 - wz * cy  # ω × (ω × d), with (ω × d)_z = 0
-        ccy = wz * cx - wx * 0.0
-        ccz = wx * cy - wy * cx
-        bx = a0y * h + ccx
-        by = -a0x * h + ccy
-        bz = ccz
-        apx = fvx / m + r00 * bx + r01 * by + r02 * bz
-        apy = fvy / m + r10 * bx + r11 * by + r12 * bz
-        apz = fvz / m + r20 * bx + r21 * by + r22 * bz
+    # pivot acceleration without the joint force: a + R (α0 × d + ω × (ω × d)), d = (0,0,h);
+    # zero when the vehicle rests on the ground
+    cx = wy * h
+    cy = -wx * h
+    bx = a0y * h - wz * cy
+    by = -a0x * h + wz * cx
+    bz = wx * cy - wy * cx
+    apx = free * (fvx * im + r00 * bx + r01 * by + r02 * bz)
+    apy = free * (fvy * im + r10 * bx + r11 * by + r12 * bz)
+    apz = free * (fvz * im + r20 * bx + r21 * by + r22 * bz)
 
-    fpx, fpy, fpz = E[E_FP], E[E_FP + 1], E[E_FP + 2]
-    if hold:
-        kk = 0.0
-        tdx = 0.0
-        tdy = 0.0
-        tdz = 0.0
-        cwx = 0.0
-        cwy = 0.0
-        cwz = 0.0
-    else:
-        kk = L * L / ip
-        ax_, ay_, az_ = pendulum_point_arm(nx, ny, nz, E[E_PP], E[E_PP + 1], E[E_PP + 2])
-        tdx = ay_ * fpz - az_ * fpy
-        tdy = az_ * fpx - ax_ * fpz
-        tdz = ax_ * fpy - ay_ * fpx
-        # τ_d ⊥ n only: the rod has no inertia about its axis
-        tn = tdx * nx + tdy * ny + tdz * nz
-        tdx -= tn * nx
-        tdy -= tn * ny
-        tdz -= tn * nz
-        wn = ox * nx + oy * ny + oz * nz
-        ww = ox * ox + oy * oy + oz * oz
-        cwx = ox * wn - nx * ww  # w × (w × n)
-        cwy = oy * wn - ny * ww
-        cwz = oz * wn - nz * ww
+    # pendulum disturbance torque about its centre of mass, ⊥ n (no inertia about the axis)
+    fpx, fpy, fpz = e[E_FP], e[E_FP + 1], e[E_FP + 2]
+    ax_, ay_, az_ = pendulum_point_arm(nx, ny, nz, e[E_PP], e[E_PP + 1], e[E_PP + 2])
+    tdx = ay_ * fpz - az_ * fpy
+    tdy = az_ * fpx - ax_ * fpz
+    tdz = ax_ * fpy - ay_ * fpx
+    tn = tdx * nx + tdy * ny + tdz * nz
+    tdx = swing * (tdx - tn * nx)
+    tdy = swing * (tdy - tn * ny)
+    tdz = swing * (tdz - tn * nz)
+    wn = ox * nx + oy * ny + oz * nz
+    ww = ox * ox + oy * oy + oz * oz
+    cwx = swing * (ox * wn - nx * ww)  # w × (w × n)
+    cwy = swing * (oy * wn - ny * ww)
+    cwz = swing * (oz * wn - nz * ww)
 
-    # right-hand side
-    li = L / ip
+    li = L * iip
     ntx = ny * tdz - nz * tdy
     nty = nz * tdx - nx * tdz
     ntz = nx * tdy - ny * tdx
-    bx = apx - fpx / mp - li * ntx + L * cwx
-    by = apy - fpy / mp - li * nty + L * cwy
-    bz = apz + g - fpz / mp - li * ntz + L * cwz
+    bx = apx - fpx * imp - li * ntx + L * cwx
+    by = apy - fpy * imp - li * nty + L * cwy
+    bz = apz + g - fpz * imp - li * ntz + L * cwz
 
-    # system matrix (symmetric)
-    d0 = 1.0 / mp
-    m00 = d0 + kk * (1.0 - nx * nx)
-    m11 = d0 + kk * (1.0 - ny * ny)
-    m22 = d0 + kk * (1.0 - nz * nz)
-    m01 = -kk * nx * ny
-    m02 = -kk * nx * nz
-    m12 = -kk * ny * nz
-    if react != 0.0 and not landed:
-        # M_v⁻¹ = I/m + R diag(h²/Jyy, h²/Jxx, 0) Rᵀ
-        ex = h * h / jy
-        ey = h * h / jx
-        im = 1.0 / m
-        m00 += im + ex * r00 * r00 + ey * r01 * r01
-        m11 += im + ex * r10 * r10 + ey * r11 * r11
-        m22 += im + ex * r20 * r20 + ey * r21 * r21
-        m01 += ex * r00 * r10 + ey * r01 * r11
-        m02 += ex * r00 * r20 + ey * r01 * r21
-        m12 += ex * r10 * r20 + ey * r11 * r21
+    # (I/m_p + M_v⁻¹ + (L²/I_p)(I - n nᵀ)) F = b;  M_v⁻¹ = I/m + R diag(h²/Jyy, h²/Jxx, 0) Rᵀ
+    kk = swing * L * L * iip
+    ex = react * h * h * ijy
+    ey = react * h * h * ijx
+    d0 = imp + react * im
+    m00 = d0 + kk * (1.0 - nx * nx) + ex * r00 * r00 + ey * r01 * r01
+    m11 = d0 + kk * (1.0 - ny * ny) + ex * r10 * r10 + ey * r11 * r11
+    m22 = d0 + kk * (1.0 - nz * nz) + ex * r20 * r20 + ey * r21 * r21
+    m01 = -kk * nx * ny + ex * r00 * r10 + ey * r01 * r11
+    m02 = -kk * nx * nz + ex * r00 * r20 + ey * r01 * r21
+    m12 = -kk * ny * nz + ex * r10 * r20 + ey * r11 * r21
     c00 = m11 * m22 - m12 * m12
     c01 = m02 * m12 - m01 * m22
     c02 = m01 * m12 - m02 * m11
@@ -218,80 +207,63 @@ def derivative(x, P, E, landed, hold, xd, out_force):
     Fx = (c00 * bx + c01 * by + c02 * bz) * idet
     Fy = (c01 * bx + c11 * by + c12 * bz) * idet
     Fz = (c02 * bx + c12 * by + c22 * bz) * idet
-    out_force[0] = Fx
-    out_force[1] = Fy
-    out_force[2] = Fz
 
-    # vehicle
-    if landed:
-        for k in range(13):
-            xd[k] = 0.0
-    else:
-        if react != 0.0:
-            fvx -= Fx
-            fvy -= Fy
-            fvz -= Fz
-            # torque d × (-F_B), d = (0, 0, h)
-            Fbx = r00 * Fx + r10 * Fy + r20 * Fz
-            Fby = r01 * Fx + r11 * Fy + r21 * Fz
-            a0x += h * Fby / jx
-            a0y -= h * Fbx / jy
-        xd[0] = vx
-        xd[1] = vy
-        xd[2] = vz
-        xd[3] = fvx / m
-        xd[4] = fvy / m
-        xd[5] = fvz / m
-        xd[6] = 0.5 * (-q1 * wx - q2 * wy - q3 * wz)
-        xd[7] = 0.5 * (q0 * wx + q2 * wz - q3 * wy)
-        xd[8] = 0.5 * (q0 * wy - q1 * wz + q3 * wx)
-        xd[9] = 0.5 * (q0 * wz + q1 * wy - q2 * wx)
-        xd[10] = a0x
-        xd[11] = a0y
-        xd[12] = a0z
-
-    # pendulum
-    if hold:
-        for k in range(13, 19):
-            xd[k] = 0.0
-    else:
-        xd[13] = oy * nz - oz * ny
-        xd[14] = oz * nx - ox * nz
-        xd[15] = ox * ny - oy * nx
-        # I_p ẇ = (-L n) × F + τ_d
-        xd[16] = (-L * (ny * Fz - nz * Fy) + tdx) / ip
-        xd[17] = (-L * (nz * Fx - nx * Fz) + tdy) / ip
-        xd[18] = (-L * (nx * Fy - ny * Fx) + tdz) / ip
+    # vehicle: -F at the pivot
+    ivm = free * im
+    Fbx = r00 * Fx + r10 * Fy + r20 * Fz
+    Fby = r01 * Fx + r11 * Fy + r21 * Fz
+    ax = (fvx - react * Fx) * ivm
+    ay = (fvy - react * Fy) * ivm
+    az = (fvz - react * Fz) * ivm
+    alx = free * (a0x + react * h * Fby * ijx)
+    aly = free * (a0y - react * h * Fbx * ijy)
+    alz = free * a0z
+    hw = 0.5 * free
+    # pendulum: ṅ = w × n, I_p ẇ = (-L n) × F + τ_d
+    sw = swing * iip
+    return (
+        free * vx,
+        free * vy,
+        free * vz,
+        ax,
+        ay,
+        az,
+        hw * (-q1 * wx - q2 * wy - q3 * wz),
+        hw * (q0 * wx + q2 * wz - q3 * wy),
+        hw * (q0 * wy - q1 * wz + q3 * wx),
+        hw * (q0 * wz + q1 * wy - q2 * wx),
+        alx,
+        aly,
+        alz,
+        swing * (oy * nz - oz * ny),
+        swing * (oz * nx - ox * nz),
+        swing * (ox * ny - oy * nx),
+        sw * (-L * (ny * Fz - nz * Fy) + tdx),
+        sw * (-L * (nz * Fx - nx * Fz) + tdy),
+        sw * (-L * (nx * Fy - ny * Fx) + tdz),
+        (e[E_CMD] - x[19]) * itau,
+        (e[E_CMD + 1] - x[20]) * itau,
+        (e[E_CMD + 2] - x[21]) * itau,
+        (e[E_CMD + 3] - x[22]) * itau,
+    ), (Fx, Fy, Fz)
 
 
-@njit(cache=True)
-def _normalise(x, hold):
-    q0, q1, q2, q3 = x[6], x[7], x[8], x[9]
-    s = 1.0 / math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
-    x[6] = q0 * s
-    x[7] = q1 * s
-    x[8] = q2 * s
-    x[9] = q3 * s
-    if hold:
-        x[13] = 0.0
-        x[14] = 0.0
-        x[15] = 1.0
-        x[16] = 0.0
-        x[17] = 0.0
-        x[18] = 0.0
-        return
-    nx, ny, nz = x[13], x[14], x[15]
-    s = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz)
-    nx *= s
-    ny *= s
-    nz *= s
-    x[13] = nx
-    x[14] = ny
-    x[15] = nz
-    wn = x[16] * nx + x[17] * ny + x[18] * nz
-    x[16] -= wn * nx
-    x[17] -= wn * ny
-    x[18] -= wn * nz
+@njit(**_JIT)
+def derivative(x, P, E, landed, hold, xd, out_force):
+    """Array wrapper of `deriv`: xd[:] = dx/dt, out_force[:] = joint force on the pendulum."""
+    xt = (
+        x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], x[10], x[11],
+        x[12], x[13], x[14], x[15], x[16], x[17], x[18], x[19], x[20], x[21], x[22],
+    )  # fmt: skip
+    et = (
+        E[0], E[1], E[2], E[3], E[4], E[5], E[6], E[7], E[8], E[9], E[10], E[11],
+        E[12], E[13], E[14], E[15], E[16], E[17], E[18],
+    )  # fmt: skip
+    d, f = deriv(xt, _load_params(P), et, 1.0 if landed else 0.0, 1.0 if hold else 0.0)
+    for k in range(NX):
+        xd[k] = d[k]
+    for k in range(3):
+        out_force[k] = f[k]
 
 
 def pack_params(params) -> np.ndarray:  # params: SimParams
@@ -323,4 +295,11 @@ def pack_params(params) -> np.ndarray:  # params: SimParams
     P[P_KATT : P_KATT + 3] = ap.attitude_gain_1_s
     P[P_KRATE : P_KRATE + 3] = ap.rate_gain_1_s
     P[P_KD : P_KD + 3] = ap.rate_d_gain
+    P[P_IM] = 1.0 / v.mass_kg
+    P[P_IMP] = 1.0 / pe.mass_kg
+    P[P_IJX] = 1.0 / v.Jxx_kg_m2
+    P[P_IJY] = 1.0 / v.Jyy_kg_m2
+    P[P_IJZ] = 1.0 / v.Jzz_kg_m2
+    P[P_ITAU] = 1.0 / v.motor_tau_s
+    P[P_IIP] = 1.0 / pe.inertia_com_kg_m2
     return P

@@ -17,9 +17,9 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
-def allocate(tx, ty, tz, thrust, arm, kf, km, n_min, n_max, out_rpm):
-    """Motor speeds for body torques (N m) and collective thrust (N), within limits."""
+@njit(cache=True, inline="always", error_model="numpy")
+def allocate(tx, ty, tz, thrust, arm, kf, km, n_min, n_max):
+    """Motor speeds (rpm, 4-tuple) for body torques (N m) and collective thrust (N)."""
     u_min = n_min * n_min
     u_max = n_max * n_max
     c = thrust / (4.0 * kf)
@@ -29,10 +29,9 @@ def allocate(tx, ty, tz, thrust, arm, kf, km, n_min, n_max, out_rpm):
     # roll/pitch differential: spread 2·max(|dr|, |dp|) must fit the range
     spread = 2.0 * max(abs(dr), abs(dp))
     span = u_max - u_min
-    if spread > span:
-        s = span / spread
-        dr *= s
-        dp *= s
+    s = span / spread if spread > span else 1.0
+    dr *= s
+    dp *= s
     big = max(abs(dr), abs(dp))
     # collective: as close as possible to the request while the differential fits
     c = min(max(c, u_min + big), u_max - big)
@@ -45,10 +44,20 @@ def allocate(tx, ty, tz, thrust, arm, kf, km, n_min, n_max, out_rpm):
     u2 = c + dr - dy
     u3 = c + dp + dy
     u4 = c - dr - dy
-    out_rpm[0] = math.sqrt(min(max(u1, u_min), u_max))
-    out_rpm[1] = math.sqrt(min(max(u2, u_min), u_max))
-    out_rpm[2] = math.sqrt(min(max(u3, u_min), u_max))
-    out_rpm[3] = math.sqrt(min(max(u4, u_min), u_max))
+    # abs(): provably non-negative, so LLVM emits a plain sqrt instruction (vectorisable)
+    return (
+        math.sqrt(abs(min(max(u1, u_min), u_max))),
+        math.sqrt(abs(min(max(u2, u_min), u_max))),
+        math.sqrt(abs(min(max(u3, u_min), u_max))),
+        math.sqrt(abs(min(max(u4, u_min), u_max))),
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def _allocate_array(tx, ty, tz, thrust, arm, kf, km, n_min, n_max, out_rpm):
+    rpm = allocate(tx, ty, tz, thrust, arm, kf, km, n_min, n_max)
+    for k in range(4):
+        out_rpm[k] = rpm[k]
 
 
 def mix(rpm: np.ndarray, arm_m: float, kf: float, km: float) -> tuple[np.ndarray, float]:
@@ -80,7 +89,7 @@ def inverse_mix(
     """Motor speeds (rpm) for the requested torques and thrust (saturating as `allocate`)."""
     out = np.zeros(4)
     n_max = n_max_rpm if math.isfinite(n_max_rpm) else 1e12
-    allocate(
+    _allocate_array(
         float(torque_Nm[0]),
         float(torque_Nm[1]),
         float(torque_Nm[2]),

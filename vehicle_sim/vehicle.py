@@ -14,6 +14,13 @@ import numpy as np
 from motion_capture.frames import euler_to_quat, matrix_to_quat, quat_normalize, quat_to_matrix
 from vehicle_sim.autopilot import A_QSP, A_RATE_FF, A_THRUST, NA
 from vehicle_sim.dynamics import (
+    E_CMD,
+    E_FP,
+    E_FV,
+    E_FVD,
+    E_PB,
+    E_PP,
+    NE,
     NX,
     X_N,
     X_OMEGA,
@@ -22,6 +29,7 @@ from vehicle_sim.dynamics import (
     X_RPM,
     X_VEL,
     X_W,
+    derivative,
     pack_params,
     pendulum_point_arm,
 )
@@ -37,17 +45,16 @@ from vehicle_sim.stepper import (
     D_TV0,
     D_TV1,
     D_WIND,
-    M_ARMED,
-    M_FALLEN,
-    M_FROZEN,
-    M_HOLD,
-    M_LANDED,
-    M_STEP,
     NAUX,
     ND,
-    NM,
-    run,
-    state_derivative,
+    NS,
+    S_ARMED,
+    S_FALLEN,
+    S_FROZEN,
+    S_HOLD,
+    S_LANDED,
+    S_STEP,
+    run_single,
 )
 
 TARGETS = ("pendulum", "vehicle")
@@ -133,11 +140,17 @@ class QuadPendulumSim:
         # The model is deterministic; the seed is kept for callers that add noise.
         self.seed = seed
         self._P = pack_params(self.params)
-        self._X = np.zeros((1, NX))
-        self._A = np.zeros((1, NA))
-        self._D = np.zeros((1, ND))
-        self._M = np.zeros((1, NM), dtype=np.int64)
-        self._AUX = np.zeros((1, NAUX))
+        # one column of the kernel's structure-of-arrays layout, with row views
+        self._X = np.zeros((NX, 1))
+        self._A = np.zeros((NA, 1))
+        self._D = np.zeros((ND, 1))
+        self._S = np.zeros((NS, 1))
+        self._AUX = np.zeros((NAUX, 1))
+        self._x = self._X[:, 0]
+        self._a = self._A[:, 0]
+        self._d = self._D[:, 0]
+        self._s = self._S[:, 0]
+        self._aux = self._AUX[:, 0]
         self.reset()
 
     # --- set-up ----------------------------------------------------------------------
@@ -156,16 +169,16 @@ class QuadPendulumSim:
         In the air the rotors start at hover speed and the set-point is level hover thrust;
         on the ground they are stopped and the thrust set-point is 0.
         """
-        self._X[0] = initial_state(self.params, pos_m, r_m, s_m, landed, yaw_rad, vel_m_s)
-        self._D[0] = 0.0
-        self._D[0, [D_TP0, D_TP1, D_TV0, D_TV1]] = -1.0
-        self._M[0] = 0
-        self._M[0, M_LANDED] = int(landed)
-        self._M[0, M_ARMED] = 1
-        self._AUX[0] = 0.0
-        self._A[0] = 0.0
-        self._A[0, A_QSP : A_QSP + 4] = euler_to_quat(0.0, 0.0, yaw_rad)
-        self._A[0, A_THRUST] = 0.0 if landed else self.params.hover_thrust_norm
+        self._x[:] = initial_state(self.params, pos_m, r_m, s_m, landed, yaw_rad, vel_m_s)
+        self._d[:] = 0.0
+        self._d[[D_TP0, D_TP1, D_TV0, D_TV1]] = -1.0
+        self._s[:] = 0.0
+        self._s[S_LANDED] = float(landed)
+        self._s[S_ARMED] = 1.0
+        self._aux[:] = 0.0
+        self._a[:] = 0.0
+        self._a[A_QSP : A_QSP + 4] = euler_to_quat(0.0, 0.0, yaw_rad)
+        self._a[A_THRUST] = 0.0 if landed else self.params.hover_thrust_norm
 
     def set_attitude_target(self, quat_wxyz, thrust_norm: float, body_rates_rad_s=None) -> None:
         """Attitude set-point (body -> W), collective thrust 0..1 of T_max (PX4 semantics),
@@ -175,10 +188,10 @@ class QuadPendulumSim:
             raise ValueError(f"quat_wxyz must be a finite 4-vector, got {quat_wxyz!r}")
         if not math.isfinite(thrust_norm):
             raise ValueError(f"thrust_norm must be finite, got {thrust_norm!r}")
-        self._A[0, A_QSP : A_QSP + 4] = quat_normalize(q)
-        self._A[0, A_THRUST] = min(max(float(thrust_norm), 0.0), 1.0)
+        self._a[A_QSP : A_QSP + 4] = quat_normalize(q)
+        self._a[A_THRUST] = min(max(float(thrust_norm), 0.0), 1.0)
         rates = np.zeros(3) if body_rates_rad_s is None else _vec3(body_rates_rad_s, "body_rates")
-        self._A[0, A_RATE_FF : A_RATE_FF + 3] = rates
+        self._a[A_RATE_FF : A_RATE_FF + 3] = rates
 
     def apply_impulse(
         self, impulse_Ns, duration_s: float = 0.01, target: str = "pendulum", point_b=None
@@ -197,7 +210,7 @@ class QuadPendulumSim:
             raise ValueError(f"target must be one of {TARGETS}, got {target!r}")
         point = np.zeros(3) if point_b is None else _vec3(point_b, "point_b")
         t0 = self.t_s
-        d = self._D[0]
+        d = self._d
         if target == "pendulum":
             d[D_FP : D_FP + 3] = J / duration_s
             d[D_PP : D_PP + 3] = point
@@ -209,22 +222,22 @@ class QuadPendulumSim:
 
     def set_wind(self, force_N) -> None:
         """Constant force on the vehicle's centre of mass (W), until changed."""
-        self._D[0, D_WIND : D_WIND + 3] = _vec3(force_N, "force_N")
+        self._d[D_WIND : D_WIND + 3] = _vec3(force_N, "force_N")
 
     def hold_pendulum(self, enabled: bool) -> None:
         """A stand keeps the pendulum upright in W and at rest (it still loads the vehicle)."""
-        self._M[0, M_HOLD] = int(bool(enabled))
+        self._s[S_HOLD] = float(bool(enabled))
         if enabled:
-            self._X[0, X_N : X_N + 3] = (0.0, 0.0, 1.0)
-            self._X[0, X_W : X_W + 3] = 0.0
+            self._x[X_N : X_N + 3] = (0.0, 0.0, 1.0)
+            self._x[X_W : X_W + 3] = 0.0
 
     def freeze(self, enabled: bool) -> None:
         """While frozen, step() only advances time: the physics is held still."""
-        self._M[0, M_FROZEN] = int(bool(enabled))
+        self._s[S_FROZEN] = float(bool(enabled))
 
     def set_armed(self, armed: bool) -> None:
         """Disarmed: rotor speed commands are zero (the rotors spin down with their lag)."""
-        self._M[0, M_ARMED] = int(bool(armed))
+        self._s[S_ARMED] = float(bool(armed))
 
     # --- running ---------------------------------------------------------------------
 
@@ -232,45 +245,59 @@ class QuadPendulumSim:
         if n < 0:
             raise ValueError(f"n must be non-negative, got {n!r}")
         if n:
-            run(self._X, self._P, self._A, self._D, self._M, self._AUX, int(n))
+            run_single(self._X, self._P, self._A, self._D, self._S, self._AUX, int(n))
 
     @property
     def t_s(self) -> float:
-        return float(self._M[0, M_STEP]) * self.params.dt_s
+        return float(self._s[S_STEP]) * self.params.dt_s
 
     @property
     def armed(self) -> bool:
-        return bool(self._M[0, M_ARMED])
+        return bool(self._s[S_ARMED])
 
     @property
     def frozen(self) -> bool:
-        return bool(self._M[0, M_FROZEN])
+        return bool(self._s[S_FROZEN])
 
     @property
     def holding_pendulum(self) -> bool:
-        return bool(self._M[0, M_HOLD])
+        return bool(self._s[S_HOLD])
 
     def state_vector(self) -> np.ndarray:
         """Copy of the raw state (layout in `vehicle_sim.dynamics`)."""
-        return self._X[0].copy()
+        return self._x[:].copy()
 
     def set_state_vector(self, x: np.ndarray) -> None:
         """Replace the raw state (tests and studies); quaternion and n must be unit."""
         x = np.asarray(x, dtype=float)
         if x.shape != (NX,) or not np.all(np.isfinite(x)):
             raise ValueError(f"state must be a finite {NX}-vector")
-        self._X[0] = x
+        self._x[:] = x
+
+    def _derivative_now(self, on_p: bool, on_v: bool) -> tuple[np.ndarray, np.ndarray]:
+        """State derivative and joint force with the loads acting now."""
+        d = self._d
+        E = np.zeros(NE)
+        E[E_FVD : E_FVD + 3] = d[D_FV : D_FV + 3] * on_v
+        E[E_FV : E_FV + 3] = d[D_WIND : D_WIND + 3] + E[E_FVD : E_FVD + 3]
+        E[E_PB : E_PB + 3] = d[D_PB : D_PB + 3]
+        E[E_FP : E_FP + 3] = d[D_FP : D_FP + 3] * on_p
+        E[E_PP : E_PP + 3] = d[D_PP : D_PP + 3]
+        E[E_CMD : E_CMD + 4] = self._aux[AUX_CMD : AUX_CMD + 4]
+        xd = np.zeros(NX)
+        fj = np.zeros(3)
+        derivative(self._x, self._P, E, bool(self._s[S_LANDED]), bool(self._s[S_HOLD]), xd, fj)
+        return xd, fj
 
     def truth(self) -> GroundTruth:
-        x = self._X[0]
+        x = self._x
         p = self.params
         L = p.pendulum.com_length_m
         t = self.t_s
-        xd = np.zeros(NX)
-        fj = np.zeros(3)
-        state_derivative(
-            x, self._P, self._AUX[0, AUX_CMD : AUX_CMD + 4], self._D[0], self._M[0], t, xd, fj
-        )
+        d = self._d
+        on_p = d[D_TP0] <= t < d[D_TP1]
+        on_v = d[D_TV0] <= t < d[D_TV1]
+        xd, fj = self._derivative_now(on_p, on_v)
         q = x[X_QUAT : X_QUAT + 4].copy()
         n = x[X_N : X_N + 3].copy()
         w = x[X_W : X_W + 3].copy()
@@ -278,9 +305,6 @@ class QuadPendulumSim:
         pivot = pos + quat_to_matrix(q) @ np.array([0.0, 0.0, p.vehicle.pivot_offset_m])
         rel = L * n
         rel_dot = L * np.cross(w, n)
-        d = self._D[0]
-        on_p = d[D_TP0] <= t < d[D_TP1]
-        on_v = d[D_TV0] <= t < d[D_TV1]
         rpm = x[X_RPM : X_RPM + 4].copy()
         return GroundTruth(
             t_s=t,
@@ -301,8 +325,8 @@ class QuadPendulumSim:
             thrust_N=float(p.vehicle.kf_N_per_rpm2 * np.sum(rpm**2)),
             disturbance_force_N=d[D_FP : D_FP + 3].copy() if on_p else np.zeros(3),
             disturbance_vehicle_force_N=d[D_FV : D_FV + 3].copy() if on_v else np.zeros(3),
-            fallen=bool(self._M[0, M_FALLEN]),
-            landed=bool(self._M[0, M_LANDED]),
+            fallen=bool(self._s[S_FALLEN]),
+            landed=bool(self._s[S_LANDED]),
             pendulum_omega_rad_s=w,
             joint_force_N=fj,
         )
