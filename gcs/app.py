@@ -73,6 +73,8 @@ class FlightResult:
     interrupted: bool
     mission_completed: bool
     frames: FrameRecorder
+    vehicle_armed: bool = False  # at the end, as the vehicle last reported it
+    vehicle_landed_state: int = 0  # MAV_LANDED_STATE at the end (1 on the ground)
 
 
 def make_controller(config: FlypendConfig) -> Any:
@@ -542,6 +544,8 @@ class GroundStation:
             interrupted=sup.interrupted,
             mission_completed=sup.mission_completed,
             frames=self.frames,
+            vehicle_armed=bool(self.link.status.armed),
+            vehicle_landed_state=int(self.link.status.landed_state),
         )
 
     @staticmethod
@@ -570,3 +574,122 @@ def open_run(runs_dir: str | Path) -> RunFiles:
     from gcs.flight_log import new_run_dir
 
     return RunFiles(new_run_dir(runs_dir))
+
+
+@dataclass(frozen=True)
+class SimRequest:
+    """`--sim`: the bundled simulator's settings (None = its defaults)."""
+
+    latency: str | None = None
+    seed: int | None = None
+    extra_args: tuple[str, ...] = ()
+
+
+@dataclass
+class FlightPlan:
+    """Everything one run of `flypend-gcs` needs, from the CLI or from a test."""
+
+    config: FlypendConfig
+    mission: Scenario
+    run_files: RunFiles
+    telemetry_sink: str = "off"
+    signing_key: bytes | None = None
+    signing_key_text: str | None = None  # passed on to the simulator
+    no_pendulum: bool = False
+    sim: SimRequest | None = None
+    handle_signals: bool = False
+    echo: TextIO | None = field(default_factory=lambda: sys.stderr)
+    # Tests: wrap the mocap source (e.g. to stop it mid-flight), watch the station start.
+    wrap_mocap: Callable[[Any], Any] | None = None
+    on_start: Callable[[GroundStation, Any], None] | None = None
+    max_wall_s: float | None = None
+
+
+def fly(plan: FlightPlan) -> FlightResult:
+    """Open the link, the mocap receiver and telemetry (and start the simulator), fly.
+
+    Raises StationError for what the user must fix (bad link string, port in use, object
+    names missing from the stream, bad telemetry sink), SimLaunchError if `--sim` fails.
+    """
+    import signal
+
+    from gcs.link import LinkError, MavLink
+    from gcs.sim_launcher import sim_command, start_sim
+    from gcs.telemetry import Telemetry, TelemetryError
+    from motion_capture.receiver import ViconReceiver
+
+    config, files, st = plan.config, plan.run_files, plan.config.station
+    sim = link = receiver = telemetry = None
+    try:
+        link_conn = "udpin:127.0.0.1:0" if plan.sim is not None else st.link
+        try:
+            link = MavLink(link_conn, signing_key=plan.signing_key, tlog_path=files.tlog)
+        except LinkError as exc:
+            raise StationError(str(exc)) from None
+        bind = "127.0.0.1:0" if plan.sim is not None else st.mocap_bind
+        try:
+            receiver = ViconReceiver(bind, None if plan.sim else (st.mocap_source or None))
+        except (ValueError, OSError) as exc:
+            raise StationError(f"cannot receive mocap on {bind}: {exc}") from None
+        try:
+            telemetry = Telemetry(
+                plan.telemetry_sink,
+                "flypend-gcs",
+                recording_name=f"{plan.mission.name} {config.control.controller}",
+                pendulum_length_m=config.control.pendulum_length_m,
+            )
+        except TelemetryError as exc:
+            raise StationError(str(exc)) from None
+        if plan.sim is not None:
+            cmd = sim_command(
+                mavlink_port=link.local_address[1],
+                mocap_port=receiver.address[1],
+                latency=plan.sim.latency,
+                seed=plan.sim.seed,
+                signing_key=plan.signing_key_text,
+                extra=plan.sim.extra_args,
+            )
+            sim = start_sim(cmd, files.folder / "sim.log")
+            _say(plan.echo, sim.ready_line)
+        host, port = receiver.address[:2]
+        _say(plan.echo, f"mocap on {host}:{port}, link {link_conn}")
+        _say(plan.echo, f"run folder {files.folder}, telemetry {plan.telemetry_sink}")
+        mocap = plan.wrap_mocap(receiver) if plan.wrap_mocap is not None else receiver
+        settings = StationSettings(
+            config=config,
+            mission=plan.mission,
+            telemetry_sink=plan.telemetry_sink,
+            run_files=files,
+            no_pendulum=plan.no_pendulum,
+            echo=plan.echo,
+            max_wall_s=plan.max_wall_s,
+        )
+        station = GroundStation(settings, link, mocap, telemetry=telemetry)
+        link = receiver = telemetry = None  # the station closes them from here on
+        if plan.on_start is not None:
+            plan.on_start(station, sim)
+        previous = {}
+        if plan.handle_signals:
+
+            def on_signal(signum: int, _frame: object) -> None:
+                station.request_stop()
+
+            previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            return station.run()
+        finally:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+    finally:
+        for obj in (telemetry, link, receiver):
+            if obj is not None:
+                with contextlib.suppress(Exception):
+                    obj.close()
+        if sim is not None:
+            status = sim.stop()
+            _say(plan.echo, f"simulator stopped (exit {status})")
+
+
+def _say(echo: TextIO | None, text: str) -> None:
+    if echo is not None:
+        print(f"flypend-gcs: {text}", file=echo, flush=True)

@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import signal
 import sys
 from collections.abc import Sequence
 from typing import Any, NoReturn
@@ -169,86 +168,32 @@ def run(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     config, mission, key = _load(args)
 
-    from gcs.app import GroundStation, StationError, StationSettings, open_run
-    from gcs.link import LinkError, MavLink
-    from gcs.telemetry import Telemetry, TelemetryError
-    from motion_capture.receiver import ViconReceiver
+    from gcs.app import FlightPlan, SimRequest, StationError, fly, open_run
+    from gcs.sim_launcher import SimLaunchError
 
     try:
         run_files = open_run(config.station.runs_dir)
     except OSError as exc:
-        raise UsageError(
-            f"cannot create the run folder under {config.station.runs_dir}: {exc}"
-        ) from None
-    sink = resolve_rerun(config.station.rerun, str(run_files.rrd))
-    sim = None
-    link = receiver = telemetry = None
+        where = config.station.runs_dir
+        raise UsageError(f"cannot create the run folder under {where}: {exc}") from None
+    plan = FlightPlan(
+        config=config,
+        mission=mission,
+        run_files=run_files,
+        telemetry_sink=resolve_rerun(config.station.rerun, str(run_files.rrd)),
+        signing_key=key,
+        signing_key_text=args.signing_key,
+        no_pendulum=args.no_pendulum,
+        sim=SimRequest(latency=args.latency, seed=args.seed) if args.sim else None,
+        handle_signals=True,
+    )
     try:
-        try:
-            if args.sim:
-                link = MavLink("udpin:127.0.0.1:0", signing_key=key, tlog_path=run_files.tlog)
-                receiver = ViconReceiver("127.0.0.1:0")
-            else:
-                link = MavLink(config.station.link, signing_key=key, tlog_path=run_files.tlog)
-                receiver = ViconReceiver(
-                    config.station.mocap_bind, config.station.mocap_source or None
-                )
-        except LinkError as exc:
-            raise UsageError(str(exc)) from None
-        except (ValueError, OSError) as exc:
-            raise UsageError(
-                f"cannot receive mocap on {config.station.mocap_bind}: {exc}"
-            ) from None
-        try:
-            telemetry = Telemetry(
-                sink, "flypend-gcs", pendulum_length_m=config.control.pendulum_length_m
-            )
-        except TelemetryError as exc:
-            raise UsageError(str(exc)) from None
-        if args.sim:
-            from gcs.sim_launcher import SimLaunchError, sim_command, start_sim
-
-            cmd = sim_command(
-                mavlink_port=link.local_address[1],
-                mocap_port=receiver.address[1],
-                latency=args.latency,
-                seed=args.seed,
-                signing_key=args.signing_key,
-            )
-            try:
-                sim = start_sim(cmd, run_files.folder / "sim.log")
-            except SimLaunchError as exc:
-                print(f"{PROG}: {exc}", file=sys.stderr)
-                return 1
-            print(f"{PROG}: {sim.ready_line}", file=sys.stderr)
-        print(f"{PROG}: run folder {run_files.folder}, telemetry {sink}", file=sys.stderr)
-        settings = StationSettings(
-            config=config,
-            mission=mission,
-            telemetry_sink=sink,
-            run_files=run_files,
-            no_pendulum=args.no_pendulum,
-        )
-        station = GroundStation(settings, link, receiver, telemetry=telemetry)
-        link = receiver = telemetry = None  # the station closes them
-
-        def on_signal(signum: int, _frame: object) -> None:
-            station.request_stop()
-
-        previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-        try:
-            result = station.run()
-        except StationError as exc:
-            raise UsageError(str(exc)) from None
-        finally:
-            for s, handler in previous.items():
-                signal.signal(s, handler)
-    finally:
-        for obj in (telemetry, link, receiver):
-            if obj is not None:
-                obj.close()
-        if sim is not None:
-            sim.stop()
+        result = fly(plan)
+    except StationError as exc:
+        raise UsageError(str(exc)) from None
+    except SimLaunchError as exc:
+        print(f"{PROG}: {exc}", file=sys.stderr)
+        return 1
     _print_summary(result, mission, run_files)
     return result.exit_code
 
