@@ -213,6 +213,7 @@ def start_sim(
     n_clients: int = 1,
     mocap: bool = True,
     signing_keys: list[bytes | None] | None = None,
+    extra_mavlink: list[str] | None = None,
 ) -> SimProcess:
     """`flypend-sim` with one udpout link per client and a mocap port; waits until ready."""
     ports = [free_udp_port() for _ in range(n_clients)]
@@ -225,7 +226,9 @@ def start_sim(
     cmd = [sys.executable, "-m", "vehicle_sim.cli"]
     for p in ports:
         cmd += ["--mavlink", f"udpout:127.0.0.1:{p}"]
-    if not ports:
+    for url in extra_mavlink or []:
+        cmd += ["--mavlink", url]
+    if not ports and not extra_mavlink:
         cmd += ["--mavlink", "off"]
     cmd += ["--mocap-out", f"127.0.0.1:{mocap_port}" if mocap else "off"]
     cmd += list(args)

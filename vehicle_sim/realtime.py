@@ -48,6 +48,8 @@ DEFAULT_MOCAP_OUT = "127.0.0.1:51001"
 STARTS = ("hover", "ground")
 AUTOPILOTS = ("px4", "ardupilot")
 STACK_PERIOD_STEPS = 4
+SETPOINT_IDS = frozenset({82})  # SET_ATTITUDE_TARGET
+COMMAND_IDS = frozenset({75, 76, 11})  # COMMAND_INT, COMMAND_LONG, SET_MODE
 STAND_RELEASE_HEIGHT_M = 0.3
 # The paper's profile: 0.5 mm and 0.2° per axis; --noise-mm scales both together.
 PAPER_NOISE = NoiseProfile()
@@ -427,6 +429,8 @@ class RealtimeSimulator:
             "setpoints_ignored": c["setpoints_ignored"],
             "rejected_unsigned": sum(sc.unsigned.values()) if sc else 0,
             "rejected_bad_signature": sum(sc.bad_signature.values()) if sc else 0,
+            "signing_rejected_setpoints": sc.rejected(SETPOINT_IDS) if sc else 0,
+            "signing_rejected_commands": sc.rejected(COMMAND_IDS) if sc else 0,
             "commands": vc.get("commands", 0),
             "commands_unsupported": vc.get("commands_unsupported", 0),
             "failsafes": c["failsafes"],
