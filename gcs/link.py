@@ -14,18 +14,13 @@ link's own clock, seconds since the link was opened.
 from __future__ import annotations
 
 import contextlib
-import errno
 import io
 import math
 import os
-import re
-import socket
-import stat
 import struct
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -36,15 +31,32 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs import signing
+from gcs.link_endpoint import (
+    DEFAULT_SERIAL_BAUD,
+    GCS_COMPONENT_ID,
+    GCS_SYSTEM_ID,
+    Endpoint,
+    LinkError,
+    open_connection,
+    parse_endpoint,
+)
+from gcs.link_records import (
+    LANDED_STATE_NAMES,
+    MAV_RESULT_ACCEPTED,
+    LinkCounters,
+    PendingCommand,
+    PendingParam,
+    StatusText,
+    VehicleInfo,
+    VehicleStatus,
+    result_name,
+)
 from motion_capture import frames
 
-GCS_SYSTEM_ID = 255
-GCS_COMPONENT_ID = 190
 HEARTBEAT_PERIOD_S = 1.0
 LINK_LOST_AFTER_S = 3.0
 # A set-point stream with a gap longer than this counts as broken (PX4 wants > 2 Hz).
 SETPOINT_STREAM_GAP_S = 0.5
-DEFAULT_SERIAL_BAUD = 115200  # pymavlink's default
 
 # SET_ATTITUDE_TARGET type_mask: ignore the three body rates -> attitude + thrust.
 ATTITUDE_THRUST_TYPE_MASK = 7
@@ -73,27 +85,19 @@ GUID_OPTIONS_THRUST_BIT = 8
 PX4_FORCE_ARM_MAGIC = 21196
 ARDUPILOT_FORCE_ARM_MAGIC = 2989
 
-MAV_RESULT_ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
 MAV_RESULT_TEMPORARILY_REJECTED = mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
 MAV_RESULT_IN_PROGRESS = mavlink2.MAV_RESULT_IN_PROGRESS
 
-LANDED_STATE_NAMES = {0: "undefined", 1: "on_ground", 2: "in_air", 3: "takeoff", 4: "landing"}
-
-_INT_PARAM_TYPES = frozenset(
-    {
-        mavlink2.MAV_PARAM_TYPE_UINT8,
-        mavlink2.MAV_PARAM_TYPE_INT8,
-        mavlink2.MAV_PARAM_TYPE_UINT16,
-        mavlink2.MAV_PARAM_TYPE_INT16,
-        mavlink2.MAV_PARAM_TYPE_UINT32,
-        mavlink2.MAV_PARAM_TYPE_INT32,
-    }
-)
+# struct codes of integer parameter types, for PX4's bytewise encoding into the float.
+_INT_PARAM_CODES = {
+    mavlink2.MAV_PARAM_TYPE_UINT8: "<B",
+    mavlink2.MAV_PARAM_TYPE_INT8: "<b",
+    mavlink2.MAV_PARAM_TYPE_UINT16: "<H",
+    mavlink2.MAV_PARAM_TYPE_INT16: "<h",
+    mavlink2.MAV_PARAM_TYPE_UINT32: "<I",
+    mavlink2.MAV_PARAM_TYPE_INT32: "<i",
+}
 _NAN21 = [math.nan] + [0.0] * 20
-
-
-class LinkError(Exception):
-    """A link that cannot be opened; `str(err)` is one line meant for the user."""
 
 
 class AttitudeCommandLike(Protocol):
@@ -103,246 +107,6 @@ class AttitudeCommandLike(Protocol):
     quat_wxyz: Any
     thrust_norm: float
     thrust_norm_level: float
-
-
-# --- Connection strings ------------------------------------------------------------------
-
-_NET_SCHEMES = ("udpin", "udpout", "udp", "udpbcast", "tcp", "tcpin")
-_LISTENING_SCHEMES = ("udpin", "udp", "tcpin")
-_CONN_HELP = (
-    "expected udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT "
-    "or a serial device such as /dev/ttyUSB0:921600"
-)
-_SERIAL_RE = re.compile(r"^(?P<dev>.+?)(?:[:,](?P<baud>\d+))?$")
-
-
-@dataclass(frozen=True)
-class Endpoint:
-    """A parsed connection string: a network endpoint or a serial device."""
-
-    kind: str  # one of _NET_SCHEMES, or "serial"
-    host: str = ""
-    port: int = 0
-    device: str = ""
-    baud: int = 0
-
-    @property
-    def listening(self) -> bool:
-        return self.kind in _LISTENING_SCHEMES
-
-
-def parse_endpoint(conn: str) -> Endpoint:
-    """Check a pymavlink connection string; LinkError naming what is wrong."""
-    text = conn.strip()
-    if not text:
-        raise LinkError(f"empty connection string; {_CONN_HELP}")
-    scheme, sep, rest = text.partition(":")
-    if sep and scheme.lower() in _NET_SCHEMES:
-        return _parse_net(text, scheme.lower(), rest)
-    if _looks_like_serial(text):
-        return _parse_serial(text)
-    if sep and re.fullmatch(r"[A-Za-z0-9.\-]+:\d+", text):
-        # pymavlink reads a bare HOST:PORT as a listening UDP endpoint.
-        return _parse_net(text, "udp", text)
-    raise LinkError(f"bad connection string {conn!r}: {_CONN_HELP}")
-
-
-def _looks_like_serial(text: str) -> bool:
-    return text.startswith("/") or re.match(r"^(COM\d+|\\\\\.\\)", text, re.IGNORECASE) is not None
-
-
-def _parse_net(conn: str, scheme: str, rest: str) -> Endpoint:
-    if rest.startswith("["):
-        raise LinkError(f"bad connection string {conn!r}: pymavlink links are IPv4 only")
-    host, sep, port_text = rest.rpartition(":")
-    if not sep or not host or ":" in host:
-        raise LinkError(f"bad connection string {conn!r}: expected {scheme}:HOST:PORT")
-    try:
-        port = int(port_text)
-    except ValueError:
-        raise LinkError(
-            f"bad connection string {conn!r}: port {port_text!r} is not a number"
-        ) from None
-    lowest = 0 if scheme in _LISTENING_SCHEMES else 1
-    if not lowest <= port <= 65535:
-        raise LinkError(f"bad connection string {conn!r}: port must be in {lowest}..65535")
-    return Endpoint(kind=scheme, host=host, port=port)
-
-
-def _parse_serial(conn: str) -> Endpoint:
-    match = _SERIAL_RE.match(conn)
-    assert match is not None  # the pattern matches every non-empty string
-    device = match.group("dev")
-    baud = int(match.group("baud")) if match.group("baud") else DEFAULT_SERIAL_BAUD
-    if baud <= 0:
-        raise LinkError(f"bad connection string {conn!r}: baud rate must be positive")
-    if device.startswith("/"):
-        if not os.path.exists(device):
-            raise LinkError(f"serial device {device} does not exist (connection {conn!r})")
-        mode = os.stat(device).st_mode
-        if not stat.S_ISCHR(mode):
-            raise LinkError(f"{device} is not a serial device (connection {conn!r})")
-    return Endpoint(kind="serial", device=device, baud=baud)
-
-
-def _check_udp_port_free(host: str, port: int) -> None:
-    # pymavlink binds with SO_REUSEADDR, which on Linux lets a second station bind the same
-    # UDP port and silently share (or lose) the vehicle's datagrams; a plain bind detects it.
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        try:
-            probe.bind((host, port))
-        except OSError as exc:
-            if exc.errno == errno.EADDRINUSE:
-                raise OSError(
-                    exc.errno, f"UDP port {port} is already in use (another ground station?)"
-                ) from None
-            raise
-
-
-def _open(endpoint: Endpoint, conn: str) -> mavutil.mavfile:
-    ids = {"source_system": GCS_SYSTEM_ID, "source_component": GCS_COMPONENT_ID}
-    # pymavlink prints reconnect chatter ("sleeping", "EOF on TCP socket") to stdout.
-    with contextlib.redirect_stdout(io.StringIO()):
-        try:
-            if endpoint.kind == "serial":
-                return mavutil.mavserial(endpoint.device, baud=endpoint.baud, **ids)
-            # pymavlink resolves UDP hosts lazily and drops send errors: resolve now.
-            host = socket.gethostbyname(endpoint.host)
-            address = f"{host}:{endpoint.port}"
-            if endpoint.kind in ("udpin", "udp") and endpoint.port != 0:
-                _check_udp_port_free(host, endpoint.port)
-            if endpoint.kind == "tcp":
-                return mavutil.mavtcp(address, retries=0, reconnect_delay=0.2, **ids)
-            if endpoint.kind == "tcpin":
-                return mavutil.mavtcpin(address, **ids)
-            return mavutil.mavudp(
-                address,
-                input=endpoint.kind in ("udpin", "udp"),
-                broadcast=endpoint.kind == "udpbcast",
-                **ids,
-            )
-        except Exception as exc:  # socket.gaierror, OSError, serial.SerialException
-            reason = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
-            raise LinkError(f"cannot open link {conn!r}: {reason}") from None
-
-
-# --- What the link knows about the vehicle -----------------------------------------------
-
-
-@dataclass(frozen=True)
-class VehicleInfo:
-    """The vehicle found from its first heartbeat."""
-
-    autopilot: str  # "px4" | "ardupilot" | "generic"
-    system_id: int
-    component_id: int
-    mav_type: int
-    autopilot_id: int
-
-
-@dataclass
-class VehicleStatus:
-    """Latest state reported by the vehicle; times are the loop's `now_s` at reception."""
-
-    armed: bool = False
-    mode: str = "UNKNOWN"
-    custom_mode: int = 0
-    base_mode: int = 0
-    system_status: int = 0
-    landed_state: int = 0  # MAV_LANDED_STATE (EXTENDED_SYS_STATE); 0 = undefined
-    last_heartbeat_s: float | None = None
-    link_lost: bool = False  # a heartbeat was seen, then none for LINK_LOST_AFTER_S
-
-    def heartbeat_age_s(self, now_s: float) -> float:
-        if self.last_heartbeat_s is None:
-            return math.inf
-        return now_s - self.last_heartbeat_s
-
-    @property
-    def landed_state_name(self) -> str:
-        return LANDED_STATE_NAMES.get(self.landed_state, f"state({self.landed_state})")
-
-
-@dataclass
-class LinkCounters:
-    sent: int = 0
-    received: int = 0
-    bad_data: int = 0  # malformed bytes and frames (CRC, length), signing rejects excluded
-    signing_rejects: int = 0  # unsigned / badly signed / replayed packets dropped
-    unknown: int = 0  # well-framed messages of ids outside the dialect
-    foreign: int = 0  # messages from systems other than the vehicle, ignored
-    heartbeats_sent: int = 0
-    setpoints_sent: int = 0
-    invalid_setpoints: int = 0  # non-finite commands, dropped instead of sent
-    invalid_odometry: int = 0  # non-finite poses, dropped instead of sent
-    command_retries: int = 0
-    command_timeouts: int = 0
-    param_retries: int = 0
-    param_timeouts: int = 0
-    link_closed: int = 0  # TCP peer closed the connection
-
-
-def result_name(result: int | None) -> str:
-    if result is None:
-        return "NO_ACK"
-    entry = mavlink2.enums["MAV_RESULT"].get(result)
-    return entry.name.removeprefix("MAV_RESULT_") if entry else f"RESULT_{result}"
-
-
-@dataclass(eq=False)
-class PendingCommand:
-    """A COMMAND_LONG in flight. `done` once ACKed (any result) or timed out."""
-
-    command: int
-    params: tuple[float, ...]
-    timeout_s: float
-    retries: int
-    attempts: int = 1
-    deadline_s: float | None = None  # set by the first poll after sending
-    done: bool = False
-    result: int | None = None  # MAV_RESULT, None until ACKed
-    progress: int = 0
-    timed_out: bool = False
-
-    @property
-    def accepted(self) -> bool:
-        return self.done and self.result == MAV_RESULT_ACCEPTED
-
-    @property
-    def result_name(self) -> str:
-        return "TIMEOUT" if self.timed_out else result_name(self.result)
-
-
-@dataclass(eq=False)
-class PendingParam:
-    """A PARAM_SET or PARAM_REQUEST_READ waiting for its PARAM_VALUE."""
-
-    name: str
-    requested: float | None  # the value asked for (None for a read)
-    param_type: int
-    timeout_s: float
-    retries: int
-    attempts: int = 1
-    deadline_s: float | None = None
-    done: bool = False
-    value: float | None = None
-    timed_out: bool = False
-
-    @property
-    def accepted(self) -> bool:
-        """Read: a value arrived. Set: the vehicle confirmed the requested value."""
-        if not self.done or self.value is None:
-            return False
-        if self.requested is None:
-            return True
-        return math.isclose(self.value, self.requested, rel_tol=1e-6, abs_tol=1e-6)
-
-
-@dataclass(frozen=True)
-class StatusText:
-    t_s: float
-    severity: int
-    text: str
 
 
 # --- The link ------------------------------------------------------------------------------
@@ -366,7 +130,7 @@ class MavLink:
         self.conn_str = conn
         self._clock = clock
         self._t0_s = clock()
-        self._conn = _open(self.endpoint, conn)
+        self._conn = open_connection(self.endpoint, conn)
         self._conn.first_byte = False  # we parse ourselves; keep mavutil from swapping parsers
         self._mav = mavlink2.MAVLink(
             self._conn, srcSystem=GCS_SYSTEM_ID, srcComponent=GCS_COMPONENT_ID
@@ -848,14 +612,17 @@ class MavLink:
         return self.vehicle is None or self.vehicle.autopilot != "ardupilot"
 
     def _encode_param(self, value: float, param_type: int) -> float:
-        if param_type in _INT_PARAM_TYPES and self._bytewise_params():
-            return struct.unpack("<f", struct.pack("<i", int(value)))[0]
-        return float(value)
+        code = _INT_PARAM_CODES.get(param_type)
+        if code is None or not self._bytewise_params():
+            return float(value)
+        return struct.unpack("<f", struct.pack(code, int(value)).ljust(4, b"\0"))[0]
 
     def _decode_param(self, wire: float, param_type: int) -> float:
-        if param_type in _INT_PARAM_TYPES and self._bytewise_params():
-            return float(struct.unpack("<i", struct.pack("<f", wire))[0])
-        return float(wire)
+        code = _INT_PARAM_CODES.get(param_type)
+        if code is None or not self._bytewise_params():
+            return float(wire)
+        raw = struct.pack("<f", wire)
+        return float(struct.unpack(code, raw[: struct.calcsize(code)])[0])
 
     def _on_param_value(self, msg: Any, now_s: float) -> None:
         name = msg.param_id
@@ -955,3 +722,24 @@ def __getattr__(name: str) -> Any:
 
         return getattr(engage, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = [
+    "DEFAULT_SERIAL_BAUD",
+    "GCS_COMPONENT_ID",
+    "GCS_SYSTEM_ID",
+    "LANDED_STATE_NAMES",
+    "MAV_RESULT_ACCEPTED",
+    "Endpoint",
+    "LinkCounters",
+    "LinkError",
+    "MavLink",
+    "PendingCommand",
+    "PendingParam",
+    "StatusText",
+    "VehicleInfo",
+    "VehicleStatus",
+    "parse_endpoint",
+    "parse_signing_key",
+    "result_name",
+]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import statistics
+import struct
 import time
 from types import SimpleNamespace
 
@@ -14,7 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.quaternion import Quaternion
 from test_link_fake_vehicle import PX4_OFFBOARD_CUSTOM_MODE, FakeVehicle, attitude_command, fly
 
-from gcs.link import EngageSequence, EngageState, MavLink
+from gcs.link import EngageSequence, EngageState, MavLink, VehicleInfo
 from motion_capture import frames
 
 RNG = np.random.default_rng(7)
@@ -485,6 +486,32 @@ def test_px4_integer_parameter_set_and_read_bytewise(px4):
     assert write.accepted and write.value == 4.0
     assert vehicle.params["COM_RCL_EXCEPT"][0] == 4.0
     assert link.params["COM_RCL_EXCEPT"] == 4.0
+
+
+@pytest.mark.parametrize(
+    ("ptype", "value"),
+    [
+        (mavlink2.MAV_PARAM_TYPE_INT32, -7),
+        (mavlink2.MAV_PARAM_TYPE_UINT32, 3_000_000_000),
+        (mavlink2.MAV_PARAM_TYPE_INT8, -3),
+        (mavlink2.MAV_PARAM_TYPE_UINT16, 65535),
+        (mavlink2.MAV_PARAM_TYPE_REAL32, 0.25),
+    ],
+)
+def test_px4_bytewise_parameter_encoding_round_trips(px4, ptype, value):
+    link, _ = px4
+    link.vehicle = VehicleInfo("px4", 1, 1, 2, 12)
+    wire = link._encode_param(value, ptype)
+    fmt = {mavlink2.MAV_PARAM_TYPE_REAL32: "<f"}.get(ptype)
+    raw = struct.pack("<f", wire)
+    if fmt is None:  # integer: the value's own bytes, little-endian, zero-padded
+        size = {mavlink2.MAV_PARAM_TYPE_INT8: 1, mavlink2.MAV_PARAM_TYPE_UINT16: 2}.get(ptype, 4)
+        signed = ptype in (mavlink2.MAV_PARAM_TYPE_INT32, mavlink2.MAV_PARAM_TYPE_INT8)
+        assert int.from_bytes(raw[:size], "little", signed=signed) == value
+        assert raw[size:] == b"\0" * (4 - size)
+    else:
+        assert wire == value
+    assert link._decode_param(wire, ptype) == value
 
 
 def test_parameter_request_times_out(px4):

@@ -1,0 +1,127 @@
+"""What the link knows and tracks: the vehicle, its status, counters, commands in flight."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+MAV_RESULT_ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
+LANDED_STATE_NAMES = {0: "undefined", 1: "on_ground", 2: "in_air", 3: "takeoff", 4: "landing"}
+
+
+@dataclass(frozen=True)
+class VehicleInfo:
+    """The vehicle found from its first heartbeat."""
+
+    autopilot: str  # "px4" | "ardupilot" | "generic"
+    system_id: int
+    component_id: int
+    mav_type: int
+    autopilot_id: int
+
+
+@dataclass
+class VehicleStatus:
+    """Latest state reported by the vehicle; times are the loop's `now_s` at reception."""
+
+    armed: bool = False
+    mode: str = "UNKNOWN"
+    custom_mode: int = 0
+    base_mode: int = 0
+    system_status: int = 0
+    landed_state: int = 0  # MAV_LANDED_STATE (EXTENDED_SYS_STATE); 0 = undefined
+    last_heartbeat_s: float | None = None
+    link_lost: bool = False  # a heartbeat was seen, then none for LINK_LOST_AFTER_S
+
+    def heartbeat_age_s(self, now_s: float) -> float:
+        if self.last_heartbeat_s is None:
+            return math.inf
+        return now_s - self.last_heartbeat_s
+
+    @property
+    def landed_state_name(self) -> str:
+        return LANDED_STATE_NAMES.get(self.landed_state, f"state({self.landed_state})")
+
+
+@dataclass
+class LinkCounters:
+    sent: int = 0
+    received: int = 0
+    bad_data: int = 0  # malformed bytes and frames (CRC, length), signing rejects excluded
+    signing_rejects: int = 0  # unsigned / badly signed / replayed packets dropped
+    unknown: int = 0  # well-framed messages of ids outside the dialect
+    foreign: int = 0  # messages from systems other than the vehicle, ignored
+    heartbeats_sent: int = 0
+    setpoints_sent: int = 0
+    invalid_setpoints: int = 0  # non-finite commands, dropped instead of sent
+    invalid_odometry: int = 0  # non-finite poses, dropped instead of sent
+    command_retries: int = 0
+    command_timeouts: int = 0
+    param_retries: int = 0
+    param_timeouts: int = 0
+    link_closed: int = 0  # TCP peer closed the connection
+
+
+def result_name(result: int | None) -> str:
+    if result is None:
+        return "NO_ACK"
+    entry = mavlink2.enums["MAV_RESULT"].get(result)
+    return entry.name.removeprefix("MAV_RESULT_") if entry else f"RESULT_{result}"
+
+
+@dataclass(eq=False)
+class PendingCommand:
+    """A COMMAND_LONG in flight. `done` once ACKed (any result) or timed out."""
+
+    command: int
+    params: tuple[float, ...]
+    timeout_s: float
+    retries: int
+    attempts: int = 1
+    deadline_s: float | None = None  # set by the first poll after sending
+    done: bool = False
+    result: int | None = None  # MAV_RESULT, None until ACKed
+    progress: int = 0
+    timed_out: bool = False
+
+    @property
+    def accepted(self) -> bool:
+        return self.done and self.result == MAV_RESULT_ACCEPTED
+
+    @property
+    def result_name(self) -> str:
+        return "TIMEOUT" if self.timed_out else result_name(self.result)
+
+
+@dataclass(eq=False)
+class PendingParam:
+    """A PARAM_SET or PARAM_REQUEST_READ waiting for its PARAM_VALUE."""
+
+    name: str
+    requested: float | None  # the value asked for (None for a read)
+    param_type: int
+    timeout_s: float
+    retries: int
+    attempts: int = 1
+    deadline_s: float | None = None
+    done: bool = False
+    value: float | None = None
+    timed_out: bool = False
+
+    @property
+    def accepted(self) -> bool:
+        """Read: a value arrived. Set: the vehicle confirmed the requested value."""
+        if not self.done or self.value is None:
+            return False
+        if self.requested is None:
+            return True
+        return math.isclose(self.value, self.requested, rel_tol=1e-6, abs_tol=1e-6)
+
+
+@dataclass(frozen=True)
+class StatusText:
+    t_s: float
+    severity: int
+    text: str
