@@ -123,6 +123,19 @@ def _check_udp_port_free(host: str, port: int) -> None:
             raise
 
 
+TCP_CONNECT_TIMEOUT_S = 5.0
+
+
+def _connect_tcp(address: str, ids: dict[str, int]) -> mavutil.mavtcp:
+    # pymavlink connects a blocking socket: bound the wait for a vehicle that never answers.
+    previous = socket.getdefaulttimeout()
+    socket.setdefaulttimeout(TCP_CONNECT_TIMEOUT_S)
+    try:
+        return mavutil.mavtcp(address, retries=0, reconnect_delay=0.2, **ids)
+    finally:
+        socket.setdefaulttimeout(previous)
+
+
 def open_connection(endpoint: Endpoint, conn: str) -> mavutil.mavfile:
     """Open a parsed endpoint as system 255 / component 190; LinkError on failure."""
     ids = {"source_system": GCS_SYSTEM_ID, "source_component": GCS_COMPONENT_ID}
@@ -137,7 +150,7 @@ def open_connection(endpoint: Endpoint, conn: str) -> mavutil.mavfile:
             if endpoint.kind in ("udpin", "udp") and endpoint.port != 0:
                 _check_udp_port_free(host, endpoint.port)
             if endpoint.kind == "tcp":
-                return mavutil.mavtcp(address, retries=0, reconnect_delay=0.2, **ids)
+                return _connect_tcp(address, ids)
             if endpoint.kind == "tcpin":
                 return mavutil.mavtcpin(address, **ids)
             return mavutil.mavudp(
