@@ -434,11 +434,13 @@ class MavLink:
         quat_wxyz: Sequence[float],
         vel_m_s: Sequence[float] | None = None,
     ) -> bool:
-        """Forward a mocap pose (W/B) as ODOMETRY in LOCAL_FRD for the vehicle's estimator.
+        """Forward a mocap pose (W/B) as ODOMETRY for the vehicle's estimator.
 
-        W has an arbitrary heading, so after the NED flip it is an earth-fixed FRD frame;
-        velocity (if given) is in the same frame, otherwise NaN (unknown). A non-finite
-        pose is dropped (False, counted in `invalid_odometry`).
+        Pose frame LOCAL_FRD: W has an arbitrary heading, so after the NED flip it is an
+        earth-fixed FRD frame. Velocity frame BODY_FRD, the one both PX4 (all versions)
+        and ArduPilot accept: the world velocity, if given, is rotated into the body;
+        otherwise NaN (unknown). A non-finite pose is dropped (False, counted in
+        `invalid_odometry`).
         """
         p = frames.w_to_ned(pos_m)
         q_w = np.asarray(quat_wxyz, dtype=float)
@@ -446,13 +448,17 @@ class MavLink:
         if not (np.isfinite(p).all() and math.isfinite(norm2) and norm2 > 0.0):
             self.counters.invalid_odometry += 1
             return False
-        q = frames.quat_w_to_ned(frames.quat_normalize(q_w))
-        v = frames.w_to_ned(vel_m_s) if vel_m_s is not None else np.full(3, math.nan)
+        q_w = frames.quat_normalize(q_w)
+        q = frames.quat_w_to_ned(q_w)
+        if vel_m_s is None:
+            v = np.full(3, math.nan)
+        else:  # v_B = R(q)^T v_W, then B -> FRD
+            v = frames.w_to_ned(frames.rotate(frames.quat_conj(q_w), vel_m_s))
         usec = int((self._clock() - self._t0_s) * 1.0e6)
         self._mav.odometry_send(
             usec,
             mavlink2.MAV_FRAME_LOCAL_FRD,
-            mavlink2.MAV_FRAME_LOCAL_FRD,
+            mavlink2.MAV_FRAME_BODY_FRD,
             float(p[0]),
             float(p[1]),
             float(p[2]),

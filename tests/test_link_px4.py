@@ -12,7 +12,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
-from pymavlink.quaternion import Quaternion
+from pymavlink.quaternion import Quaternion, QuaternionBase
 from test_link_fake_vehicle import PX4_OFFBOARD_CUSTOM_MODE, FakeVehicle, attitude_command, fly
 
 from gcs.link import EngageSequence, EngageState, MavLink, VehicleInfo
@@ -319,11 +319,12 @@ def test_invalid_setpoints_dropped_and_thrust_clamped(px4):
     assert link.counters.invalid_setpoints == 2 and link.counters.setpoints_sent == 1
 
 
-def test_odometry_forwarded_in_local_frd(px4):
+def test_odometry_forwarded_pose_in_local_frd_velocity_in_body_frd(px4):
     link, vehicle = px4
     t = connect(link, vehicle)
     q = frames.euler_to_quat(0.1, -0.2, 0.7)
-    assert link.send_odometry([1.0, 2.0, 0.8], q, vel_m_s=[0.3, -0.4, 0.5])
+    vel_w = np.array([0.3, -0.4, 0.5])
+    assert link.send_odometry([1.0, 2.0, 0.8], q, vel_m_s=vel_w)
     assert link.send_odometry([1.0, 2.0, 0.8], q)
     assert not link.send_odometry([math.nan, 2.0, 0.8], q)
     assert not link.send_odometry([1.0, 2.0, 0.8], [0.0, 0.0, 0.0, 0.0])
@@ -331,9 +332,14 @@ def test_odometry_forwarded_in_local_frd(px4):
     fly(link, vehicle, t, 0.05)
     with_vel, without_vel = (r.msg for r in vehicle.of_type("ODOMETRY"))
     assert (with_vel.x, with_vel.y, with_vel.z) == pytest.approx((1.0, -2.0, -0.8))
-    assert (with_vel.vx, with_vel.vy, with_vel.vz) == pytest.approx((0.3, 0.4, -0.5))
     assert np.allclose(with_vel.q, frames.quat_w_to_ned(q), atol=1e-6)
     assert with_vel.frame_id == mavlink2.MAV_FRAME_LOCAL_FRD
+    assert with_vel.child_frame_id == mavlink2.MAV_FRAME_BODY_FRD
+    # What PX4 and ArduPilot do with it: rotate the body velocity by the message's own
+    # quaternion (pymavlink's maths here) back into the local frame.
+    body_to_local = QuaternionBase(list(with_vel.q)).dcm
+    v_local = body_to_local @ np.array([with_vel.vx, with_vel.vy, with_vel.vz])
+    assert np.allclose(v_local, [0.3, 0.4, -0.5], atol=1e-5)  # W velocity, NED-flipped
     assert with_vel.estimator_type == mavlink2.MAV_ESTIMATOR_TYPE_VISION
     assert math.isnan(with_vel.pose_covariance[0])
     assert all(math.isnan(v) for v in (without_vel.vx, without_vel.vy, without_vel.vz))
