@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import gc
 import math
 import select
 import sys
@@ -73,6 +74,7 @@ class FlightResult:
     interrupted: bool
     mission_completed: bool
     frames: FrameRecorder
+    setpoint_ages_s: list[float] = field(default_factory=list)
     vehicle_armed: bool = False  # at the end, as the vehicle last reported it
     vehicle_landed_state: int = 0  # MAV_LANDED_STATE at the end (1 on the ground)
 
@@ -139,6 +141,8 @@ class GroundStation:
             else None
         )
         self.frames = FrameRecorder()
+        # Per set-point written: seconds since the newest mocap datagram (grows in a stall).
+        self.setpoint_ages_s: list[float] = []
         self.log = FlightLog()
         self.knocks = KnockSchedule(self.mission.knocks)
         self.engage: Any | None = None
@@ -184,13 +188,17 @@ class GroundStation:
         wall_t0 = time.monotonic()
         self._event(0.0, "info", f"mission {self.mission.name!r}, {self.mission.duration_s:g} s")
         fds = [fd for fd in (self._fileno(self.mocap), self._fileno(self.link)) if fd is not None]
+        gc.freeze()  # what exists now is never garbage: keep it out of the collector's scans
         out = sup.step(0.0, self._link_state(self.clock()))
         self._handle(out, 0.0)
         try:
             while not sup.finished and self._stop_requests < 2:
                 now = self.clock()
-                wait_s = self._period_s - (now - self._last_send_s)
-                wait_s = min(max(wait_s, 0.0), self._period_s)
+                if self._cmd is None:
+                    wait_s = self._period_s
+                else:  # wake for the resend if no frame comes first
+                    wait_s = 1.25 * self._period_s - (now - self._last_send_s)
+                    wait_s = min(max(wait_s, 0.0005), self._period_s)
                 if fds:
                     select.select(fds, [], [], wait_s)
                 received = self.mocap.poll()
@@ -321,6 +329,8 @@ class GroundStation:
     def _send(self, now: float) -> None:
         if self._cmd is not None and self.link.can_transmit:
             self.link.send_attitude_target(self._cmd)
+            if self._last_recv_s is not None:
+                self.setpoint_ages_s.append(self.clock() - self._last_recv_s)
         self._last_send_s = now
 
     def _forward_odometry(self, now: float, meas: Measurement | None) -> None:
@@ -515,7 +525,7 @@ class GroundStation:
         self.log.sim_seconds = float(self.log.t_s[-1]) if len(self.log) else 0.0
         self.log.wall_seconds = wall_s
         metrics = compute_metrics(self.log, self.mission) if len(self.log) else None
-        timing = timing_summary(self.frames)
+        timing = timing_summary(self.frames, self.setpoint_ages_s)
         timing["mocap"] = _as_dict(getattr(self.mocap, "counters", None))
         timing["link"] = _as_dict(getattr(self.link, "counters", None))
         exit_code = sup.exit_code
@@ -544,6 +554,7 @@ class GroundStation:
             interrupted=sup.interrupted,
             mission_completed=sup.mission_completed,
             frames=self.frames,
+            setpoint_ages_s=self.setpoint_ages_s,
             vehicle_armed=bool(self.link.status.armed),
             vehicle_landed_state=int(self.link.status.landed_state),
         )

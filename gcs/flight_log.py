@@ -133,14 +133,19 @@ class FrameRecorder:
         np.savez_compressed(path, **{name: a[:, i] for i, name in enumerate(FRAME_COLUMNS)})
 
 
-def timing_summary(recorder: FrameRecorder) -> dict[str, float | int]:
-    """Median / p99 / max of compute time and frame age, in milliseconds."""
+def timing_summary(
+    recorder: FrameRecorder, setpoint_ages_s: list[float] | None = None
+) -> dict[str, float | int]:
+    """Median / p99 / max of compute time, frame age (per set-point) and jitter, in ms."""
     if not len(recorder):
         return {"frames": 0}
     a = recorder.array()
     compute = a[:, FRAME_COLUMNS.index("compute_s")] * 1e3
     sent = a[:, FRAME_COLUMNS.index("sent")] > 0.5
-    age = a[sent, FRAME_COLUMNS.index("frame_age_s")] * 1e3
+    if setpoint_ages_s:
+        age = np.asarray(setpoint_ages_s) * 1e3
+    else:
+        age = a[sent, FRAME_COLUMNS.index("frame_age_s")] * 1e3
     jitter = a[:, FRAME_COLUMNS.index("jitter_s")] * 1e3
     out: dict[str, float | int] = {
         "frames": len(a),
