@@ -552,6 +552,11 @@ class MavLink:
         nan = math.nan
         return self.command_long(mavlink2.MAV_CMD_NAV_LAND, (0, 0, 0, nan, nan, nan, nan))
 
+    def set_message_interval(self, msg_id: int, rate_hz: float) -> PendingCommand:
+        """Ask the vehicle to stream a message (MAV_CMD_SET_MESSAGE_INTERVAL); 0 Hz stops it."""
+        interval_us = -1.0 if rate_hz <= 0.0 else 1.0e6 / rate_hz
+        return self.command_long(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us))
+
     @property
     def in_offboard(self) -> bool:
         return self.status.custom_mode >> 16 & 0xFF == PX4_MAIN_MODE_OFFBOARD

@@ -259,6 +259,17 @@ def test_set_modes_use_do_set_mode_with_custom_mode(px4):
     assert len(vehicle.commands(mavlink2.MAV_CMD_NAV_LAND)) == 1
 
 
+def test_message_interval_request(px4):
+    link, vehicle = px4
+    t = connect(link, vehicle)
+    link.set_message_interval(mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0)
+    link.set_message_interval(mavlink2.MAVLINK_MSG_ID_ATTITUDE, 0.0)
+    fly(link, vehicle, t, 0.05)
+    on, off = vehicle.commands(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL)
+    assert (on.msg.param1, on.msg.param2) == (245.0, 200_000.0)
+    assert (off.msg.param1, off.msg.param2) == (30.0, -1.0)
+
+
 # --- set-points ------------------------------------------------------------------------------
 
 
