@@ -23,13 +23,17 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from gcs.control.attitude import AltitudeLoop, RateGate, limit_tilt, make_command, yaw_of
 from gcs.control.config import ControllerConfig
 from gcs.control.ladrc import LADRCLoop
 from gcs.control.types import AttitudeCommand, Measurement, RefSample
+from motion_capture import frames
 
 # b_r, b_s, b_x are evaluated with ζ² no smaller than this fraction of L² (a 60° lean).
 _MIN_ZETA_SQ_FRACTION = 0.25
+_E_Z = np.array([0.0, 0.0, 1.0])
 
 
 class PendulumGains:
@@ -119,8 +123,9 @@ class CascadeADRC:
         c = self.config
         disc = c.eso_discretisation
         pendulum_pole_1_s2 = 0.75 * c.gravity_m_s2 / c.pendulum_length_m
-        self._r = LADRCLoop(c.pendulum, c.delay, disc, linear_gain_1_s2=pendulum_pole_1_s2)
-        self._s = LADRCLoop(c.pendulum, c.delay, disc, linear_gain_1_s2=pendulum_pole_1_s2)
+        stiffness = pendulum_pole_1_s2 if c.pendulum.model_assisted else 0.0
+        self._r = LADRCLoop(c.pendulum, c.delay, disc, pendulum_pole_1_s2, stiffness)
+        self._s = LADRCLoop(c.pendulum, c.delay, disc, pendulum_pole_1_s2, stiffness)
         self._x = OuterAxis(c)
         self._y = OuterAxis(c)
         self._xh = LADRCLoop(c.no_pendulum_position, c.delay, disc)
@@ -130,6 +135,8 @@ class CascadeADRC:
         self._outer_gate = RateGate(c.position.rate_hz)
         self._hover_gate = RateGate(c.no_pendulum_position.rate_hz)
         self._gains = PendulumGains(c.pendulum_length_m, c.gravity_m_s2)
+        lever = c.pivot_offset_m if c.pendulum.lever_compensation else 0.0
+        self._lever_gain = 1.0 + pendulum_pole_1_s2 * lever / c.gravity_m_s2
         self._requested = c.auto_engage and not c.no_pendulum
         self._balancing = False
         self._yaw_setpoint_rad: float | None = c.yaw_setpoint_rad
@@ -165,6 +172,12 @@ class CascadeADRC:
         pendulum_ok = (
             not c.no_pendulum and meas.pendulum_valid and math.isfinite(r) and math.isfinite(s)
         )
+        if pendulum_ok and c.pendulum.lever_compensation:
+            n_x, n_y, _ = frames.rotate(meas.quat_wxyz, _E_Z)
+            lever = 0.75 * c.pivot_offset_m
+            r_obs, s_obs = r + lever * n_x, s + lever * n_y
+        else:
+            r_obs, s_obs = r, s
         first = self._t_last_s is None
         self._t_last_s = t
         if self._yaw_setpoint_rad is None:
@@ -175,9 +188,10 @@ class CascadeADRC:
         if pendulum_ok:
             self._gains.update(r, s)
             if not self._r.initialised:
-                self._r.reset(t, r)
-                self._s.reset(t, s)
+                self._r.reset(t, r_obs)
+                self._s.reset(t, s_obs)
         gains = self._gains
+        b_r, b_s = gains.b_r * self._lever_gain, gains.b_s * self._lever_gain
 
         if (
             not self._balancing
@@ -186,7 +200,7 @@ class CascadeADRC:
             and abs(r) < c.switch_on_window_m
             and abs(s) < c.switch_on_window_m
         ):
-            self._engage(t, r, s)
+            self._engage(t, r_obs, s_obs)
 
         if self._hover_gate.due(t):
             self._xh.update(t, x)
@@ -199,26 +213,26 @@ class CascadeADRC:
                 self._v = limit_tilt(*hover_v, c.tilt_limit_rad)
 
         if self._balancing and self._outer_gate.due(t):
-            self._outer_step(t, x, y, r, s, ref)
+            self._outer_step(t, x, y, r_obs, s_obs, ref)
 
         if pendulum_ok and self._middle_gate.due(t):
-            self._r.update(t, r)
-            self._s.update(t, s)
+            self._r.update(t, r_obs)
+            self._s.update(t, s_obs)
             if self._balancing:
                 r_d, r_d_rate, r_d_acc = self._x.reference_at(t)
                 s_d, s_d_rate, s_d_acc = self._y.reference_at(t)
                 self._pendulum_ref_m = (r_d, s_d)
-                u_r = self._r.control(r_d, r_d_rate, gains.b_r, r_d_acc)
-                u_s = self._s.control(s_d, s_d_rate, gains.b_s, s_d_acc)
+                u_r = self._r.control(r_d, r_d_rate, b_r, r_d_acc)
+                u_s = self._s.control(s_d, s_d_rate, b_s, s_d_acc)
                 self._v = limit_tilt(u_r, u_s, c.tilt_limit_rad)
             if self._balancing and c.position.observer_input == "pendulum":
-                self._x.loop.apply(t, gains.b_x * r)
-                self._y.loop.apply(t, gains.b_x * s)
+                self._x.loop.apply(t, gains.b_x * r_obs)
+                self._y.loop.apply(t, gains.b_x * s_obs)
 
         v_x, v_y = self._v
         if pendulum_ok:
-            self._r.apply(t, gains.b_r * v_x)
-            self._s.apply(t, gains.b_s * v_y)
+            self._r.apply(t, b_r * v_x)
+            self._s.apply(t, b_s * v_y)
         self._xh.apply(t, g * v_x)
         self._yh.apply(t, g * v_y)
 
@@ -275,8 +289,8 @@ class CascadeADRC:
             w = gains.b_x * lean if c.position.observer_input == "pendulum" else 0.0
             outer.loop.apply(t, w)
         self._pendulum_ref_m = (0.0, 0.0)
-        self._r.match_output(self._v[0], gains.b_r, 0.0)
-        self._s.match_output(self._v[1], gains.b_s, 0.0)
+        self._r.match_output(self._v[0], gains.b_r * self._lever_gain, 0.0)
+        self._s.match_output(self._v[1], gains.b_s * self._lever_gain, 0.0)
         self._outer_gate.reset()
         self._middle_gate.reset()
         self._balancing = True

@@ -56,11 +56,30 @@ class LoopBandwidths:
 
 @dataclass(frozen=True)
 class PendulumLoopConfig(LoopBandwidths):
-    """Middle loop (Eq. 13-19): (r, s) -> tan(pitch), tan(roll)."""
+    """Middle loop (Eq. 13-19): (r, s) -> tan(pitch), tan(roll).
+
+    `lever_compensation`: the pivot sits `pivot_offset_m` above the vehicle's centre of
+    mass, so a change of attitude moves it by d·Δn (n = R e_z) before the vehicle itself
+    moves; the pendulum feels the pivot's acceleration g·n + d·n̈, whose d·n̈ part
+    reverses sign above sqrt(g/d) ≈ 12 rad/s and makes any fast pendulum loop unstable.
+    With lever compensation the observers track y = r + ¾·d·n_x (and s + ¾·d·n_y) from the
+    *measured* attitude, for which the linearised Eq. 4 gives ÿ = (3g/4L)·r - ¾·ẍ: the
+    d·n̈ term cancels exactly and the observer sees the paper's plant again (input gain
+    b_r·(1 + (3g/4L)·d/g) to first order). The paper's Assumption 1 (pivot at the centre
+    of mass) is `lever_compensation = false`.
+
+    `model_assisted`: the observers carry the known 3g/4L·r term of Eq. 27 in their model
+    (`ExtendedStateObserver(stiffness_1_s2=...)`), so z3 only has to hold what the
+    model does not know and a lower ω_o (less noise through the predictor) suffices;
+    false is the paper's pure total-disturbance ESO. Either way z3 reported in
+    telemetry is the total f_r of Eq. 13.
+    """
 
     omega_c_rad_s: float = 6.0
     omega_o_rad_s: float = 24.0
     rate_hz: float = 100.0
+    lever_compensation: bool = True
+    model_assisted: bool = True
 
 
 @dataclass(frozen=True)
@@ -142,10 +161,21 @@ class DelayCompensationConfig:
     predictor, the observers see the raw measurement with the command delayed by τ̂ and
     the control law acts on the model run forward over τ̂ with the commands already sent.
     "none": raw measurements, no prediction.
+
+    `latency_s` is τ̂, the transport delay estimate (camera to vehicle, Section 3.3's
+    40 ms). `actuator_lag_s` is the extra effective delay of the command hold and the
+    onboard attitude loop (its step response reaches half way ~50 ms after a command
+    lands); only the "model" predictor uses it, its horizon is latency_s + actuator_lag_s.
     """
+
+    @property
+    def horizon_s(self) -> float:
+        """Prediction horizon of the "model" method."""
+        return self.latency_s + self.actuator_lag_s
 
     method: DelayMethod = "model"
     latency_s: float = 0.040
+    actuator_lag_s: float = 0.060
     td_r0_m_s2: float = 300.0
     td_h0_s: float = 0.02
 
@@ -155,6 +185,9 @@ class DelayCompensationConfig:
         _non_negative("latency_s", self.latency_s)
         if self.latency_s > 0.5:
             raise ValueError(f"latency_s must be <= 0.5, got {self.latency_s!r}")
+        _non_negative("actuator_lag_s", self.actuator_lag_s)
+        if self.actuator_lag_s > 0.5:
+            raise ValueError(f"actuator_lag_s must be <= 0.5, got {self.actuator_lag_s!r}")
         _positive("td_r0_m_s2", self.td_r0_m_s2)
         _positive("td_h0_s", self.td_h0_s)
 
@@ -193,6 +226,7 @@ class ControllerConfig:
 
     controller: ControllerKind = "adrc"
     pendulum_length_m: float = 0.39
+    pivot_offset_m: float = 0.07
     gravity_m_s2: float = 9.81
     tilt_limit_deg: float = 35.0
     yaw_setpoint_rad: float | None = None
@@ -216,6 +250,7 @@ class ControllerConfig:
                 f"eso_discretisation {self.eso_discretisation!r}: expected 'zoh' or 'euler'"
             )
         _positive("pendulum_length_m", self.pendulum_length_m)
+        _non_negative("pivot_offset_m", self.pivot_offset_m)
         _positive("gravity_m_s2", self.gravity_m_s2)
         if not (math.isfinite(self.tilt_limit_deg) and 0.0 < self.tilt_limit_deg < 80.0):
             raise ValueError(f"tilt_limit_deg must be in (0, 80), got {self.tilt_limit_deg!r}")

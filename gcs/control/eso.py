@@ -28,6 +28,9 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+import scipy.linalg
+
 from gcs.control.config import Discretisation
 
 
@@ -43,20 +46,36 @@ def current_observer_gains(omega_o_rad_s: float, period_s: float) -> tuple[float
 
 
 class ExtendedStateObserver:
-    """Estimates (y, ẏ, f) of ÿ = f + w from samples of y and the applied input w = b·u."""
+    """Estimates (y, ẏ, f) of ÿ = a·y + f + w from samples of y and the applied input w = b·u.
+
+    `stiffness_1_s2` (a) is an optional known linear term (model-assisted ESO; the
+    pendulum's 3g/4L): the observer then only has to estimate what the model does not
+    know, so a lower ω_o (less noise) suffices. With a = 0 this is the paper's observer.
+    `total_disturbance` is a·z1 + z3, the paper's f, either way.
+    """
 
     def __init__(
-        self, omega_o_rad_s: float, period_s: float, discretisation: Discretisation = "zoh"
+        self,
+        omega_o_rad_s: float,
+        period_s: float,
+        discretisation: Discretisation = "zoh",
+        stiffness_1_s2: float = 0.0,
     ) -> None:
         if not (omega_o_rad_s > 0.0 and period_s > 0.0):
             raise ValueError("omega_o_rad_s and period_s must be positive")
         if discretisation not in ("zoh", "euler"):
             raise ValueError(f"unknown discretisation {discretisation!r}")
+        if not (math.isfinite(stiffness_1_s2) and stiffness_1_s2 >= 0.0):
+            raise ValueError("stiffness_1_s2 must be >= 0")
         self.omega_o_rad_s = float(omega_o_rad_s)
         self.period_s = float(period_s)
         self.discretisation = discretisation
+        self.stiffness_1_s2 = float(stiffness_1_s2)
         if discretisation == "zoh":
-            self.gains = current_observer_gains(omega_o_rad_s, period_s)
+            if self.stiffness_1_s2 == 0.0:
+                self.gains = current_observer_gains(omega_o_rad_s, period_s)
+            else:
+                self.gains = _current_gains_numeric(omega_o_rad_s, period_s, self.stiffness_1_s2)
         else:
             w = omega_o_rad_s
             self.gains = (3.0 * w, 3.0 * w * w, w**3)
@@ -65,11 +84,21 @@ class ExtendedStateObserver:
         self.z3 = 0.0
 
     def reset(self, y: float, y_dot: float = 0.0, f: float = 0.0) -> None:
-        self.z1, self.z2, self.z3 = float(y), float(y_dot), float(f)
+        """Set the state; `f` is the total disturbance (a·y is taken out of it)."""
+        self.z1, self.z2 = float(y), float(y_dot)
+        self.z3 = float(f) - self.stiffness_1_s2 * self.z1
 
     @property
     def state(self) -> tuple[float, float, float]:
-        return self.z1, self.z2, self.z3
+        """(z1, z2, total disturbance a·z1 + z3)."""
+        return self.z1, self.z2, self.total_disturbance
+
+    @property
+    def total_disturbance(self) -> float:
+        return self.stiffness_1_s2 * self.z1 + self.z3
+
+    def shift_disturbance(self, delta: float) -> None:
+        self.z3 += delta
 
     def update(self, y: float, w_applied: float, dt_s: float | None = None) -> None:
         """One sample: `y` measured now, `w_applied` the input acceleration held since the
@@ -77,10 +106,9 @@ class ExtendedStateObserver:
         gains stay those of the nominal period)."""
         h = self.period_s if dt_s is None else dt_s
         l1, l2, l3 = self.gains
+        a = self.stiffness_1_s2
         if self.discretisation == "zoh":
-            acc = self.z3 + w_applied
-            p1 = self.z1 + h * self.z2 + 0.5 * h * h * acc
-            p2 = self.z2 + h * acc
+            p1, p2 = advance(self.z1, self.z2, self.z3 + w_applied, a, h)
             e = y - p1
             self.z1 = p1 + l1 * e
             self.z2 = p2 + l2 * e
@@ -88,6 +116,34 @@ class ExtendedStateObserver:
         else:
             e = self.z1 - y
             z1 = self.z1 + h * (self.z2 - l1 * e)
-            z2 = self.z2 + h * (self.z3 - l2 * e + w_applied)
+            z2 = self.z2 + h * (a * self.z1 + self.z3 - l2 * e + w_applied)
             self.z3 = self.z3 + h * (-l3 * e)
             self.z1, self.z2 = z1, z2
+
+
+def advance(y: float, v: float, c: float, a: float, dt_s: float) -> tuple[float, float]:
+    """Exact solution of ÿ = a·y + c (a >= 0, c constant) over dt_s from (y, v)."""
+    if a == 0.0:
+        return y + v * dt_s + 0.5 * c * dt_s * dt_s, v + c * dt_s
+    k = math.sqrt(a)
+    y_eq = -c / a
+    e = y - y_eq
+    ch, sh = math.cosh(k * dt_s), math.sinh(k * dt_s)
+    return y_eq + e * ch + v * sh / k, e * k * sh + v * ch
+
+
+def _current_gains_numeric(
+    omega_o_rad_s: float, period_s: float, stiffness_1_s2: float
+) -> tuple[float, float, float]:
+    """Ackermann's formula for the current estimator of ÿ = a y + f: poles of
+    (I - L C) Φ = Φ - L (C Φ) all at exp(-ω_o h)."""
+    h, a = period_s, stiffness_1_s2
+    A = np.array([[0.0, 1.0, 0.0], [a, 0.0, 1.0], [0.0, 0.0, 0.0]])
+    Phi = scipy.linalg.expm(A * h)
+    H = np.array([[1.0, 0.0, 0.0]]) @ Phi
+    obs = np.vstack([H, H @ Phi, H @ Phi @ Phi])
+    beta = math.exp(-omega_o_rad_s * h)
+    eye = np.eye(3)
+    p_phi = (Phi - beta * eye) @ (Phi - beta * eye) @ (Phi - beta * eye)
+    L = p_phi @ np.linalg.solve(obs, np.array([0.0, 0.0, 1.0]))
+    return float(L[0]), float(L[1]), float(L[2])

@@ -28,18 +28,22 @@ class LADRCLoop:
         delay: DelayCompensationConfig,
         discretisation: Discretisation = "zoh",
         linear_gain_1_s2: float = 0.0,
+        model_stiffness_1_s2: float = 0.0,
         u_limits: tuple[float, float] | None = None,
     ) -> None:
         self.period_s = bandwidths.period_s
         self.kp = bandwidths.omega_c_rad_s**2
         self.kd = 2.0 * bandwidths.omega_c_rad_s
-        self.eso = ExtendedStateObserver(bandwidths.omega_o_rad_s, self.period_s, discretisation)
+        self.eso = ExtendedStateObserver(
+            bandwidths.omega_o_rad_s, self.period_s, discretisation, model_stiffness_1_s2
+        )
         self.method = delay.method
         self.latency_s = delay.latency_s
+        self.horizon_s = delay.horizon_s if delay.method == "model" else 0.0
         self.linear_gain_1_s2 = float(linear_gain_1_s2)
         self.u_limits = u_limits
         self.td = TrackingDifferentiator(delay.td_r0_m_s2, delay.td_h0_s, self.period_s)
-        self.history = InputHistory(keep_s=delay.latency_s + 4.0 * self.period_s)
+        self.history = InputHistory(keep_s=delay.horizon_s + 4.0 * self.period_s)
         self._t_last_s: float | None = None
         self.state = (0.0, 0.0, 0.0)
 
@@ -67,7 +71,7 @@ class LADRCLoop:
         """
         y, v, f = self.state
         f_new = self.kp * (ref - y) + self.kd * (ref_dot - v) + ref_ddot - b * u_now
-        self.eso.z3 += f_new - f
+        self.eso.shift_disturbance(f_new - f)
         self.state = (y, v, f_new)
 
     def update(self, t_s: float, y: float) -> tuple[float, float, float]:
@@ -79,7 +83,7 @@ class LADRCLoop:
         if dt <= 0.0:
             return self.state
         if self.method == "model":
-            w = self.history.mean(self._t_last_s - self.latency_s, t_s - self.latency_s)
+            w = self.history.mean(self._t_last_s - self.horizon_s, t_s - self.horizon_s)
             self.eso.update(y, w, dt)
         elif self.method == "td":
             self.td.update(y, dt)
@@ -89,8 +93,8 @@ class LADRCLoop:
             self.eso.update(y, self.history.mean(self._t_last_s, t_s), dt)
         self._t_last_s = t_s
         z1, z2, z3 = self.eso.state
-        if self.method == "model" and self.latency_s > 0.0:
-            segments = self.history.segments(t_s - self.latency_s, t_s)
+        if self.method == "model" and self.horizon_s > 0.0:
+            segments = self.history.segments(t_s - self.horizon_s, t_s)
             z1, z2 = propagate(z1, z2, z3, self.linear_gain_1_s2, segments)
         self.state = (z1, z2, z3)
         return self.state

@@ -130,7 +130,7 @@ class LQRController:
         self._kf = [
             _AxisKalman(c.pendulum_length_m, c.gravity_m_s2, period, c.lqr) for _ in range(2)
         ]
-        keep = c.delay.latency_s + 4.0 * period
+        keep = c.delay.horizon_s + 4.0 * period
         self._history = [InputHistory(keep), InputHistory(keep)]
         self._tds = [
             TrackingDifferentiator(c.delay.td_r0_m_s2, c.delay.td_h0_s, period) for _ in range(4)
@@ -248,20 +248,21 @@ class LQRController:
         t_prev = self._t_filter_s
         dt = t - t_prev
         self._t_filter_s = t
-        tau = c.delay.latency_s
         method = c.delay.method
+        tau = c.delay.latency_s
+        horizon = c.delay.horizon_s
         if method == "td":
             vals = []
             for td, val in zip(self._tds, values, strict=True):
                 td.update(val, dt)
                 vals.append(td.predict(tau))
             values = (vals[0], vals[1], vals[2], vals[3])
-        shift = tau if method == "model" else 0.0
+        shift = horizon if method == "model" else 0.0
         for k, (kf, hist) in enumerate(zip(self._kf, self._history, strict=True)):
             u_mean = hist.mean(t_prev - shift, t - shift)
             kf.update(values[2 * k], values[2 * k + 1], u_mean, dt)
-            if method == "model" and tau > 0.0:
-                self._predicted[k] = kf.propagate(hist.segments(t - tau, t))
+            if method == "model" and horizon > 0.0:
+                self._predicted[k] = kf.propagate(hist.segments(t - horizon, t))
             else:
                 self._predicted[k] = kf.state.copy()
 

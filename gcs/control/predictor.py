@@ -18,7 +18,8 @@ positions) about the estimate y₀, and the recorded input acceleration w.
 from __future__ import annotations
 
 import bisect
-import math
+
+from gcs.control.eso import advance
 
 
 class InputHistory:
@@ -80,15 +81,6 @@ def propagate(
 ) -> tuple[float, float]:
     """Run ÿ = f + a (y - y₀) + w exactly over the (duration, w) segments from (y₀, v)."""
     y0 = y
-    k = math.sqrt(a) if a > 0.0 else 0.0
     for dt, w in segments:
-        c = f + w
-        if k == 0.0:
-            y, v = y + v * dt + 0.5 * c * dt * dt, v + c * dt
-        else:
-            # ÿ = a (y - y_eq) with y_eq = y0 - c / a
-            y_eq = y0 - c / a
-            e = y - y_eq
-            ch, sh = math.cosh(k * dt), math.sinh(k * dt)
-            y, v = y_eq + e * ch + v * sh / k, e * k * sh + v * ch
+        y, v = advance(y, v, f + w - a * y0, a, dt)
     return y, v
