@@ -11,7 +11,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from gcs.eval.runner import RunResult, run_scenario
+from gcs.eval.runner import Lockstep, RunResult, run_scenario
 from gcs.scenarios import Scenario, get_scenario
 from vehicle_sim.profiles import parse_latency
 
@@ -81,17 +81,32 @@ def find_max_impulse(
     limit_Ns: float = 1.0,
     **options: Any,
 ) -> Bisection:
-    """The largest knock impulse (N·s) after which `scenario` still ends balanced."""
+    """The largest knock impulse (N·s) after which `scenario` still ends balanced.
+
+    The flight up to the first knock is the same for every impulse: it is flown once and
+    each probe continues from a copy of it.
+    """
     if isinstance(scenario, str):
         scenario = get_scenario(scenario)
     if not scenario.knocks:
         raise ValueError(f"scenario {scenario.name!r} has no knock to scale")
-    base = scenario
+    for key in ("rrd_path", "telemetry", "knock_impulse_Ns"):
+        options.pop(key, None)
+    base = Lockstep(scenario, controller, latency, seed, **options)
+    base.advance(base.knocks[0][0])
+    if base.snapshot() is None:  # the simulator cannot be copied: fly each probe whole
+        base = None
 
     def run(impulse_Ns: float) -> RunResult:
-        return run_scenario(
-            base.with_knock_impulse(impulse_Ns), controller, latency, seed, **options
-        )
+        if base is None:
+            return run_scenario(
+                scenario.with_knock_impulse(impulse_Ns), controller, latency, seed, **options
+            )
+        probe = base.snapshot()
+        assert probe is not None
+        probe.set_knock_impulse(impulse_Ns)
+        probe.advance()
+        return probe.result()
 
     return bisect_max(run, lambda r: r.metrics["balanced"], 0.0, hi_Ns, tol_Ns, limit_Ns)
 

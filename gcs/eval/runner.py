@@ -22,6 +22,7 @@ of `RunSpec`s on a process pool.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import multiprocessing
 import os
@@ -146,132 +147,252 @@ def run_scenario(
     open `telemetry`) records the run with the shared Rerun layout. Deterministic given
     `seed` (mocap noise).
     """
-    wall_start = time.perf_counter()
-    if isinstance(scenario, str):
-        scenario = get_scenario(scenario)
-    if knock_impulse_Ns is not None:
-        scenario = scenario.with_knock_impulse(knock_impulse_Ns)
-    profile = parse_latency(latency) if isinstance(latency, str) else latency
-    params = sim_params if sim_params is not None else SimParams()
-    flypend = _as_flypend_config(config)
-    control = controller_config(
-        flypend.control,
+    own_telemetry = telemetry is None and rrd_path is not None
+    run = Lockstep(
+        scenario,
+        controller,
+        latency,
+        seed,
+        sim_params=sim_params,
+        config=config,
         delay_comp=delay_comp,
         tau_hat_s=tau_hat_s,
         hover_thrust_norm=hover_thrust_norm,
+        knock_impulse_Ns=knock_impulse_Ns,
+        noise=noise,
+        mocap_drop_prob=mocap_drop_prob,
+        start=start,
+        stop_early=stop_early,
     )
-    ctrl = make_controller(controller, control)
-    station = flypend.station
-    dt = params.dt_s
-
-    sim = QuadPendulumSim(params, seed=seed)
-    sim.reset(pos_m=start.pos_m, r_m=start.r_m, s_m=start.s_m)
-    mocap = MocapModel(
-        flypend.mocap,
-        noise,
-        period_steps=max(1, _steps(1.0 / station.mocap_rate_hz, dt)),
-        latency_steps=_steps(profile.mocap_s, dt),
-        dt_s=dt,
-        seed=seed,
-        drop_prob=mocap_drop_prob,
-    )
-    link = CommandLink(max(1, _steps(1.0 / station.link_rate_hz, dt)), _steps(profile.link_s, dt))
-    knocks = [(_steps(k.t_s, dt), k) for k in scenario.knocks]
-    end_step = _steps(scenario.duration_s, dt)
-
-    own_telemetry = telemetry is None and rrd_path is not None
     if own_telemetry:
         telemetry = Telemetry(
             f"save={rrd_path}",
             "flypend-eval",
-            recording_name=f"{scenario.name} {controller} {profile.name}",
-            pendulum_length_m=params.pendulum.com_length_m,
-            pivot_offset_m=params.vehicle.pivot_offset_m,
+            recording_name=f"{run.scenario.name} {controller} {run.profile.name}",
+            pendulum_length_m=run.params.pendulum.com_length_m,
+            pivot_offset_m=run.params.vehicle.pivot_offset_m,
         )
-    recorder = _Recorder(telemetry, params) if telemetry is not None and telemetry.enabled else None
-
-    log = FlightLog()
-    reference = scenario.reference
-    fence = Geofence()
-    L = params.pendulum.com_length_m
-    step = 0
-    stopped = False
     try:
-        while True:
-            while knocks and knocks[0][0] <= step:
-                knock = knocks.pop(0)[1]
-                sim.apply_impulse(knock.impulse_vec_Ns, knock.duration_s, target="pendulum")
-                if recorder is not None:
-                    recorder.event(step * dt, f"knock {knock.impulse_Ns:g} N·s along {knock.axis}")
-            for cmd in link.deliveries(step):
-                sim.set_attitude_target(cmd.quat_wxyz, cmd.thrust_norm)
-            truth = None
-            if step >= mocap.next_capture_step:
-                truth = sim.truth()
-                mocap.capture(step, truth)
-            for arrival in mocap.arrivals(step):
-                meas = arrival.measurement
-                ref = reference.sample(meas.t_s)
-                cmd = ctrl.update(meas, ref)
-                link.offer(step, cmd)
-                if truth is None:
-                    truth = sim.truth()
-                log.append(
-                    meas.t_s,
-                    truth.pos_m,
-                    ref.pos_m,
-                    truth.r_m,
-                    truth.s_m,
-                    frames.tilt_rad(truth.pendulum_quat_wxyz),
-                    cmd.roll_rad,
-                    cmd.pitch_rad,
-                    frames.tilt_rad(truth.quat_wxyz),
-                )
-                if recorder is not None:
-                    age_s = (step - arrival.captured_step) * dt
-                    recorder.frame(meas, ref.pos_m, cmd, ctrl, truth, age_s)
-                if stop_early and (truth.fallen or not _inside(truth.pos_m, fence)):
-                    stopped = True
-            # a zero-latency link delivers in the same step
-            for cmd in link.deliveries(step):
-                sim.set_attitude_target(cmd.quat_wxyz, cmd.thrust_norm)
-            if stopped or step >= end_step:
-                break
-            nxt = min(
-                s
-                for s in (
-                    mocap.next_capture_step,
-                    mocap.next_arrival_step(),
-                    link.next_delivery_step(),
-                    knocks[0][0] if knocks else None,
-                    end_step,
-                )
-                if s is not None
-            )
-            sim.step(nxt - step)
-            step = nxt
+        if telemetry is not None and telemetry.enabled:
+            run.recorder = _Recorder(telemetry, run.params)
+        run.advance()
     finally:
+        run.recorder = None
         if own_telemetry and telemetry is not None:
             telemetry.close()
+    return run.result()
 
-    final = sim.truth()
-    log.fallen = bool(final.fallen)
-    log.finished = not stopped and step >= end_step
-    log.sim_seconds = step * dt
-    log.wall_seconds = time.perf_counter() - wall_start
-    metrics = compute_metrics(log, scenario)
-    settings = {
-        "latency": profile.name,
-        "latency_ms": 1e3 * profile.total_s,
-        "delay_comp": delay_comp,
-        "tau_hat_ms": 1e3 * control.delay.latency_s,
-        "delay_method": control.delay.method,
-        "hover_thrust_norm": control.altitude.hover_thrust_norm,
-        "seed": seed,
-        "knock_impulse_Ns": scenario.knocks[0].impulse_Ns if scenario.knocks else None,
-        "pendulum_length_m": L,
-    }
-    return RunResult(scenario.name, controller, metrics, log, settings)
+
+class Lockstep:
+    """One run's whole state: simulator, mocap model, controller, link, log.
+
+    `advance(until_step)` runs it forward; a `copy.deepcopy` of a paused run is an
+    independent snapshot (the bisections restart from just before the knock instead of
+    flying the first 20 s again).
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario | str,
+        controller: str = "adrc",
+        latency: LatencyProfile | str = "paper",
+        seed: int = 0,
+        *,
+        sim_params: SimParams | None = None,
+        config: FlypendConfig | ControllerConfig | None = None,
+        delay_comp: bool = True,
+        tau_hat_s: float | None = None,
+        hover_thrust_norm: float | None = None,
+        knock_impulse_Ns: float | None = None,
+        noise: NoiseProfile = NOISE_PAPER,
+        mocap_drop_prob: float = 0.0,
+        start: StartState = START_HOVER,
+        stop_early: bool = True,
+    ) -> None:
+        if isinstance(scenario, str):
+            scenario = get_scenario(scenario)
+        if knock_impulse_Ns is not None:
+            scenario = scenario.with_knock_impulse(knock_impulse_Ns)
+        self.scenario = scenario
+        self.controller_name = controller
+        self.profile = parse_latency(latency) if isinstance(latency, str) else latency
+        self.params = params = sim_params if sim_params is not None else SimParams()
+        self.seed = seed
+        self.delay_comp = delay_comp
+        flypend = _as_flypend_config(config)
+        self.control = controller_config(
+            flypend.control,
+            delay_comp=delay_comp,
+            tau_hat_s=tau_hat_s,
+            hover_thrust_norm=hover_thrust_norm,
+        )
+        self.ctrl = make_controller(controller, self.control)
+        station = flypend.station
+        self.dt = dt = params.dt_s
+        self.sim = QuadPendulumSim(params, seed=seed)
+        self.sim.reset(pos_m=start.pos_m, r_m=start.r_m, s_m=start.s_m)
+        self.mocap = MocapModel(
+            flypend.mocap,
+            noise,
+            period_steps=max(1, _steps(1.0 / station.mocap_rate_hz, dt)),
+            latency_steps=_steps(self.profile.mocap_s, dt),
+            dt_s=dt,
+            seed=seed,
+            drop_prob=mocap_drop_prob,
+        )
+        self.link = CommandLink(
+            max(1, _steps(1.0 / station.link_rate_hz, dt)), _steps(self.profile.link_s, dt)
+        )
+        self.knocks = [(_steps(k.t_s, dt), k) for k in scenario.knocks]
+        self.end_step = _steps(scenario.duration_s, dt)
+        self.stop_early = stop_early
+        self.fence = Geofence()
+        self.log = FlightLog()
+        self.recorder: _Recorder | None = None
+        self.step = 0
+        self.stopped = False
+        self.wall_s = 0.0
+        self._events_done_at: int | None = None
+
+    @property
+    def done(self) -> bool:
+        return self.stopped or self.step >= self.end_step
+
+    def snapshot(self) -> Lockstep | None:
+        """An independent copy of this paused run, or None when the simulator cannot be
+        copied (see `_clone_sim`)."""
+        sim_copy = _clone_sim(self.sim)
+        if sim_copy is None:
+            return None
+        sim, recorder = self.sim, self.recorder
+        self.sim, self.recorder = None, None  # type: ignore[assignment]
+        try:
+            clone = copy.deepcopy(self)
+        finally:
+            self.sim, self.recorder = sim, recorder
+        clone.sim = sim_copy
+        return clone
+
+    def set_knock_impulse(self, impulse_Ns: float) -> None:
+        """Change the knocks still to come (and the scenario the metrics see)."""
+        self.scenario = self.scenario.with_knock_impulse(impulse_Ns)
+        self.knocks = [(s, dataclasses.replace(k, impulse_Ns=impulse_Ns)) for s, k in self.knocks]
+
+    def advance(self, until_step: int | None = None) -> None:
+        """Run up to `until_step` (default: the end); events at `until_step` stay pending."""
+        wall_start = time.perf_counter()
+        target = self.end_step if until_step is None else min(until_step, self.end_step)
+        sim = self.sim
+        while True:
+            if self._events_done_at != self.step:
+                if self.step >= target and until_step is not None and self.step < self.end_step:
+                    break
+                self._events()
+                self._events_done_at = self.step
+            if self.done or self.step >= target:
+                break
+            nxt = min(self._next_event_step(), target)
+            sim.step(nxt - self.step)
+            self.step = nxt
+        self.wall_s += time.perf_counter() - wall_start
+
+    def _next_event_step(self) -> int:
+        mocap, link = self.mocap, self.link
+        return min(
+            s
+            for s in (
+                mocap.next_capture_step,
+                mocap.next_arrival_step(),
+                link.next_delivery_step(),
+                self.knocks[0][0] if self.knocks else None,
+                self.end_step,
+            )
+            if s is not None
+        )
+
+    def _events(self) -> None:
+        step, sim, mocap, link, dt = self.step, self.sim, self.mocap, self.link, self.dt
+        recorder = self.recorder
+        while self.knocks and self.knocks[0][0] <= step:
+            knock = self.knocks.pop(0)[1]
+            sim.apply_impulse(knock.impulse_vec_Ns, knock.duration_s, target="pendulum")
+            if recorder is not None:
+                recorder.event(step * dt, f"knock {knock.impulse_Ns:g} N·s along {knock.axis}")
+        for cmd in link.deliveries(step):
+            sim.set_attitude_target(cmd.quat_wxyz, cmd.thrust_norm)
+        truth = None
+        if step >= mocap.next_capture_step:
+            truth = sim.truth()
+            mocap.capture(step, truth)
+        for arrival in mocap.arrivals(step):
+            meas = arrival.measurement
+            ref = self.scenario.reference.sample(meas.t_s)
+            cmd = self.ctrl.update(meas, ref)
+            link.offer(step, cmd)
+            if truth is None:
+                truth = sim.truth()
+            self.log.append(
+                meas.t_s,
+                truth.pos_m,
+                ref.pos_m,
+                truth.r_m,
+                truth.s_m,
+                frames.tilt_rad(truth.pendulum_quat_wxyz),
+                cmd.roll_rad,
+                cmd.pitch_rad,
+                frames.tilt_rad(truth.quat_wxyz),
+            )
+            if recorder is not None:
+                age_s = (step - arrival.captured_step) * dt
+                recorder.frame(meas, ref.pos_m, cmd, self.ctrl, truth, age_s)
+            if self.stop_early and (truth.fallen or not _inside(truth.pos_m, self.fence)):
+                self.stopped = True
+        # a zero-latency link delivers in the same step
+        for cmd in link.deliveries(step):
+            sim.set_attitude_target(cmd.quat_wxyz, cmd.thrust_norm)
+
+    def result(self) -> RunResult:
+        log = self.log
+        log.fallen = bool(self.sim.truth().fallen)
+        log.finished = not self.stopped and self.step >= self.end_step
+        log.sim_seconds = self.step * self.dt
+        log.wall_seconds = self.wall_s
+        metrics = compute_metrics(log, self.scenario)
+        scenario, control = self.scenario, self.control
+        settings = {
+            "latency": self.profile.name,
+            "latency_ms": 1e3 * self.profile.total_s,
+            "delay_comp": self.delay_comp,
+            "tau_hat_ms": 1e3 * control.delay.latency_s,
+            "delay_method": control.delay.method,
+            "hover_thrust_norm": control.altitude.hover_thrust_norm,
+            "seed": self.seed,
+            "knock_impulse_Ns": scenario.knocks[0].impulse_Ns if scenario.knocks else None,
+        }
+        return RunResult(scenario.name, self.controller_name, metrics, log, settings)
+
+
+_SIM_ARRAYS = ("_X", "_A", "_D", "_S", "_AUX")
+
+
+def _clone_sim(sim: QuadPendulumSim) -> QuadPendulumSim | None:
+    """A copy of `sim` in the same state, or None if its layout is not the known one.
+
+    `copy.deepcopy` does not work on `QuadPendulumSim`: it keeps row views (`_x`, `_s`,
+    ...) into its state arrays, and a deep copy turns them into separate arrays. A fresh
+    simulator with the arrays copied in place keeps its own views; the result is checked
+    against the original's truth.
+    """
+    clone = QuadPendulumSim(sim.params, seed=sim.seed)
+    try:
+        for name in _SIM_ARRAYS:
+            np.copyto(getattr(clone, name), getattr(sim, name))
+    except (AttributeError, TypeError, ValueError):
+        return None
+    a, b = sim.truth(), clone.truth()
+    same = a.t_s == b.t_s and np.array_equal(a.pos_m, b.pos_m) and a.r_m == b.r_m
+    same = same and np.array_equal(sim.state_vector(), clone.state_vector())
+    return clone if same else None
 
 
 def _inside(pos_m: np.ndarray, fence: Geofence) -> bool:
