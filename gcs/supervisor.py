@@ -175,6 +175,7 @@ class Supervisor:
         self._ramp_speed_m_s = 0.0
         self._ramp_t0_s = 0.0
         self._hold: tuple[float, float, float] = self.start_pos_m
+        self._takeoff_legs: list[tuple[float, float, float]] = []
         self._mission_t0_s = 0.0
         self._disarm_requested = False
         self._link = LinkState()
@@ -254,7 +255,10 @@ class Supervisor:
         self._event(t_s, f"{old} -> {phase}: {reason}", level)
         pos = self._pos_m or self.start_pos_m
         if phase is Phase.TAKEOFF:
-            self._start_ramp(t_s, pos, self.start_pos_m, self.config.takeoff_speed_m_s)
+            # Straight up to the take-off height, then across to the mission's start.
+            up = (pos[0], pos[1], self.floor_z_m + self.config.takeoff_height_m)
+            self._takeoff_legs = [up, self.start_pos_m]
+            self._start_ramp(t_s, pos, up, self.config.takeoff_speed_m_s)
             self._actions.append(Action.RESET_CONTROLLER)
         elif phase is Phase.WAIT_BALANCE or phase is Phase.HOVER:
             self._hold = self.start_pos_m if phase is Phase.WAIT_BALANCE else pos
@@ -363,7 +367,7 @@ class Supervisor:
         if (
             fallen
             and self._balancing_wanted()
-            and self.phase not in (Phase.WAIT_BALANCE, Phase.MISSION)
+            and self.phase not in (Phase.TAKEOFF, Phase.WAIT_BALANCE, Phase.MISSION)
         ):
             self._balancing_off = True
             self._event(t_s, "pendulum fallen: balancing off", "warn")
@@ -438,6 +442,12 @@ class Supervisor:
                 self._failsafe(t_s, Phase.ABORTED, f"not armed within {cfg.arm_timeout_s:g} s")
         elif self.phase is Phase.TAKEOFF:
             _, done = self._ramp(t_s)
+            if done and len(self._takeoff_legs) > 1:
+                self._takeoff_legs.pop(0)
+                self._start_ramp(
+                    t_s, self._ramp_to, self._takeoff_legs[0], self.config.takeoff_speed_m_s
+                )
+                done = False
             pos = self._pos_m
             if done and pos is not None and abs(pos[2] - self.start_pos_m[2]) < 0.05:
                 if self._balancing_wanted():

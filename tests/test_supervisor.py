@@ -152,23 +152,37 @@ def test_no_pendulum_needs_only_the_vehicle_and_goes_straight_to_the_mission():
     assert not f.outputs[-1].balancing_allowed
 
 
-def test_takeoff_when_landed_ramps_to_the_start_position():
-    f = Flight()
-    f.pos_m = (0.2, 0.0, 0.03)
+def test_takeoff_climbs_straight_up_then_moves_to_the_start():
+    f = Flight(StationConfig(takeoff_height_m=0.6))
+    f.pos_m = (0.4, 0.0, 0.03)
     f.run(1.5, until=Phase.ARMING)
     assert f.outputs[-1].output is Output.IDLE  # no thrust on the ground before arming
     f.run(0.1, until=Phase.TAKEOFF)
     assert f.sup.phase is Phase.TAKEOFF
     assert Action.RESET_CONTROLLER in f.outputs[-1].actions
     out = f.run(1.0)
-    assert out.setpoint.pos_m[2] == pytest.approx(
-        0.03 + 0.3 * 1.0 * 0.77 / math.hypot(0.2, 0.77), abs=0.01
-    )
+    assert out.setpoint.pos_m == pytest.approx((0.4, 0.0, 0.33), abs=0.01)
+    assert out.setpoint.vel_m_s == pytest.approx((0.0, 0.0, 0.3))
+    out = f.run(1.0)  # 0.57 m climbed: at 0.6 m after 1.9 s, then across and up to (0, 0, 0.8)
+    leg = (-0.4, 0.0, 0.2)
+    unit = tuple(v / math.hypot(*leg) for v in leg)
+    assert out.setpoint.vel_m_s == pytest.approx(tuple(0.3 * u for u in unit), abs=1e-9)
     f.run(5.0)
     assert f.sup.phase is Phase.TAKEOFF  # the vehicle has not climbed
+    assert f.outputs[-1].setpoint.pos_m == pytest.approx(START)
     f.pos_m = START
     f.run(0.1)
     assert f.sup.phase is Phase.WAIT_BALANCE
+
+
+def test_fall_during_takeoff_hovers_and_lands():
+    f = Flight()
+    f.pos_m = (0.0, 0.0, 0.03)
+    f.run(2.0, until=Phase.TAKEOFF)
+    f.pos_m = (0.0, 0.0, 0.4)
+    f.r_m = 0.3
+    f.run(0.05)
+    assert f.sup.phase is Phase.HOVER and f.sup.fell
 
 
 def test_landed_state_from_the_link_wins_over_height():
