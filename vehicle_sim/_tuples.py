@@ -2,6 +2,8 @@
 
 from numba import njit
 
+import vehicle_sim._jit_cache  # noqa: F401  (before any cached @njit)
+
 _JIT = {"cache": True, "error_model": "numpy"}
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from numba import njit
 
+import vehicle_sim._jit_cache  # noqa: F401  (before any cached @njit)
 from vehicle_sim.dynamics import (
     P_ARM,
     P_JX,

@@ -30,6 +30,7 @@ import math
 import numpy as np
 from numba import njit
 
+import vehicle_sim._jit_cache  # noqa: F401  (before any cached @njit)
 from vehicle_sim._tuples import _load_params
 
 # --- state layout --------------------------------------------------------------------

@@ -16,6 +16,8 @@ import math
 import numpy as np
 from numba import njit
 
+import vehicle_sim._jit_cache  # noqa: F401  (before any cached @njit)
+
 
 @njit(cache=True, inline="always", error_model="numpy")
 def allocate(tx, ty, tz, thrust, arm, kf, km, n_min, n_max):
@@ -26,24 +28,27 @@ def allocate(tx, ty, tz, thrust, arm, kf, km, n_min, n_max):
     dr = tx / (2.0 * arm * kf)
     dp = ty / (2.0 * arm * kf)
     dy = tz / (4.0 * km)
-    # roll/pitch differential: spread 2·max(|dr|, |dp|) must fit the range
+    # exact inverse of Eq. 11, used whenever it is within the speed limits
+    e1 = c - dp + dy
+    e2 = c + dr - dy
+    e3 = c + dp + dy
+    e4 = c - dr - dy
+    exact = (min(e1, e2, e3, e4) >= u_min) & (max(e1, e2, e3, e4) <= u_max)
+    # otherwise: roll/pitch first (scaled to fit), then the collective, then yaw
     spread = 2.0 * max(abs(dr), abs(dp))
     span = u_max - u_min
     s = span / spread if spread > span else 1.0
     dr *= s
     dp *= s
     big = max(abs(dr), abs(dp))
-    # collective: as close as possible to the request while the differential fits
     c = min(max(c, u_min + big), u_max - big)
-    # yaw: whatever room is left (motor pairs 1,3 get +dy, 2,4 get -dy)
-    room_13 = min(u_max - (c + abs(dp)), (c - abs(dp)) - u_min)
-    room_24 = min(u_max - (c + abs(dr)), (c - abs(dr)) - u_min)
-    room = max(0.0, min(room_13, room_24))
-    dy = min(max(dy, -room), room)
-    u1 = c - dp + dy
-    u2 = c + dr - dy
-    u3 = c + dp + dy
-    u4 = c - dr - dy
+    dy_max = min(u_max - (c + abs(dp)), (c - abs(dr)) - u_min)
+    dy_min = -min(u_max - (c + abs(dr)), (c - abs(dp)) - u_min)
+    dy = min(max(dy, dy_min), dy_max)
+    u1 = e1 if exact else c - dp + dy
+    u2 = e2 if exact else c + dr - dy
+    u3 = e3 if exact else c + dp + dy
+    u4 = e4 if exact else c - dr - dy
     # abs(): provably non-negative, so LLVM emits a plain sqrt instruction (vectorisable)
     return (
         math.sqrt(abs(min(max(u1, u_min), u_max))),

@@ -20,6 +20,7 @@ import math
 import llvmlite.binding as llvm
 from numba import njit
 
+import vehicle_sim._jit_cache  # noqa: F401  (before any cached @njit)
 from vehicle_sim._tuples import (
     _axpy,
     _load6,
