@@ -272,3 +272,132 @@ def engage_offboard(client: Client, stream: Callable[[], None], stream_s: float 
     assert ack is not None and ack.result == MAV_RESULT_ACCEPTED, ack
     ack = client.command(400, 1, every=stream)
     assert ack is not None and ack.result == MAV_RESULT_ACCEPTED, ack
+
+
+# --- in-process, lockstep: the simulator's own loop without sockets or clocks -------------
+
+
+class FakeConn:
+    """Stands in for a pymavlink connection: datagrams in `inbox`, sent bytes in `outbox`."""
+
+    def __init__(self, url: str, source_system: int = 1, source_component: int = 1, **_: Any):
+        self.url = url
+        self.mav = mavlink.MAVLink(self, srcSystem=source_system, srcComponent=source_component)
+        self.mav.robust_parsing = True
+        self.inbox: deque[bytes] = deque()
+        self.outbox: list[bytes] = []
+
+    def write(self, buf: bytes) -> None:
+        self.outbox.append(bytes(buf))
+
+    def recv_msg(self) -> Any:
+        msg = self.mav.parse_char(b"")
+        while msg is None and self.inbox:
+            msg = self.mav.parse_char(self.inbox.popleft())
+        return msg
+
+    def setup_signing(
+        self,
+        secret_key,
+        sign_outgoing=True,
+        allow_unsigned_callback=None,
+        initial_timestamp=None,
+        link_id=None,
+    ) -> None:
+        self.mav.signing.secret_key = secret_key
+        self.mav.signing.sign_outgoing = sign_outgoing
+        self.mav.signing.allow_unsigned_callback = allow_unsigned_callback
+        self.mav.signing.link_id = link_id or 0
+        self.mav.signing.timestamp = initial_timestamp or 1
+
+    def close(self) -> None:
+        pass
+
+
+class GroundSide:
+    """A ground station (255/190) wired to a FakeConn."""
+
+    def __init__(self, conn: FakeConn) -> None:
+        self.vehicle_conn = conn
+        self.mav = mavlink.MAVLink(self, srcSystem=255, srcComponent=190)
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.received: list[Any] = []
+        self._read = 0
+
+    def write(self, buf: bytes) -> None:
+        self.vehicle_conn.inbox.append(bytes(buf))
+
+    def collect(self) -> list[Any]:
+        out = self.vehicle_conn.outbox
+        new = []
+        for buf in out[self._read :]:
+            for msg in self.parser.parse_buffer(buf) or []:
+                new.append(msg)
+        self._read = len(out)
+        self.received.extend(new)
+        return new
+
+    def of_type(self, kind: str) -> list[Any]:
+        self.collect()
+        return [m for m in self.received if m.get_type() == kind]
+
+    def texts(self) -> list[str]:
+        return [m.text for m in self.of_type("STATUSTEXT")]
+
+    def last(self, kind: str) -> Any:
+        msgs = self.of_type(kind)
+        return msgs[-1] if msgs else None
+
+    def command(self, command: int, *params: float) -> None:
+        p = [float(v) for v in params] + [0.0] * (7 - len(params))
+        self.mav.command_long_send(1, 1, command, 0, *p)
+
+    def send_setpoint(
+        self, q_ned=(1.0, 0.0, 0.0, 0.0), thrust: float = 0.6, mask: int = 7, rates=(0.0, 0.0, 0.0)
+    ) -> None:
+        self.mav.set_attitude_target_send(0, 1, 1, mask, list(q_ned), *rates, thrust)
+
+
+class Lockstep:
+    """`RealtimeSimulator` built from CLI flags, run without a clock, one fake link."""
+
+    def __init__(self, *flags: str) -> None:
+        from vehicle_sim.cli import options_from_args
+        from vehicle_sim.realtime import RealtimeSimulator
+
+        options = options_from_args(["--mavlink", "fake", "--mocap-out", "off", *flags])
+        self.sim = RealtimeSimulator(options, connect=FakeConn)
+        assert self.sim.vehicle is not None
+        self.gcs = GroundSide(self.sim.vehicle.links[0].conn)
+
+    @property
+    def t_s(self) -> float:
+        return self.sim.t_s
+
+    def run(
+        self, seconds: float, every: Callable[[float], None] | None = None, period_s: float = 0.02
+    ) -> None:
+        """Advance `seconds` in passes of 2 ms, calling every(t) each `period_s`."""
+        sim = self.sim
+        assert sim.vehicle is not None
+        end = sim.t_s + seconds - 1e-9
+        next_call = sim.t_s
+        while sim.t_s < end:
+            if every is not None and sim.t_s >= next_call - 1e-9:
+                every(sim.t_s)
+                next_call += period_s
+            sim.vehicle.receive(sim.t_s)
+            sim.advance(2)
+            sim.vehicle.send_telemetry(sim.t_s, sim.truth)
+
+    def engage_px4(self, thrust: float = 0.6) -> Callable[[float], None]:
+        def stream(_t: float) -> None:
+            self.gcs.send_setpoint(thrust=thrust)
+
+        self.run(1.1, stream)
+        self.gcs.command(176, 1, 6)
+        self.run(0.05, stream)
+        self.gcs.command(400, 1)
+        self.run(0.05, stream)
+        return stream

@@ -53,7 +53,7 @@ class Pacer:
         speed: float = 1.0,
         *,
         overrun_lag_s: float = 0.002,
-        max_catchup_s: float = 0.25,
+        max_catchup_s: float = 1.0,
         clock_ns: Callable[[], int] = time.monotonic_ns,
         sleep: Callable[[float], None] = time.sleep,
     ) -> None:
