@@ -154,7 +154,16 @@ def blueprint() -> Any:
                 series("position/y_m", "y vs reference (m), Fig. 5"),
                 series("attitude/roll_deg", "roll commanded / measured (deg), Fig. 6"),
                 series("attitude/pitch_deg", "pitch commanded / measured (deg), Fig. 7"),
-                series("observer", "observer estimates vs truth, Fig. 8-9"),
+                rrb.TimeSeriesView(
+                    origin="observer",
+                    contents=["+ $origin/r_z3/**", "+ $origin/s_z3/**"],
+                    name="middle-loop disturbance f_r, f_s vs truth (m/s²), Fig. 8a, 9",
+                ),
+                rrb.TimeSeriesView(
+                    origin="observer",
+                    contents=["+ $origin/x_z3/**", "+ $origin/y_z3/**"],
+                    name="outer-loop disturbance f_x, f_y (m/s²), Fig. 8b",
+                ),
                 series("disturbance", "true disturbance on the pendulum (N)"),
                 series("position/z_m", "z vs reference (m)"),
                 series("thrust", "collective thrust (normalised)"),

@@ -2,6 +2,7 @@
 
     flypend-eval [SCENARIO ...] [--controller adrc|lqr|both] [--latency paper|ideal|MS]
                  [--no-delay-comp] [--tau-hat MS|match] [--knock-impulse NS] [--seed N]
+                 [--noise paper|off|MM,DEG]
                  [--config FILE] [--json] [--rrd PATH] [--find-max] [--find-max-latency]
                  [--workers N]
 
@@ -26,7 +27,7 @@ from gcs.eval.find_max import find_max_impulse, find_max_latency
 from gcs.eval.runner import CONTROLLERS, RunSpec, run_many
 from gcs.scenarios import SCENARIO_NAMES, get_scenario
 from gcs.telemetry import TelemetryError
-from vehicle_sim.profiles import parse_latency
+from vehicle_sim.profiles import NOISE_OFF, NOISE_PAPER, NoiseProfile, parse_latency
 
 PROG = "flypend-eval"
 
@@ -62,6 +63,29 @@ def _tau_hat(text: str) -> str | float:
     if value > 500.0:
         raise argparse.ArgumentTypeError(f"τ̂ must be at most 500 ms, got {text!r}")
     return value
+
+
+def _noise(text: str) -> str:
+    parse_noise(text)
+    return text
+
+
+def parse_noise(text: str) -> NoiseProfile:
+    """`paper`, `off`, or `MM,DEG` (one sigma per axis)."""
+    key = text.strip().lower()
+    if key == "paper":
+        return NOISE_PAPER
+    if key == "off":
+        return NOISE_OFF
+    try:
+        mm, deg = (float(v) for v in key.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"bad noise {text!r}: expected paper, off or MM,DEG such as 0.5,0.2"
+        ) from None
+    if not (math.isfinite(mm) and math.isfinite(deg) and mm >= 0.0 and deg >= 0.0):
+        raise argparse.ArgumentTypeError(f"bad noise {text!r}: sigmas must be >= 0")
+    return NoiseProfile(mm / 1e3, math.radians(deg))
 
 
 def _seed(text: str) -> int:
@@ -133,6 +157,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="impulse of the knocks in N·s (default 0.01)",
     )
     p.add_argument("--seed", type=_seed, default=0, help="mocap noise seed (default 0)")
+    p.add_argument(
+        "--noise",
+        type=_noise,
+        default="paper",
+        metavar="paper|off|MM,DEG",
+        help="mocap noise: paper = 0.5 mm and 0.2° per axis (default), off, or one sigma "
+        "in mm and degrees",
+    )
     p.add_argument("--config", metavar="FILE", help="flypend TOML configuration")
     p.add_argument("--json", action="store_true", help="print one JSON document instead")
     p.add_argument(
@@ -314,6 +346,7 @@ def _main(args: argparse.Namespace) -> int:
             "delay_comp": not args.no_delay_comp,
             "tau_hat_s": tau_hat_s,
             "knock_impulse_Ns": args.knock_impulse,
+            "noise": parse_noise(args.noise),
             "rrd_path": rrd,
         }
         jobs.append(_Job(kind, RunSpec(name, ctrl, args.latency, args.seed, options), args.tau_hat))
@@ -333,6 +366,7 @@ def _main(args: argparse.Namespace) -> int:
                 if args.tau_hat is None
                 else ("match" if args.tau_hat == "match" else args.tau_hat),
                 "knock_impulse_Ns": args.knock_impulse,
+                "noise": args.noise,
                 "seed": args.seed,
                 "config": args.config,
             },
@@ -344,7 +378,8 @@ def _main(args: argparse.Namespace) -> int:
         print(format_table(rows))
         comp = "off" if args.no_delay_comp else "on"
         print(
-            f"\nlatency {args.latency}, compensation {comp}, seed {args.seed}; "
+            f"\nlatency {args.latency}, compensation {comp}, noise {args.noise}, "
+            f"seed {args.seed}; "
             f"{len(rows)} rows in {wall:.1f} s wall"
         )
         for path in rrd_paths:
