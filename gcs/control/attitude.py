@@ -28,6 +28,17 @@ def limit_tilt(v_x: float, v_y: float, tilt_limit_rad: float) -> tuple[float, fl
     return v_x, v_y
 
 
+def limit_tilt_rate(
+    v_new: tuple[float, float], v_old: tuple[float, float], max_step: float
+) -> tuple[float, float]:
+    """Move the virtual tilt from v_old towards v_new by at most max_step (norm)."""
+    dx, dy = v_new[0] - v_old[0], v_new[1] - v_old[1]
+    n = math.hypot(dx, dy)
+    if n > max_step:
+        return v_old[0] + dx * max_step / n, v_old[1] + dy * max_step / n
+    return v_new
+
+
 def virtual_tilt_to_euler(v_x: float, v_y: float, yaw_rad: float) -> tuple[float, float]:
     """(roll, pitch) in radians whose thrust axis at yaw `yaw_rad` points along (v_x, v_y, 1)."""
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)

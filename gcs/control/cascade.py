@@ -25,7 +25,14 @@ import math
 
 import numpy as np
 
-from gcs.control.attitude import AltitudeLoop, RateGate, limit_tilt, make_command, yaw_of
+from gcs.control.attitude import (
+    AltitudeLoop,
+    RateGate,
+    limit_tilt,
+    limit_tilt_rate,
+    make_command,
+    yaw_of,
+)
 from gcs.control.config import ControllerConfig
 from gcs.control.ladrc import LADRCLoop
 from gcs.control.types import AttitudeCommand, Measurement, RefSample
@@ -141,6 +148,7 @@ class CascadeADRC:
         self._balancing = False
         self._yaw_setpoint_rad: float | None = c.yaw_setpoint_rad
         self._t_last_s: float | None = None
+        self._t_middle_s: float | None = None
         self._v = (0.0, 0.0)
         self._pendulum_ref_m = (0.0, 0.0)
         self._last_cmd: AttitudeCommand | None = None
@@ -224,7 +232,12 @@ class CascadeADRC:
                 self._pendulum_ref_m = (r_d, s_d)
                 u_r = self._r.control(r_d, r_d_rate, b_r, r_d_acc)
                 u_s = self._s.control(s_d, s_d_rate, b_s, s_d_acc)
-                self._v = limit_tilt(u_r, u_s, c.tilt_limit_rad)
+                v = limit_tilt(u_r, u_s, c.tilt_limit_rad)
+                if c.tilt_rate_limit_rad_s is not None and self._t_middle_s is not None:
+                    step = c.tilt_rate_limit_rad_s * (t - self._t_middle_s)
+                    v = limit_tilt_rate(v, self._v, step)
+                self._v = v
+            self._t_middle_s = t
             if self._balancing and c.position.observer_input == "pendulum":
                 self._x.loop.apply(t, gains.b_x * r_obs)
                 self._y.loop.apply(t, gains.b_x * s_obs)

@@ -76,7 +76,7 @@ class PendulumLoopConfig(LoopBandwidths):
     """
 
     omega_c_rad_s: float = 6.0
-    omega_o_rad_s: float = 24.0
+    omega_o_rad_s: float = 14.0
     rate_hz: float = 100.0
     lever_compensation: bool = True
     model_assisted: bool = True
@@ -106,7 +106,7 @@ class PositionLoopConfig(LoopBandwidths):
     acceleration_feedforward: bool = True
     output: OuterOutput = "flat"
     observer_input: OuterObserverInput = "pendulum"
-    pendulum_ref_derivatives: bool = True
+    pendulum_ref_derivatives: bool = False
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -175,7 +175,7 @@ class DelayCompensationConfig:
 
     method: DelayMethod = "model"
     latency_s: float = 0.040
-    actuator_lag_s: float = 0.060
+    actuator_lag_s: float = 0.050
     td_r0_m_s2: float = 300.0
     td_h0_s: float = 0.02
 
@@ -228,7 +228,8 @@ class ControllerConfig:
     pendulum_length_m: float = 0.39
     pivot_offset_m: float = 0.07
     gravity_m_s2: float = 9.81
-    tilt_limit_deg: float = 35.0
+    tilt_limit_deg: float = 45.0
+    tilt_rate_limit_rad_s: float | None = None
     yaw_setpoint_rad: float | None = None
     tilt_yaw_source: YawSource = "measured"
     switch_on_window_m: float = 0.03
@@ -254,6 +255,8 @@ class ControllerConfig:
         _positive("gravity_m_s2", self.gravity_m_s2)
         if not (math.isfinite(self.tilt_limit_deg) and 0.0 < self.tilt_limit_deg < 80.0):
             raise ValueError(f"tilt_limit_deg must be in (0, 80), got {self.tilt_limit_deg!r}")
+        if self.tilt_rate_limit_rad_s is not None:
+            _positive("tilt_rate_limit_rad_s", self.tilt_rate_limit_rad_s)
         if self.yaw_setpoint_rad is not None and not math.isfinite(self.yaw_setpoint_rad):
             raise ValueError(f"yaw_setpoint_rad must be finite, got {self.yaw_setpoint_rad!r}")
         if self.tilt_yaw_source not in ("measured", "setpoint"):
