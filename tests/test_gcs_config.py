@@ -83,3 +83,40 @@ def test_geofence_contains():
 def test_station_rejects_bad_fraction():
     with pytest.raises(ValueError, match="preflight_rate_fraction"):
         StationConfig(preflight_rate_fraction=1.5)
+
+
+def _keys(obj, path):
+    import dataclasses
+
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            yield from _keys(value, f"{path}.{f.name}")
+        else:
+            yield path, f.name
+
+
+def test_example_config_is_complete_and_gives_the_defaults():
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "docs" / "example_config.toml"
+    assert load_config(path) == FlypendConfig()
+    text = path.read_text()
+    tables = {}
+    current = None
+    for line in text.splitlines():
+        stripped = line.strip()
+        if stripped.startswith("[") and stripped.endswith("]"):
+            current = stripped[1:-1]
+            tables[current] = set()
+        elif current is not None and "=" in stripped:
+            key = stripped.lstrip("# ").split("=", 1)[0].strip()
+            tables[current].add(key)
+    cfg = FlypendConfig()
+    missing = [
+        f"{table}.{key}"
+        for section in ("control", "mocap", "station")
+        for table, key in _keys(getattr(cfg, section), section)
+        if key not in tables.get(table, set())
+    ]
+    assert missing == []
