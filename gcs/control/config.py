@@ -207,8 +207,8 @@ class LQRConfig:
     )  # fmt: skip
     r_diag: tuple[float, float] = (1.0, 1.0)
     rate_hz: float = 100.0
-    process_accel_sigma_m_s2: float = 2.0
-    meas_sigma_m: float = 0.001
+    process_accel_sigma_m_s2: float = 0.3
+    meas_sigma_m: float = 0.003
 
     def __post_init__(self) -> None:
         if len(self.q_diag) != 8 or any(not (math.isfinite(q) and q >= 0) for q in self.q_diag):

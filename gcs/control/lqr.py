@@ -18,8 +18,9 @@ discretised at the loop period (white acceleration noise on ṙ and ẋ, measure
 noise on r and x), estimates them. It is fed the applied (post-limit) input; with delay
 method "model" it is fed the input sent τ̂ earlier and its estimate is run forward over
 τ̂ with the inputs sent since (the same Smith-style predictor as the ADRC), with "td"
-it is given the paper's TD-predicted measurements. The altitude loop, tilt limit, yaw
-handling and switch-on rule are those of the cascade.
+it is given the paper's TD-predicted measurements. It observes the same lever-arm
+compensated pendulum output r + ¾·d·n_x as the cascade (`PendulumLoopConfig`). The
+altitude loop, tilt limit, yaw handling and switch-on rule are those of the cascade.
 """
 
 from __future__ import annotations
@@ -35,6 +36,9 @@ from gcs.control.ladrc import LADRCLoop
 from gcs.control.predictor import InputHistory
 from gcs.control.td import TrackingDifferentiator
 from gcs.control.types import AttitudeCommand, Measurement, RefSample
+from motion_capture import frames
+
+_E_Z = np.array([0.0, 0.0, 1.0])
 
 
 def paper_model(length_m: float, gravity_m_s2: float) -> tuple[np.ndarray, np.ndarray]:
@@ -182,6 +186,10 @@ class LQRController:
         if first:
             self._xh.reset(t, x)
             self._yh.reset(t, y)
+        if pendulum_ok and c.pendulum.lever_compensation:
+            # the same lever-arm compensated pendulum output as the cascade (cascade.py)
+            n_x, n_y, _ = frames.rotate(meas.quat_wxyz, _E_Z)
+            r, s = r + 0.75 * c.pivot_offset_m * n_x, s + 0.75 * c.pivot_offset_m * n_y
         if pendulum_ok and self._t_filter_s is None:
             for kf, (p, q) in zip(self._kf, ((r, x), (s, y)), strict=True):
                 kf.state = np.array([p, 0.0, q, 0.0])
