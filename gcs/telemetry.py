@@ -365,6 +365,11 @@ class Telemetry:
         else:
             self.frames_logged += len(batch)
 
+    def _columns(self, path: str, indexes: Any, columns: Any) -> None:
+        self._rec.send_columns(path, indexes=indexes, columns=columns)
+        # let a waiting control thread have the GIL between entities
+        time.sleep(0)
+
     def _send_columns(self, batch: list[TelemetryFrame]) -> None:
         rr, rec = self._rr, self._rec
         n = len(batch)
@@ -380,7 +385,7 @@ class Telemetry:
             keep = np.isfinite(v)
             if not np.any(keep):
                 return
-            rec.send_columns(
+            self._columns(
                 path,
                 indexes=[rr.TimeColumn(TIMELINE, duration=times[keep])],
                 columns=rr.Scalars.columns(scalars=v[keep]),
@@ -392,20 +397,18 @@ class Telemetry:
         index = [rr.TimeColumn(TIMELINE, duration=t)]
         ok = np.all(np.isfinite(pos), axis=1) & np.all(np.isfinite(quat), axis=1)
         if np.any(ok):
-            rec.send_columns(
+            self._columns(
                 "world/vehicle",
                 indexes=[rr.TimeColumn(TIMELINE, duration=t[ok])],
                 columns=rr.Transform3D.columns(
                     translation=pos[ok], quaternion=quat[ok][:, [1, 2, 3, 0]]
                 ),
             )
-        rec.send_columns(
-            "world/reference", indexes=index, columns=rr.Points3D.columns(positions=ref)
-        )
+        self._columns("world/reference", indexes=index, columns=rr.Points3D.columns(positions=ref))
         strips = self._pendulum_strips(batch, pos, quat, r, s)
         good = np.all(np.isfinite(strips), axis=(1, 2))
         if np.any(good):
-            rec.send_columns(
+            self._columns(
                 "world/pendulum",
                 indexes=[rr.TimeColumn(TIMELINE, duration=t[good])],
                 columns=rr.LineStrips3D.columns(strips=strips[good]),

@@ -181,7 +181,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--find-max-latency",
         action="store_true",
-        help="bisect the largest total latency in ms that stays balanced (max_latency_ms)",
+        help="bisect the largest total latency in ms that stays balanced (max_latency_ms), "
+        "upwards from --latency",
     )
     p.add_argument(
         "--workers",
@@ -212,8 +213,9 @@ def _do_job(job: _Job) -> dict[str, Any]:
         key = "knock_max_impulse_Ns"
     else:
         options.pop("tau_hat_s", None)
+        lo_ms = 1e3 * parse_latency(spec.latency).total_s
         found = find_max_latency(
-            spec.scenario, spec.controller, spec.seed, tau_hat=job.tau_hat, **options
+            spec.scenario, spec.controller, spec.seed, tau_hat=job.tau_hat, lo_ms=lo_ms, **options
         )
         key = "max_latency_ms"
     if found.best_run is not None:

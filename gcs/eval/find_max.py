@@ -117,15 +117,18 @@ def find_max_latency(
     seed: int = 0,
     *,
     tau_hat: str | float | None = None,
+    lo_ms: float = 40.0,
     hi_ms: float = DEFAULT_LATENCY_HI_MS,
     tol_ms: float = DEFAULT_LATENCY_TOL_MS,
     limit_ms: float = 400.0,
     **options: Any,
 ) -> Bisection:
-    """The largest total latency (ms, split 1 : 3 like `paper`) that still balances.
+    """The largest total latency (ms, split 1 : 3 like `paper`) that still balances,
+    searched upwards from `lo_ms` (the paper's 40 ms: a τ̂ tuned for 40 ms need not
+    balance a delay-free loop, so the search does not start at zero).
 
     `tau_hat`: None keeps the config's τ̂; "match" sets τ̂ to each run's latency; a number
-    is τ̂ in milliseconds.
+    is τ̂ in milliseconds. `best` is None when `lo_ms` itself does not balance.
     """
 
     def run(latency_ms: float) -> RunResult:
@@ -137,4 +140,5 @@ def find_max_latency(
         profile = parse_latency(f"{latency_ms:.6g}")
         return run_scenario(scenario, controller, profile, seed, tau_hat_s=tau_hat_s, **options)
 
-    return bisect_max(run, lambda r: r.metrics["balanced"], 0.0, hi_ms, tol_ms, limit_ms)
+    hi_ms = max(hi_ms, lo_ms + 4.0 * tol_ms)
+    return bisect_max(run, lambda r: r.metrics["balanced"], lo_ms, hi_ms, tol_ms, limit_ms)
