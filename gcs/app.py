@@ -75,7 +75,7 @@ class FlightResult:
     mission_completed: bool
     frames: FrameRecorder
     setpoint_ages_s: list[float] = field(default_factory=list)
-    vehicle_armed: bool = False  # at the end, as the vehicle last reported it
+    vehicle_armed: bool = False  # at the end: the last heartbeat, or a newer arm/disarm ACK
     vehicle_landed_state: int = 0  # MAV_LANDED_STATE at the end (1 on the ground)
 
 
@@ -555,7 +555,7 @@ class GroundStation:
             mission_completed=sup.mission_completed,
             frames=self.frames,
             setpoint_ages_s=self.setpoint_ages_s,
-            vehicle_armed=bool(self.link.status.armed),
+            vehicle_armed=self._link_state(self.clock()).armed,
             vehicle_landed_state=int(self.link.status.landed_state),
         )
 
