@@ -33,6 +33,7 @@ from vehicle_sim.stepper import (
     S_HOLD,
     S_LANDED,
     S_STEP,
+    compile_batch_kernel,
     run_batch,
 )
 from vehicle_sim.vehicle import initial_state
@@ -47,6 +48,7 @@ class BatchSim:
         self.params = params if params is not None else SimParams()
         self.n = int(n_vehicles)
         self._P = pack_params(self.params)
+        compile_batch_kernel()
         self.X = np.zeros((NX, self.n))
         self.A = np.zeros((NA, self.n))
         self.D = np.zeros((ND, self.n))

@@ -64,14 +64,20 @@ NAUX = 10
 _JIT = {"cache": True, "error_model": "numpy"}
 
 # The batch loop touches ~66 rows of per-vehicle arrays; LLVM's default limit on runtime
-# alias checks (8) keeps it from vectorising that loop. Raising the limits only changes
-# which loops LLVM vectorises (speed), never results; it must precede compilation.
-for _opt in (
+# alias checks (8) keeps it from vectorising that loop. These options are set only while
+# `run_batch` is compiled (`compile_batch_kernel`) and change which loops LLVM vectorises
+# and how wide (speed), never results (no fast-math: lanes compute exactly as scalars).
+_VECTORISE = (
     "-runtime-memory-check-threshold=4096",
     "-memory-check-merge-threshold=4096",
     "-vectorize-memory-check-threshold=4096",
-):
-    llvm.set_option("flypend", _opt)
+)
+_LLVM_DEFAULTS = (
+    "-runtime-memory-check-threshold=8",
+    "-memory-check-merge-threshold=100",
+    "-vectorize-memory-check-threshold=128",
+)
+_BATCH_SIGNATURE = "void(f8[:, ::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], i8)"
 
 
 @njit(inline="always", **_JIT)
@@ -240,4 +246,19 @@ def run_batch(X, P, A, D, S, AUX, n_steps):
             _store10(AUX, i, aux)
 
 
-__all__ = ["NA", "NX", "run_batch", "run_single"]
+def compile_batch_kernel() -> None:
+    """Load or compile `run_batch` for C-contiguous arrays with the vectoriser options."""
+    if run_batch.signatures:
+        return
+    avx512 = "+avx512f" in llvm.get_host_cpu_features().flatten()
+    width = ("-force-vector-width=8",) if avx512 else ()
+    try:
+        for opt in _VECTORISE + width:
+            llvm.set_option("flypend", opt)
+        run_batch.compile(_BATCH_SIGNATURE)
+    finally:
+        for opt in _LLVM_DEFAULTS + (("-force-vector-width=0",) if avx512 else ()):
+            llvm.set_option("flypend", opt)
+
+
+__all__ = ["NA", "NX", "compile_batch_kernel", "run_batch", "run_single"]

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from motion_capture.frames import euler_to_quat, matrix_to_quat, quat_normalize, quat_to_matrix
+from motion_capture.frames import euler_to_quat, quat_normalize, quat_to_matrix
 from vehicle_sim.autopilot import A_QSP, A_RATE_FF, A_THRUST, NA
 from vehicle_sim.dynamics import (
     E_CMD,
@@ -31,7 +31,6 @@ from vehicle_sim.dynamics import (
     X_W,
     derivative,
     pack_params,
-    pendulum_point_arm,
 )
 from vehicle_sim.params import SimParams
 from vehicle_sim.stepper import (
@@ -96,10 +95,19 @@ def _vec3(value, name: str) -> np.ndarray:
     return v
 
 
-def pendulum_frame_matrix(n: np.ndarray) -> np.ndarray:
-    """Rotation of the pendulum body (Z_P along n, no spin: shortest arc from Z_W)."""
-    cols = [pendulum_point_arm(n[0], n[1], n[2], *e) for e in np.eye(3)]
-    return np.array(cols).T
+def pendulum_quat(n) -> np.ndarray:
+    """Pendulum body attitude (Z_P along n, no spin): the shortest arc from Z_W to n,
+    a half turn about X when hanging straight down (as `dynamics.pendulum_point_arm`)."""
+    w = 1.0 + float(n[2])
+    if w < 1e-9:
+        return np.array([0.0, 1.0, 0.0, 0.0])
+    q = np.array([w, -float(n[1]), float(n[0]), 0.0])
+    return q / math.sqrt(float(q @ q))
+
+
+def pendulum_frame_matrix(n) -> np.ndarray:
+    """Rotation matrix of `pendulum_quat(n)`."""
+    return quat_to_matrix(pendulum_quat(n))
 
 
 def initial_state(
@@ -302,9 +310,14 @@ class QuadPendulumSim:
         n = x[X_N : X_N + 3].copy()
         w = x[X_W : X_W + 3].copy()
         pos = x[X_POS : X_POS + 3].copy()
-        pivot = pos + quat_to_matrix(q) @ np.array([0.0, 0.0, p.vehicle.pivot_offset_m])
+        h = p.vehicle.pivot_offset_m
+        q0, q1, q2, q3 = q
+        pivot = pos + h * np.array(
+            [2.0 * (q1 * q3 + q0 * q2), 2.0 * (q2 * q3 - q0 * q1), 1.0 - 2.0 * (q1 * q1 + q2 * q2)]
+        )  # pos + R (0, 0, h)
         rel = L * n
-        rel_dot = L * np.cross(w, n)
+        r_dot = L * (w[1] * n[2] - w[2] * n[1])  # L (w × n)
+        s_dot = L * (w[2] * n[0] - w[0] * n[2])
         rpm = x[X_RPM : X_RPM + 4].copy()
         return GroundTruth(
             t_s=t,
@@ -315,12 +328,12 @@ class QuadPendulumSim:
             omega_b_rad_s=x[X_OMEGA : X_OMEGA + 3].copy(),
             pivot_m=pivot,
             pendulum_com_m=pivot + rel,
-            pendulum_quat_wxyz=matrix_to_quat(pendulum_frame_matrix(n)),
+            pendulum_quat_wxyz=pendulum_quat(n),
             r_m=float(rel[0]),
             s_m=float(rel[1]),
             zeta_m=float(rel[2]),
-            r_dot_m_s=float(rel_dot[0]),
-            s_dot_m_s=float(rel_dot[1]),
+            r_dot_m_s=float(r_dot),
+            s_dot_m_s=float(s_dot),
             motor_rpm=rpm,
             thrust_N=float(p.vehicle.kf_N_per_rpm2 * np.sum(rpm**2)),
             disturbance_force_N=d[D_FP : D_FP + 3].copy() if on_p else np.zeros(3),
