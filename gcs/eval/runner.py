@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 import multiprocessing
 import os
 import time
@@ -134,7 +135,7 @@ def run_scenario(
     mocap_drop_prob: float = 0.0,
     start: StartState = START_HOVER,
     rrd_path: str | Path | None = None,
-    telemetry: Telemetry | None = None,
+    telemetry: Telemetry | FrameCollector | None = None,
     stop_early: bool = True,
 ) -> RunResult:
     """Fly one scenario in lockstep and compute its metrics.
@@ -401,20 +402,68 @@ def _inside(pos_m: np.ndarray, fence: Geofence) -> bool:
     return inside_xy and fence.z_min_m <= z <= fence.z_max_m
 
 
+class FrameCollector:
+    """A stand-in for `Telemetry` that keeps the frames in memory, for plots and studies:
+    `run_scenario(..., telemetry=collector)` then `collector.columns()`."""
+
+    enabled = True
+
+    def __init__(self) -> None:
+        self.frames: list[TelemetryFrame] = []
+        self.events: list[tuple[float, str, str]] = []
+
+    def log_frame(self, frame: TelemetryFrame) -> None:
+        self.frames.append(frame)
+
+    def log_event(self, t_s: float, text: str, level: str = "INFO") -> None:
+        self.events.append((t_s, text, level))
+
+    def close(self) -> None:
+        pass
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """One array per quantity: the scalar fields, `pos_m` etc. as (n, 3), and
+        `est/<key>`, `true/<key>` for the controller's estimates and their truth."""
+        frames = self.frames
+        out: dict[str, np.ndarray] = {}
+        if not frames:
+            return out
+        for name in (
+            "t_s", "r_m", "s_m", "cmd_roll_rad", "cmd_pitch_rad", "cmd_yaw_rad",
+            "cmd_thrust_norm", "roll_rad", "pitch_rad", "true_r_m", "true_s_m", "frame_age_s",
+        ):  # fmt: skip
+            out[name] = np.array([_nan(getattr(f, name)) for f in frames])
+        for name in ("pos_m", "ref_pos_m", "true_pos_m", "true_disturbance_force_N"):
+            out[name] = np.array(
+                [np.full(3, math.nan) if getattr(f, name) is None else getattr(f, name)
+                 for f in frames], dtype=float
+            )  # fmt: skip
+        for prefix, attr in (("est", "estimates"), ("true", "true_estimates")):
+            keys = sorted({k for f in frames for k in getattr(f, attr)})
+            for key in keys:
+                out[f"{prefix}/{key}"] = np.array([_nan(getattr(f, attr).get(key)) for f in frames])
+        return out
+
+
+def _nan(value: float | None) -> float:
+    return math.nan if value is None else float(value)
+
+
 class _Recorder:
     """Builds `TelemetryFrame`s with the truth beside the controller's estimates.
 
     The truth counterpart of the pendulum observers' total disturbance (`r_z3`, `s_z3`)
-    is the paper's Fig. 9 "calculated unmodelled dynamics": f_r = r̈ - b_r ẍ/g from the
-    simulator's r̈ (differenced between frames), its vehicle acceleration ẍ and
-    b_r = -¾g ζ²/(L² - s²) at the true (r, s); likewise for s.
+    is the paper's Fig. 9 "calculated unmodelled dynamics": f_r = r̈ - b_r ẍ/g with r̈ and
+    ẍ the simulator's pendulum and vehicle accelerations averaged over the frame interval
+    (differences of the true ṙ and ẋ) and b_r = -¾g ζ²/(L² - s²) at the true (r, s);
+    likewise for s.
     """
 
-    def __init__(self, telemetry: Telemetry, params: SimParams) -> None:
+    def __init__(self, telemetry: Telemetry | FrameCollector, params: SimParams) -> None:
         self.telemetry = telemetry
         self.L = params.pendulum.com_length_m
         self.g = params.g_m_s2
-        self._prev: tuple[float, float, float] | None = None
+        self._prev: tuple[float, float, float, float, float] | None = None
 
     def event(self, t_s: float, text: str) -> None:
         self.telemetry.log_event(t_s, text, "WARN")
@@ -441,17 +490,18 @@ class _Recorder:
             "y_z2": float(truth.vel_m_s[1]),
         }
         t = truth.t_s
+        vx, vy = float(truth.vel_m_s[0]), float(truth.vel_m_s[1])
         if self._prev is not None and t > self._prev[0]:
-            t0, rd0, sd0 = self._prev
-            r_dd = (truth.r_dot_m_s - rd0) / (t - t0)
-            s_dd = (truth.s_dot_m_s - sd0) / (t - t0)
+            t0, rd0, sd0, vx0, vy0 = self._prev
+            h = t - t0
             L2, g = self.L**2, self.g
             zeta2 = max(L2 - truth.r_m**2 - truth.s_m**2, 0.25 * L2)
             b_r = -0.75 * g * zeta2 / max(L2 - truth.s_m**2, 0.25 * L2)
             b_s = -0.75 * g * zeta2 / max(L2 - truth.r_m**2, 0.25 * L2)
-            true_estimates["r_z3"] = r_dd - b_r * float(truth.acc_m_s2[0]) / g
-            true_estimates["s_z3"] = s_dd - b_s * float(truth.acc_m_s2[1]) / g
-        self._prev = (t, truth.r_dot_m_s, truth.s_dot_m_s)
+            # r̈ and ẍ both averaged over the same frame interval
+            true_estimates["r_z3"] = (truth.r_dot_m_s - rd0) / h - b_r * (vx - vx0) / (h * g)
+            true_estimates["s_z3"] = (truth.s_dot_m_s - sd0) / h - b_s * (vy - vy0) / (h * g)
+        self._prev = (t, truth.r_dot_m_s, truth.s_dot_m_s, vx, vy)
         self.telemetry.log_frame(
             TelemetryFrame(
                 t_s=meas.t_s,
