@@ -22,7 +22,7 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil
 
 mavlink = mavutil.mavlink
-READY_TIMEOUT_S = 30.0
+READY_TIMEOUT_S = 120.0  # a cold numba cache compiles the physics first
 HISTORY_PER_TYPE = 2000
 MAV_RESULT_ACCEPTED = 0
 MAV_RESULT_TEMPORARILY_REJECTED = 1

@@ -163,3 +163,24 @@ def test_sixty_seconds_of_simulated_time_stay_within_5_ms_of_wall_time():
     assert max(abs(d) for d in drift_ms) <= 5.0, drift_ms
     assert abs(summary["sim_s"] - summary["wall_s"]) <= 0.005
     assert summary["slipped_ms"] == 0.0
+
+
+def test_speed_flag_runs_simulated_time_faster():
+    sim = start_sim("--start", "ground", "--speed", "2", "--latency", "ideal")
+    gcs = sim.clients[0]
+    samples = []
+    t0 = time.monotonic()
+    try:
+        while time.monotonic() - t0 < 3.0:
+            msg = gcs.conn.recv_msg()
+            if msg is None:
+                time.sleep(0.0005)
+            elif msg.get_type() == "ATTITUDE":
+                samples.append((time.monotonic(), msg.time_boot_ms / 1000.0))
+    finally:
+        summary = sim.stop_and_summary()
+    (w0, s0), (w1, s1) = samples[0], samples[-1]
+    assert (s1 - s0) / (w1 - w0) == pytest.approx(2.0, abs=0.05)
+    assert summary["sim_s"] == pytest.approx(2.0 * summary["wall_s"], abs=0.01)
+    # telemetry rates are in simulated time: 50 Hz of it is 100 Hz of wall time
+    assert len(samples) / (w1 - w0) == pytest.approx(100.0, rel=0.15)
