@@ -84,6 +84,7 @@ def test_rrd_names_for_several_runs():
         (["knock", "--find-max", "--rrd", "x.rrd"], "--rrd"),
         (["hover", "--workers", "0"], "--workers"),
         (["hover", "--noise", "loud"], "bad noise"),
+        (["hover", "--rrd", "/proc/no/such/dir/x.rrd"], "cannot write recording"),
         (["hover", "--noise", "0.5,-1"], "bad noise"),
     ],
 )
