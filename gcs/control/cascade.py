@@ -151,6 +151,7 @@ class CascadeADRC:
         self._t_middle_s: float | None = None
         self._v = (0.0, 0.0)
         self._pendulum_ref_m = (0.0, 0.0)
+        self._engaged_at: tuple[float, tuple[float, float]] = (0.0, (0.0, 0.0))
         self._last_cmd: AttitudeCommand | None = None
 
     @property
@@ -233,6 +234,7 @@ class CascadeADRC:
                 u_r = self._r.control(r_d, r_d_rate, b_r, r_d_acc)
                 u_s = self._s.control(s_d, s_d_rate, b_s, s_d_acc)
                 v = limit_tilt(u_r, u_s, c.tilt_limit_rad)
+                v = self._blend(t, v)
                 if c.tilt_rate_limit_rad_s is not None and self._t_middle_s is not None:
                     step = c.tilt_rate_limit_rad_s * (t - self._t_middle_s)
                     v = limit_tilt_rate(v, self._v, step)
@@ -286,13 +288,14 @@ class CascadeADRC:
     # --- switching ---------------------------------------------------------------------
 
     def _engage(self, t: float, r: float, s: float) -> None:
-        """Start the cascade so that its first command equals what is applied now.
+        """Start the cascade from the hover loop's state.
 
         The outer observers start from the hover loop's position and velocity with no
-        disturbance (a fictitious one would make the vehicle wander while it decays at
-        the slow outer bandwidth); the pendulum observers, warm from running during the
-        hover, get their disturbance estimate shifted so that the first tilt command
-        equals the hover command, a shift they remove at the fast middle-loop bandwidth.
+        disturbance; the pendulum observers have been running all along. The command is
+        blended from the hover command to the cascade's (`_blend`). (Shifting the
+        observers' disturbance estimates to match the outputs instead would inject a
+        fictitious force that the predictor then extrapolates: the vehicle first leans
+        the wrong way.)
         """
         c = self.config
         gains = self._gains
@@ -302,11 +305,24 @@ class CascadeADRC:
             w = gains.b_x * lean if c.position.observer_input == "pendulum" else 0.0
             outer.loop.apply(t, w)
         self._pendulum_ref_m = (0.0, 0.0)
-        self._r.match_output(self._v[0], gains.b_r * self._lever_gain, 0.0)
-        self._s.match_output(self._v[1], gains.b_s * self._lever_gain, 0.0)
+        self._engaged_at = (t, self._v)
         self._outer_gate.reset()
         self._middle_gate.reset()
         self._balancing = True
+
+    def _blend(self, t: float, v_law: tuple[float, float]) -> tuple[float, float]:
+        """Bumpless engage: ramp from the hover command held at engage to the cascade's
+        command over `engage_blend_s` (the observers, warm from the hover, are fed the
+        blended command actually applied)."""
+        t0, v0 = self._engaged_at
+        blend = self.config.engage_blend_s
+        if blend <= 0.0 or t - t0 >= blend:
+            return v_law
+        beta = (t - t0) / blend
+        return (
+            (1.0 - beta) * v0[0] + beta * v_law[0],
+            (1.0 - beta) * v0[1] + beta * v_law[1],
+        )
 
     def _disengage(self) -> None:
         g = self.config.gravity_m_s2

@@ -233,6 +233,7 @@ class ControllerConfig:
     yaw_setpoint_rad: float | None = None
     tilt_yaw_source: YawSource = "measured"
     switch_on_window_m: float = 0.03
+    engage_blend_s: float = 0.1
     auto_engage: bool = True
     no_pendulum: bool = False
     eso_discretisation: Discretisation = "zoh"
@@ -264,6 +265,7 @@ class ControllerConfig:
                 f"tilt_yaw_source {self.tilt_yaw_source!r}: expected 'measured' or 'setpoint'"
             )
         _positive("switch_on_window_m", self.switch_on_window_m)
+        _non_negative("engage_blend_s", self.engage_blend_s)
         if self.switch_on_window_m >= self.pendulum_length_m:
             raise ValueError("switch_on_window_m must be smaller than pendulum_length_m")
         if self.pendulum.omega_c_rad_s <= self.position.omega_c_rad_s:
