@@ -213,7 +213,7 @@ def options_from_args(argv: Sequence[str] | None):
         raise UsageError(str(exc)) from None
 
 
-def startup_line(options, mocap_port: int | None) -> str:
+def startup_line(options) -> str:
     lat = options.latency
     mocap = "off" if options.mocap_out is None else options.mocap_out
     signing = (
@@ -243,14 +243,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     def on_signal(signum: int, _frame: object) -> None:
         stop["signal"] = signum
 
+    # Installed first: a Ctrl-C while the physics kernels load must not print a traceback.
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         sim = RealtimeSimulator(options)
     except Exception as exc:  # bad connection strings, ports in use, unresolvable hosts
+        for s, handler in previous.items():
+            signal.signal(s, handler)
         print(f"{PROG}: error: cannot open endpoints: {exc}".splitlines()[0], file=sys.stderr)
         return 2
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        print(startup_line(options, None), flush=True)
+        print(startup_line(options), flush=True)
         sim.run(lambda: stop["signal"] is not None)
     except Exception as exc:
         if os.environ.get("FLYPEND_DEBUG"):

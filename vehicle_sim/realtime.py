@@ -229,7 +229,7 @@ class RealtimeSimulator:
         self.params.add(
             Param("SIM_KNOCK_AX", 0, MAV_PARAM_TYPE_INT32, 0, 2, "knock axis 0 x, 1 y, 2 z")
         )
-        for i, axis in enumerate(AXES):
+        for axis in AXES:
             self.params.add(
                 Param(
                     f"SIM_WIND_{axis.upper()}",
@@ -237,7 +237,7 @@ class RealtimeSimulator:
                     min_value=-20.0,
                     max_value=20.0,
                     description=f"wind force on the vehicle along {axis}, N",
-                    on_set=lambda _v, i=i: self._set_wind(),
+                    on_set=lambda _value: self._set_wind(),
                 )
             )
 
