@@ -138,7 +138,7 @@ def test_knock_through_parameter():
     stream = rig.engage_px4()
     rig.gcs.mav.param_set_send(1, 1, b"SIM_KNOCK_AX", 1.0, mavlink.MAV_PARAM_TYPE_REAL32)
     rig.run(0.02, stream)
-    assert rig.sim.params.value("SIM_KNOCK_AX") == 1
+    assert rig.sim.param_table.value("SIM_KNOCK_AX") == 1
     s_dot = rig.sim.truth().s_dot_m_s
     rig.gcs.mav.param_set_send(1, 1, b"SIM_KNOCK_J", -0.02, mavlink.MAV_PARAM_TYPE_REAL32)
     rig.run(0.03, stream)
@@ -286,3 +286,32 @@ def test_pitch_sign_through_the_link():
     truth = rig.sim.truth()
     assert frames.quat_to_euler(truth.quat_wxyz)[1] == pytest.approx(math.radians(-5.0), abs=0.01)
     assert truth.vel_m_s[0] < -0.3
+
+
+def test_knock_on_the_vehicle_through_user_1():
+    rig = Lockstep("--latency", "ideal")
+    stream = rig.engage_px4()
+    vx = rig.sim.truth().vel_m_s[0]
+    rig.gcs.command(31010, 0.05, 0, 1)  # 0.05 N s along x on the vehicle
+    rig.run(0.012, stream)
+    assert _ack(rig, 31010) == MAV_RESULT_ACCEPTED
+    gain = rig.sim.truth().vel_m_s[0] - vx
+    assert gain == pytest.approx(0.05 / rig.sim.sim.params.total_mass_kg, rel=0.15)
+
+
+def test_attitude_target_stream_reports_the_setpoint_in_ned():
+    rig = Lockstep("--latency", "ideal")
+    q_ned = tuple(frames.euler_to_quat(0.1, -0.05, 0.2))
+
+    def stream(_t):
+        rig.gcs.send_setpoint(q_ned=q_ned, thrust=0.61)
+
+    rig.run(0.2, stream)
+    rig.gcs.command(
+        mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET, 1e5
+    )
+    rig.run(0.5, stream)
+    targets = rig.gcs.of_type("ATTITUDE_TARGET")
+    assert 4 <= len(targets) <= 6  # 10 Hz
+    assert targets[-1].thrust == pytest.approx(0.61)
+    assert np.allclose(targets[-1].q, q_ned, atol=1e-6)

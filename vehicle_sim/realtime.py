@@ -109,14 +109,14 @@ class RealtimeSimulator:
         self.dt_s = self.sim.params.dt_s
         self.pacer = pacer or Pacer(self.dt_s, options.speed)
         hover = self.sim.params.hover_thrust_norm
-        self.params = ParamTable(bytewise_ints=options.autopilot == "px4")
+        self.param_table = ParamTable(bytewise_ints=options.autopilot == "px4")
         self.stack: FlightStack
         if options.autopilot == "px4":
-            add_px4_params(self.params, hover)
-            self.stack = Px4FlightStack(self.params, hover)
+            add_px4_params(self.param_table, hover)
+            self.stack = Px4FlightStack(self.param_table, hover)
         else:
-            add_ardupilot_params(self.params, hover)
-            self.stack = ArduCopterFlightStack(self.params, hover)
+            add_ardupilot_params(self.param_table, hover)
+            self.stack = ArduCopterFlightStack(self.param_table, hover)
         self._add_knob_params()
         self.knocks = KnockSchedule(list(options.knocks))
         self.mocap: MocapOut | None = None
@@ -142,7 +142,7 @@ class RealtimeSimulator:
             self.vehicle = MavlinkVehicle(
                 list(options.mavlink),
                 self.stack,
-                self.params,
+                self.param_table,
                 signing_key=options.signing_key,
                 link_latency_s=options.latency.link_s,
                 knock=self._knock_command,
@@ -176,7 +176,7 @@ class RealtimeSimulator:
         o = self.options
         lat = o.latency
         noise = o.noise
-        self.params.add(
+        self.param_table.add(
             Param(
                 "SIM_MOCAP_LAT_MS",
                 lat.mocap_s * 1e3,
@@ -186,7 +186,7 @@ class RealtimeSimulator:
                 on_set=self._set_mocap_latency,
             )
         )
-        self.params.add(
+        self.param_table.add(
             Param(
                 "SIM_LINK_LAT_MS",
                 lat.link_s * 1e3,
@@ -196,7 +196,7 @@ class RealtimeSimulator:
                 on_set=self._set_link_latency,
             )
         )
-        self.params.add(
+        self.param_table.add(
             Param(
                 "SIM_NOISE_MM",
                 noise.pos_sigma_m * 1e3,
@@ -206,7 +206,7 @@ class RealtimeSimulator:
                 on_set=self._set_noise_mm,
             )
         )
-        self.params.add(
+        self.param_table.add(
             Param(
                 "SIM_NOISE_DEG",
                 math.degrees(noise.rot_sigma_rad),
@@ -216,7 +216,7 @@ class RealtimeSimulator:
                 on_set=self._set_noise_deg,
             )
         )
-        self.params.add(
+        self.param_table.add(
             Param(
                 "SIM_KNOCK_J",
                 0.0,
@@ -226,11 +226,11 @@ class RealtimeSimulator:
                 on_set=self._knock_param,
             )
         )
-        self.params.add(
+        self.param_table.add(
             Param("SIM_KNOCK_AX", 0, MAV_PARAM_TYPE_INT32, 0, 2, "knock axis 0 x, 1 y, 2 z")
         )
         for axis in AXES:
-            self.params.add(
+            self.param_table.add(
                 Param(
                     f"SIM_WIND_{axis.upper()}",
                     0.0,
@@ -258,12 +258,12 @@ class RealtimeSimulator:
             self.mocap.set_noise(rot_sigma_rad=math.radians(deg))
 
     def _set_wind(self) -> None:
-        wind = [self.params.value(f"SIM_WIND_{a.upper()}") for a in AXES]
+        wind = [self.param_table.value(f"SIM_WIND_{a.upper()}") for a in AXES]
         self.sim.set_wind(np.array(wind))
 
     def _knock_param(self, impulse_Ns: float) -> None:
         if impulse_Ns != 0.0:
-            refusal = self.knock(impulse_Ns, AXES[int(self.params.value("SIM_KNOCK_AX"))])
+            refusal = self.knock(impulse_Ns, AXES[int(self.param_table.value("SIM_KNOCK_AX"))])
             if refusal is not None:
                 self.stack.say(MAV_SEVERITY_CRITICAL, refusal)
 
@@ -271,11 +271,11 @@ class RealtimeSimulator:
         """MAV_CMD_USER_1: param1 J (0: SIM_KNOCK_J), param2 axis (0 x, 1 y, 2 z; other:
         SIM_KNOCK_AX), param3 target (0 pendulum, 1 vehicle)."""
         if not math.isfinite(impulse_Ns) or impulse_Ns == 0.0:
-            impulse_Ns = self.params.value("SIM_KNOCK_J")
+            impulse_Ns = self.param_table.value("SIM_KNOCK_J")
         if impulse_Ns == 0.0:
             return "knock refused: no impulse (param1 or SIM_KNOCK_J)"
         if axis_index not in (0, 1, 2):
-            axis_index = int(self.params.value("SIM_KNOCK_AX"))
+            axis_index = int(self.param_table.value("SIM_KNOCK_AX"))
         if target not in (0, 1):
             return f"knock refused: target {target} is not 0 or 1"
         return self.knock(impulse_Ns, AXES[axis_index], "vehicle" if target else "pendulum")
