@@ -151,7 +151,9 @@ class GroundStation:
         self._period_s = cfg.station.link_period_s
         self._nominal_frame_s = 1.0 / cfg.station.mocap_rate_hz
         self._t0_s = 0.0
-        self._last_send_s = -math.inf
+        # Set-points go out on the first frame within half a frame of each deadline, and
+        # deadlines advance by whole periods, so the average rate is the link rate.
+        self._next_send_s = -math.inf
         self._last_recv_s: float | None = None
         self._cmd: AttitudeCommand | None = None
         self._out = None
@@ -197,7 +199,7 @@ class GroundStation:
                 if self._cmd is None:
                     wait_s = self._period_s
                 else:  # wake for the resend if no frame comes first
-                    wait_s = 1.25 * self._period_s - (now - self._last_send_s)
+                    wait_s = self._next_send_s + 0.25 * self._period_s - now
                     wait_s = min(max(wait_s, 0.0005), self._period_s)
                 if fds:
                     select.select(fds, [], [], wait_s)
@@ -208,7 +210,7 @@ class GroundStation:
                 if (
                     received is None
                     and self._cmd is not None
-                    and now - self._last_send_s >= 1.25 * self._period_s
+                    and now >= self._next_send_s + 0.25 * self._period_s
                 ):
                     self._send(now)
                 self.link.poll(now)
@@ -266,7 +268,7 @@ class GroundStation:
         now = self.clock()
         if cmd is not None:
             self._cmd = cmd
-            if now - self._last_send_s >= 0.75 * self._period_s:
+            if now >= self._next_send_s - 0.5 * self._nominal_frame_s:
                 self._send(now)
                 sent = True
                 now = self.clock()
@@ -331,7 +333,8 @@ class GroundStation:
             self.link.send_attitude_target(self._cmd)
             if self._last_recv_s is not None:
                 self.setpoint_ages_s.append(self.clock() - self._last_recv_s)
-        self._last_send_s = now
+        nxt = self._next_send_s + self._period_s
+        self._next_send_s = nxt if nxt > now - self._period_s else now + self._period_s
 
     def _forward_odometry(self, now: float, meas: Measurement | None) -> None:
         if self._odometry_period_s is None or meas is None:
