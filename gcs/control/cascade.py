@@ -181,12 +181,14 @@ class CascadeADRC:
         pendulum_ok = (
             not c.no_pendulum and meas.pendulum_valid and math.isfinite(r) and math.isfinite(s)
         )
+        n_x, n_y, n_z = frames.rotate(meas.quat_wxyz, _E_Z)
         if pendulum_ok and c.pendulum.lever_compensation:
-            n_x, n_y, _ = frames.rotate(meas.quat_wxyz, _E_Z)
             lever = 0.75 * c.pivot_offset_m
             r_obs, s_obs = r + lever * n_x, s + lever * n_y
         else:
             r_obs, s_obs = r, s
+        # the measured virtual tilt (ẍ, ÿ)/g of level flight
+        tilt_x, tilt_y = n_x / max(n_z, 0.1), n_y / max(n_z, 0.1)
         first = self._t_last_s is None
         self._t_last_s = t
         if self._yaw_setpoint_rad is None:
@@ -225,8 +227,9 @@ class CascadeADRC:
             self._outer_step(t, x, y, r_obs, s_obs, ref)
 
         if pendulum_ok and self._middle_gate.due(t):
-            self._r.update(t, r_obs)
-            self._s.update(t, s_obs)
+            measured = c.delay.method == "model" and c.delay.measured_tilt_input
+            self._r.update(t, r_obs, b_r * tilt_x if measured else None)
+            self._s.update(t, s_obs, b_s * tilt_y if measured else None)
             if self._balancing:
                 r_d, r_d_rate, r_d_acc = self._x.reference_at(t)
                 s_d, s_d_rate, s_d_acc = self._y.reference_at(t)

@@ -166,6 +166,12 @@ class DelayCompensationConfig:
     40 ms). `actuator_lag_s` is the extra effective delay of the command hold and the
     onboard attitude loop (its step response reaches half way ~50 ms after a command
     lands); only the "model" predictor uses it, its horizon is latency_s + actuator_lag_s.
+
+    `measured_tilt_input` ("model" only): the pendulum observers are fed b times the
+    vehicle's tilt *measured* by the mocap with the same sample as (r, s), instead of the
+    command sent τ̂ + lag earlier; the prediction then starts from that measured tilt,
+    its difference from the modelled one decaying with `attitude_time_constant_s`
+    (large, rate-limited attitude moves lag more than the small-signal 50 ms).
     """
 
     @property
@@ -176,6 +182,8 @@ class DelayCompensationConfig:
     method: DelayMethod = "model"
     latency_s: float = 0.040
     actuator_lag_s: float = 0.050
+    attitude_time_constant_s: float = 0.05
+    measured_tilt_input: bool = True
     td_r0_m_s2: float = 300.0
     td_h0_s: float = 0.02
 
@@ -188,6 +196,7 @@ class DelayCompensationConfig:
         _non_negative("actuator_lag_s", self.actuator_lag_s)
         if self.actuator_lag_s > 0.5:
             raise ValueError(f"actuator_lag_s must be <= 0.5, got {self.actuator_lag_s!r}")
+        _non_negative("attitude_time_constant_s", self.attitude_time_constant_s)
         _positive("td_r0_m_s2", self.td_r0_m_s2)
         _positive("td_h0_s", self.td_h0_s)
 
@@ -228,7 +237,7 @@ class ControllerConfig:
     pendulum_length_m: float = 0.39
     pivot_offset_m: float = 0.07
     gravity_m_s2: float = 9.81
-    tilt_limit_deg: float = 45.0
+    tilt_limit_deg: float = 35.0
     tilt_rate_limit_rad_s: float | None = None
     yaw_setpoint_rad: float | None = None
     tilt_yaw_source: YawSource = "measured"

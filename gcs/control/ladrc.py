@@ -13,6 +13,8 @@ so limits do not wind it up. `b` may change every sample (the adaptive b_r, b_s)
 
 from __future__ import annotations
 
+import math
+
 from gcs.control.config import DelayCompensationConfig, Discretisation, LoopBandwidths
 from gcs.control.eso import ExtendedStateObserver
 from gcs.control.predictor import InputHistory, propagate
@@ -40,6 +42,8 @@ class LADRCLoop:
         self.method = delay.method
         self.latency_s = delay.latency_s
         self.horizon_s = delay.horizon_s if delay.method == "model" else 0.0
+        self.attitude_tau_s = delay.attitude_time_constant_s
+        self._w_measured_last: float | None = None
         self.linear_gain_1_s2 = float(linear_gain_1_s2)
         self.u_limits = u_limits
         self.td = TrackingDifferentiator(delay.td_r0_m_s2, delay.td_h0_s, self.period_s)
@@ -74,16 +78,33 @@ class LADRCLoop:
         self.eso.shift_disturbance(f_new - f)
         self.state = (y, v, f_new)
 
-    def update(self, t_s: float, y: float) -> tuple[float, float, float]:
-        """Feed a measurement taken at `t_s`; returns the state the law acts on."""
+    def update(
+        self, t_s: float, y: float, w_measured: float | None = None
+    ) -> tuple[float, float, float]:
+        """Feed a measurement taken at `t_s`; returns the state the law acts on.
+
+        `w_measured` (method "model" only): the input acceleration measured together
+        with y (the pendulum loops: b times the vehicle's *measured* tilt). The observer
+        then uses it instead of the delayed command, so attitude-loop lag and rate limits
+        cannot mislead it, and the prediction starts from it: the difference between the
+        measured and the modelled input decays with `attitude_time_constant_s`.
+        """
         if self._t_last_s is None:
             self.reset(t_s, y)
+            self._w_measured_last = w_measured
             return self.state
         dt = t_s - self._t_last_s
         if dt <= 0.0:
             return self.state
+        mismatch = 0.0
         if self.method == "model":
-            w = self.history.mean(self._t_last_s - self.horizon_s, t_s - self.horizon_s)
+            t0, t1 = self._t_last_s - self.horizon_s, t_s - self.horizon_s
+            if w_measured is not None and self._w_measured_last is not None:
+                w = 0.5 * (self._w_measured_last + w_measured)
+                mismatch = w_measured - self.history.value_at(t1)
+            else:
+                w = self.history.mean(t0, t1)
+            self._w_measured_last = w_measured
             self.eso.update(y, w, dt)
         elif self.method == "td":
             self.td.update(y, dt)
@@ -95,6 +116,8 @@ class LADRCLoop:
         z1, z2, z3 = self.eso.state
         if self.method == "model" and self.horizon_s > 0.0:
             segments = self.history.segments(t_s - self.horizon_s, t_s)
+            if mismatch != 0.0:
+                segments = _with_decaying_offset(segments, mismatch, self.attitude_tau_s)
             z1, z2 = propagate(z1, z2, z3, self.linear_gain_1_s2, segments)
         self.state = (z1, z2, z3)
         return self.state
@@ -110,3 +133,20 @@ class LADRCLoop:
     def apply(self, t_s: float, w_applied: float) -> None:
         """Record the input acceleration b·u actually applied from `t_s` on."""
         self.history.record(t_s, w_applied)
+
+
+def _with_decaying_offset(
+    segments: list[tuple[float, float]], offset: float, tau_s: float
+) -> list[tuple[float, float]]:
+    """Add offset·exp(-s/τ) (its mean over each segment) to piecewise-constant inputs."""
+    if tau_s <= 0.0:
+        return segments
+    out = []
+    s = 0.0
+    for dt, w in segments:
+        if dt <= 0.0:
+            continue
+        mean = offset * tau_s * (math.exp(-s / tau_s) - math.exp(-(s + dt) / tau_s)) / dt
+        out.append((dt, w + mean))
+        s += dt
+    return out
