@@ -173,6 +173,7 @@ class GroundStation:
         self._last_odometry_s = -math.inf
         self._knock_commands: list[Any] = []
         self._armed_by_ack: tuple[float, bool] | None = None
+        self._diagnosed = False
         self._disarm_command: Any | None = None
 
     # ----------------------------------------------------------------- control
@@ -222,6 +223,8 @@ class GroundStation:
                 if limit is not None and time.monotonic() - wall_t0 > limit and not sup.interrupted:
                     self._event(t_s, "warn", f"wall-time limit of {limit:g} s reached")
                     sup.interrupt()
+                if not self._diagnosed and t_s > OBJECT_CHECK_S:
+                    self._diagnose_inputs(t_s)
                 out = sup.step(t_s, self._link_state(now), balancing=self.controller.balancing)
                 self._handle(out, t_s)
             self._drain()
@@ -229,6 +232,30 @@ class GroundStation:
             self._close()
         wall_s = time.monotonic() - wall_t0
         return self._result(wall_s)
+
+    def _diagnose_inputs(self, t_s: float) -> None:
+        """Once, a few seconds in: say plainly if the mocap or the vehicle is silent."""
+        self._diagnosed = True
+        if self._frames_seen == 0:
+            c = getattr(self.mocap, "counters", None)
+            detail = (
+                f" (datagrams received {c.received}, malformed {c.malformed}, "
+                f"from other senders {c.filtered})"
+                if c is not None
+                else ""
+            )
+            self._event(t_s, "warn", f"no mocap frames yet on {self._mocap_address()}{detail}")
+        if self.link.status.last_heartbeat_s is None:
+            self._event(t_s, "warn", f"no vehicle heartbeat yet on {self.link_description()}")
+
+    def _mocap_address(self) -> str:
+        address = getattr(self.mocap, "address", None)
+        if isinstance(address, tuple) and len(address) >= 2:
+            return f"{address[0]}:{address[1]}"
+        return self.config.station.mocap_bind
+
+    def link_description(self) -> str:
+        return str(getattr(self.link, "conn_str", self.config.station.link))
 
     # ------------------------------------------------------------------- frames
 
