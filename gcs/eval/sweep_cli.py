@@ -10,8 +10,8 @@
                                   [--latency-ms 20:80] [--spread 0.10] [--hover-spread 0.10]
     common: [--seed N] [--config FILE] [--workers N] [--quiet]
             [--out DIR] [--json] [--csv PATH]
-    flypend-eval report [--out DIR] [--latency paper|ideal|MS] [--seed N] [--config FILE]
-                        [--workers N]
+    flypend-eval report [--out DIR] [--latency paper|ideal|MS] [--knock-impulse NS]
+                        [--seed N] [--config FILE] [--workers N]
 
 A sweep prints a readable summary (or, with `--json`, its whole document) on stdout and a
 progress bar on stderr; `--out DIR` also writes DIR/<sweep>.json and DIR/<sweep>.csv (one
@@ -191,6 +191,13 @@ def build_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("report", help="paper-style PNG figures (needs matplotlib)")
     rep.add_argument("--out", metavar="DIR", default="report", help="folder (default ./report)")
     rep.add_argument("--latency", type=_latency, default="paper", metavar="paper|ideal|MS")
+    rep.add_argument(
+        "--knock-impulse",
+        type=_number(0.0, 1.0),
+        default=None,
+        metavar="NS",
+        help="the paper scenario's knock in N·s (default 0.01)",
+    )
     rep.add_argument("--seed", type=_seed, default=0)
     rep.add_argument("--config", metavar="FILE")
     rep.add_argument("--workers", type=_count, default=None)
@@ -375,6 +382,7 @@ def _report(args: argparse.Namespace) -> int:
             seed=args.seed,
             config=config,
             workers=args.workers,
+            knock_impulse_Ns=args.knock_impulse,
         )
     except report.MatplotlibMissingError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
