@@ -322,7 +322,9 @@ class RealtimeSimulator:
         """One loop pass: read links, run the due steps with their events, send telemetry."""
         n = self.pacer.due_steps()
         assert self.vehicle is not None
-        self.vehicle.receive(self.t_s)
+        # What arrived since the last pass arrived by "now", the end of this chunk: never
+        # apply a message at a simulated time before it was sent, even after a stall.
+        self.vehicle.receive(self.t_s + n * self.dt_s)
         self.advance(n)
         self.pacer.advance(n)
         self.vehicle.send_telemetry(self.t_s, self.truth)
