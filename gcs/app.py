@@ -35,6 +35,7 @@ from gcs.metrics import FlightLog, compute_metrics, pendulum_tilt_from_rs
 from gcs.mission import MAV_CMD_USER_1, KnockSchedule, knock_command_params, start_position
 from gcs.scenarios import Scenario
 from gcs.supervisor import Action, Event, LinkState, Output, Phase, Supervisor
+from gcs.telemetry import TelemetryFrame
 from motion_capture import frames
 from motion_capture.pendulum import observe
 
@@ -54,7 +55,6 @@ class StationError(Exception):
 class StationSettings:
     config: FlypendConfig
     mission: Scenario
-    telemetry_sink: str = "off"
     run_files: RunFiles | None = None
     no_pendulum: bool = False
     echo: TextIO | None = field(default_factory=lambda: sys.stderr)
@@ -89,12 +89,6 @@ def make_controller(config: FlypendConfig) -> Any:
     return CascadeADRC(config.control)
 
 
-def _open_telemetry(sink: str, pendulum_length_m: float) -> Any:
-    from gcs.telemetry import Telemetry
-
-    return Telemetry(sink, "flypend-gcs", pendulum_length_m=pendulum_length_m)
-
-
 class GroundStation:
     """The loop of one flight. `link` is a `gcs.link.MavLink`, `mocap` a `MocapSource`."""
 
@@ -125,7 +119,7 @@ class GroundStation:
         self.mocap = mocap
         self.clock = clock
         self.mission = settings.mission
-        self.require_pendulum = not settings.no_pendulum
+        self.require_pendulum = not cfg.control.no_pendulum
         self.supervisor = Supervisor(
             cfg.station,
             start_pos_m=start_position(self.mission),
@@ -157,7 +151,6 @@ class GroundStation:
         self._last_recv_s: float | None = None
         self._cmd: AttitudeCommand | None = None
         self._out = None
-        self._meas: Measurement | None = None
         self._names_seen: set[str] = set()
         self._frames_seen = 0
         self._first_frame_s: float | None = None
@@ -174,6 +167,7 @@ class GroundStation:
         self._knock_commands: list[Any] = []
         self._armed_by_ack: tuple[float, bool] | None = None
         self._diagnosed = False
+        self._mission_time_s = 0.0
         self._disarm_command: Any | None = None
 
     # ----------------------------------------------------------------- control
@@ -280,7 +274,6 @@ class GroundStation:
                 s_m=obs.s_m if obs.pendulum_seen else None,
             )
             meas = Measurement(t_s, pos, obs.quat_wxyz, obs.r_m, obs.s_m, obs.pendulum_seen)
-            self._meas = meas
         jitter = (
             abs(t_recv - self._last_recv_s - self._nominal_frame_s)
             if self._last_recv_s is not None
@@ -289,6 +282,9 @@ class GroundStation:
         self._last_recv_s = t_recv
 
         out = self._out
+        mission_time = self.supervisor.mission_time_s(t_s)
+        if mission_time is not None:
+            self._mission_time_s = mission_time
         ref = self._reference(out, meas)
         cmd = self._command(out, meas, ref, t_s)
         sent = False
@@ -328,7 +324,7 @@ class GroundStation:
         if out is None:
             return None
         if out.mission_time_s is not None:
-            return self.mission.reference.sample(out.mission_time_s)
+            return self.mission.reference.sample(self._mission_time_s)
         if out.setpoint is not None:
             return RefSample(np.asarray(out.setpoint.pos_m), np.asarray(out.setpoint.vel_m_s))
         return None
@@ -388,17 +384,15 @@ class GroundStation:
             and out.mission_time_s is not None
             and meas is not None
             and ref is not None
-            and out.mission_time_s < self.mission.duration_s
+            and self._mission_time_s < self.mission.duration_s
         ):
             tilt = (
                 pendulum_tilt_from_rs(r, s, self.config.control.pendulum_length_m)
                 if meas.pendulum_valid
                 else nan
             )
-            self.log.append(out.mission_time_s, meas.pos_m, ref.pos_m, r, s, tilt, roll, pitch)
+            self.log.append(self._mission_time_s, meas.pos_m, ref.pos_m, r, s, tilt, roll, pitch)
         if self.telemetry is not None and meas is not None:
-            from gcs.telemetry import TelemetryFrame
-
             m_roll, m_pitch, _ = frames.quat_to_euler(meas.quat_wxyz)
             self.telemetry.log_frame(
                 TelemetryFrame(
@@ -459,6 +453,14 @@ class GroundStation:
                 self._armed_by_ack = (now, False)
             else:
                 self._event(now - self._t0_s, "warn", f"disarm: {pending.result_name}")
+        if self._knock_commands and self._knock_commands[0][1].done:
+            knock, pending = self._knock_commands.pop(0)
+            if not pending.accepted:
+                self._event(
+                    now - self._t0_s,
+                    "warn",
+                    f"knock at {knock.t_s:g} s not delivered: {pending.result_name}",
+                )
         if engage is not None:
             history = engage.history
             while self._engage_history_seen < len(history):
@@ -699,7 +701,6 @@ def fly(plan: FlightPlan) -> FlightResult:
         settings = StationSettings(
             config=config,
             mission=plan.mission,
-            telemetry_sink=plan.telemetry_sink,
             run_files=files,
             no_pendulum=plan.no_pendulum,
             echo=plan.echo,

@@ -218,6 +218,12 @@ class Supervisor:
             return 130
         return 0
 
+    def mission_time_s(self, t_s: float) -> float | None:
+        """Mission clock at station time `t_s` (0..duration), or None outside the mission."""
+        if self.phase is not Phase.MISSION:
+            return None
+        return min(max(t_s - self._mission_t0_s, 0.0), self.mission_duration_s)
+
     def vehicle_rate_hz(self, t_s: float) -> float:
         return self._vehicle.rate_hz(t_s)
 

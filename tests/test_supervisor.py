@@ -324,3 +324,13 @@ def test_every_transition_is_an_event_with_its_phase():
     # Each event is reported exactly once, in the output of the step that made it.
     reported = [e for out in f.outputs for e in out.events]
     assert reported == f.sup.events
+
+
+def test_mission_clock_is_clamped_and_only_runs_in_the_mission():
+    f = Flight()
+    assert f.sup.mission_time_s(f.t_s) is None
+    f.to_mission()
+    t0 = f.t_s
+    assert f.sup.mission_time_s(t0 + 1.5) == pytest.approx(1.5, abs=0.011)
+    assert f.sup.mission_time_s(t0 - 1.0) == 0.0
+    assert f.sup.mission_time_s(t0 + 99.0) == 2.0
