@@ -112,3 +112,15 @@ def test_console_script_exit_code():
     assert proc.returncode == 2
     assert proc.stderr.strip().startswith("flypend-eval: error: unknown scenario")
     assert proc.stdout == ""
+
+
+def test_sweep_and_report_are_handed_to_the_sweep_cli(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["sweep", "latency", "--no-such-flag"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--no-such-flag" in err
+    with pytest.raises(SystemExit) as exc:
+        main(["report", "--help"])
+    assert exc.value.code == 0
+    assert "--out" in capsys.readouterr().out

@@ -7,7 +7,8 @@
                  [--workers N]
 
 Without scenarios all six of `specs/scenarios.md` are flown. Bad input is one line on
-stderr and exit 2.
+stderr and exit 2. `flypend-eval sweep ...` and `flypend-eval report ...` are handed to
+`gcs/eval/sweep_cli.py`.
 """
 
 from __future__ import annotations
@@ -115,6 +116,8 @@ def build_parser() -> argparse.ArgumentParser:
             "Fly scenarios in lockstep (simulator, mocap, controller and link in one process, "
             "far faster than real time) and print their metrics."
         ),
+        epilog=f"Also: {PROG} sweep latency|knock|montecarlo ... and {PROG} report ... "
+        f"(see {PROG} sweep --help).",
     )
     p.add_argument(
         "scenarios",
@@ -301,7 +304,16 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+SUBCOMMANDS = ("sweep", "report")
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in SUBCOMMANDS:
+        # sweeps and paper-style figures: gcs/eval/sweep_cli.py
+        from gcs.eval.sweep_cli import main as sweep_main
+
+        return sweep_main(argv)
     args = build_parser().parse_args(argv)
     try:
         return _main(args)
