@@ -291,6 +291,9 @@ def test_sigint_mid_flight_lands_and_completes_the_files(tmp_path):
     z = np.load(folder / "frames.npz")["z_m"]
     assert np.nanmin(z[-20:]) < 0.1  # on the ground at the end
     assert "flypend-sim stopped" in (folder / "sim.log").read_text()
+    metrics = json.loads((folder / "metrics.json").read_text())
+    assert metrics["balanced"] is False  # the mission did not finish
+    assert 1.5 < metrics["sim_seconds"] < 10.0
 
 
 def test_simulator_killed_station_exits_1_within_3_s(tmp_path):
