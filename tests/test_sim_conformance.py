@@ -59,19 +59,26 @@ def test_heartbeat_fields_like_px4(gcs):
 
 
 def test_heartbeat_rate_about_1_hz_and_streams_at_50_hz(gcs):
+    """Stream rates are in simulated time: counted against the messages' time_boot_ms
+    (so a stall of this busy machine does not change them); the heartbeat by wall clock."""
     before = dict(gcs.counts)
     t0 = time.monotonic()
     gcs.pump(2.0)
     dt = time.monotonic() - t0
 
-    def rate(kind: str) -> float:
-        return (gcs.counts[kind] - before.get(kind, 0)) / dt
+    def count(kind: str) -> int:
+        return gcs.counts[kind] - before.get(kind, 0)
 
-    assert 0.5 <= rate("HEARTBEAT") <= 1.6
-    assert 0.5 <= rate("SYS_STATUS") <= 2.6
+    assert 1 <= count("HEARTBEAT") <= 3
+    assert 1 <= count("SYS_STATUS") <= 5
+    assert count("EXTENDED_SYS_STATE") >= 2
     for kind in ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED"):
-        assert 40.0 <= rate(kind) <= 55.0, (kind, rate(kind))
-    assert rate("EXTENDED_SYS_STATE") >= 0.5
+        stamps = gcs.history[kind]
+        new = [m.time_boot_ms for m in list(stamps)[-count(kind) :]]
+        span_s = (new[-1] - new[0]) / 1000.0
+        assert span_s > 0.5 * dt
+        assert (len(new) - 1) / span_s == pytest.approx(50.0, rel=0.03), kind
+        assert sorted(set(np.diff(new))) == [20], kind  # every 20 ms slot, none skipped
 
 
 def test_local_position_is_ned(gcs):

@@ -257,7 +257,7 @@ class MavlinkVehicle:
                     getattr(msg, "mission_type", 0),
                 )
         elif kind == "TIMESYNC" and msg.tc1 == 0:
-            link.conn.mav.timesync_send(int(t_s * 1e9), msg.ts1)
+            link.conn.mav.timesync_send(round(t_s * 1e9), msg.ts1)
 
     # --- set-points -----------------------------------------------------------------
 
@@ -418,6 +418,10 @@ class MavlinkVehicle:
         for text in self.stack.take_texts():
             self._text(text.severity, text.text)
 
+    def next_telemetry_s(self) -> float | None:
+        """When the next stream message is due on any link (None: no streams)."""
+        return min((t for link in self.links for t in link.next_due_s.values()), default=None)
+
     def send_telemetry(self, t_s: float, truth: Callable[[], VehicleState]) -> int:
         """Send every stream message that is due on every link."""
         self._flush_texts()
@@ -441,7 +445,7 @@ class MavlinkVehicle:
 
     def _send_one(self, link: Link, msg_id: int, t_s: float, truth: VehicleState) -> None:
         mav = link.conn.mav
-        ms = int(t_s * 1000) & 0xFFFFFFFF
+        ms = round(t_s * 1000) & 0xFFFFFFFF
         if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             mav.heartbeat_send(
                 MAV_TYPE_QUADROTOR,

@@ -3,9 +3,9 @@
 One thread, one loop. Each pass asks the `Pacer` how many 1 ms steps are due, reads the
 MAVLink links once (non-blocking), then advances the physics in chunks cut at every
 event inside the pass — a message arriving after the link latency, an autopilot update
-(every `STACK_PERIOD_STEPS`), a camera frame or its release, a knock — so each of
-them happens at its exact simulated time. Then it sends the telemetry that is due and
-sleeps until the next step.
+(every `STACK_PERIOD_STEPS`), a camera frame or its release, a telemetry message, a
+knock — so each of them happens at its exact simulated time. Then it sleeps until the
+next step.
 
 Start states:
 
@@ -344,6 +344,7 @@ class RealtimeSimulator:
                 _tick_of(self.vehicle.next_arrival_s(), self.dt_s),
                 _tick_of(self.knocks.next_s(), self.dt_s),
                 _tick_of(self.mocap.next_event_s(), self.dt_s) if self.mocap else None,
+                _tick_of(self.vehicle.next_telemetry_s(), self.dt_s),
             ]
             nxt = min(c for c in candidates if c is not None)
             k = max(1, nxt - self._tick)
@@ -366,6 +367,10 @@ class RealtimeSimulator:
             nxt = self.mocap.next_event_s()
             if nxt is None or t >= nxt - 1e-9:
                 self.mocap.tick(t, self.truth)
+        # Telemetry at its simulated times, also inside a catch-up chunk.
+        nxt = self.vehicle.next_telemetry_s()
+        if nxt is not None and t >= nxt - 1e-9:
+            self.vehicle.send_telemetry(t, self.truth)
 
     def _update_stack(self, t: float) -> None:
         truth = self.truth()
