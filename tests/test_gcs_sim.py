@@ -20,10 +20,11 @@ import numpy as np
 import pytest
 
 from gcs.app import FlightPlan, SimRequest, fly, open_run
-from gcs.config import load_config
+from gcs.config import load_config, with_overrides
 from gcs.flight_log import read_events
 from gcs.mission import load_mission
 from gcs.supervisor import Phase
+from vehicle_sim.params import SimParams
 
 pytestmark = pytest.mark.realtime
 
@@ -38,8 +39,6 @@ def _config_file(tmp_path: Path, extra: str = "") -> Path:
 
 def _fly(tmp_path, mission, *, duration_s=None, extra_args=(), wrap_mocap=None, on_start=None):
     config = load_config(_config_file(tmp_path))
-    from gcs.config import with_overrides
-    from vehicle_sim.params import SimParams
 
     config = with_overrides(config, station={"hover_thrust_norm": SimParams().hover_thrust_norm})
     plan = FlightPlan(
