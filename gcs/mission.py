@@ -203,13 +203,19 @@ def start_position(mission: Scenario) -> tuple[float, float, float]:
     return (float(pos[0]), float(pos[1]), float(pos[2]))
 
 
-def knock_command_params(knock: Knock) -> tuple[float, ...]:
-    """COMMAND_LONG params 1-7 of MAV_CMD_USER_1 for the bundled simulator's knock.
+def knock_command_params(knock: Knock) -> list[tuple[float, ...]]:
+    """COMMAND_LONG params 1-7 of MAV_CMD_USER_1, one command per axis the knock acts on.
 
-    param1 impulse (N·s), param2-4 the unit direction in W, param5 duration (s).
+    The bundled simulator's protocol (`vehicle_sim/mavlink_vehicle.py`): param1 the signed
+    impulse in N·s, param2 the W axis (0 x, 1 y, 2 z), param3 the target (0 pendulum).
+    A knock along another direction is sent as its components along x, y and z.
     """
-    ax, ay, az = knock.axis
-    return (knock.impulse_Ns, ax, ay, az, knock.duration_s, 0.0, 0.0)
+    out = []
+    for index, component in enumerate(knock.axis):
+        impulse_Ns = knock.impulse_Ns * component
+        if abs(impulse_Ns) > 1e-12:
+            out.append((impulse_Ns, float(index), 0.0, 0.0, 0.0, 0.0, 0.0))
+    return out
 
 
 class KnockSchedule:

@@ -1,5 +1,3 @@
-import math
-
 import numpy as np
 import pytest
 
@@ -128,8 +126,8 @@ def test_knock_schedule_hands_out_each_knock_once():
     assert schedule.remaining == 0
 
 
-def test_knock_command_params():
-    params = knock_command_params(Knock(3.0, 0.02, (0.0, 3.0, 4.0)))
-    assert params[0] == 0.02
-    assert params[1:4] == pytest.approx((0.0, 0.6, 0.8))
-    assert math.isclose(params[4], 0.01)
+def test_knock_command_params_one_command_per_axis():
+    assert knock_command_params(Knock(3.0, 0.02)) == [(0.02, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)]
+    (y, z) = knock_command_params(Knock(3.0, 0.02, (0.0, -3.0, 4.0)))
+    assert y[:3] == pytest.approx((-0.012, 1.0, 0.0))
+    assert z[:3] == pytest.approx((0.016, 2.0, 0.0))
