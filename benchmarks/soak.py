@@ -300,6 +300,7 @@ def _summarise(
     )
     no_failsafe = "failsafes: none" in finished
     windows = timing_windows(frames, t0, t1, args.window_s)
+    sim_stats = _sim_stats((work / "sim.log").read_text(encoding="utf-8", errors="replace"))
     warnings = sum(1 for ln in (run / "events.log").read_text().splitlines() if " warn " in ln)
 
     def spread(key: str) -> dict[str, float | None]:
@@ -333,8 +334,23 @@ def _summarise(
             for k in ("compute_p50_ms", "compute_p99_ms", "frame_age_p50_ms", "frame_age_p99_ms")
         },
         "links": {"mavlink": mav_relay.counters(), "mocap": mocap_relay.counters()},
+        "simulator": sim_stats,
+        "load_average": list(os.getloadavg()),
         "run_folder": str(run),
     }
+
+
+def _sim_stats(log_text: str) -> dict[str, float]:
+    """key=value numbers of the simulator's `flypend-sim stopped:` line (overruns, lag)."""
+    line = next((ln for ln in log_text.splitlines() if ln.startswith("flypend-sim stopped:")), "")
+    out: dict[str, float] = {}
+    for item in line.split()[2:]:
+        key, _, value = item.partition("=")
+        try:
+            out[key] = float(value)
+        except ValueError:
+            continue
+    return out
 
 
 def format_report(r: dict[str, Any]) -> str:
@@ -371,6 +387,13 @@ def format_report(r: dict[str, Any]) -> str:
         lines.append(
             f"{link}: to station {a['received']} in, {a['dropped']} dropped "
             f"({100 * a['drop_rate']:.2f} %); to vehicle {b['received']} in, {b['dropped']} dropped"
+        )
+    sim = r.get("simulator", {})
+    if sim:
+        lines.append(
+            f"simulator pacing: {sim.get('overruns', 0):.0f} overrun steps of "
+            f"{sim.get('steps', 0):.0f}, max lag {sim.get('max_lag_ms', 0):.1f} ms; load average "
+            + " ".join(f"{v:.2f}" for v in r["load_average"])
         )
     lines.append(f"run folder: {r['run_folder']}")
     return "\n".join(lines)
