@@ -64,9 +64,9 @@ def bench_single(seconds: float) -> dict:
     }
 
 
-def bench_batch(seconds: float, n: int) -> dict:
+def bench_batch(seconds: float, n: int, threads: int) -> dict:
     p = SimParams()
-    batch = BatchSim(n, p)
+    batch = BatchSim(n, p, threads=threads)
     batch.step(1)  # loads (or compiles) the kernel
     batch.reset(r_m=np.zeros(n), s_m=np.zeros(n))
     quats = np.tile(LEVEL, (n, 1))
@@ -78,8 +78,10 @@ def bench_batch(seconds: float, n: int) -> dict:
         batch.step(CONTROL_STEPS)
     wall_s = time.perf_counter() - t0
     drift_m = float(np.max(np.abs(batch.pos_m - np.array([0.0, 0.0, 0.8]))))
+    batch.close()
     return {
         "batch_n": n,
+        "batch_threads": threads,
         "batch_sim_seconds": seconds,
         "batch_vehicle_seconds_per_s": n * seconds / wall_s,
         "batch_hover_drift_m": drift_m,
@@ -133,13 +135,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true", help="print one JSON object only")
     parser.add_argument("--seconds", type=float, default=30.0, help="simulated hover (s)")
     parser.add_argument("--batch-n", type=int, default=1024, help="vehicles in the batch")
+    parser.add_argument("--threads", type=int, default=1, help="worker threads of the batch")
     parser.add_argument(
         "--rotorpy-seconds", type=float, default=3.0, help="RotorPy hover length (s), 0: skip"
     )
     args = parser.parse_args(argv)
-    if not (args.seconds > 0.0 and args.batch_n >= 1 and args.rotorpy_seconds >= 0.0):
+    if not (
+        args.seconds > 0.0 and args.batch_n >= 1 and args.threads >= 1 and args.rotorpy_seconds >= 0
+    ):
         print(
-            "sim_speed: --seconds must be > 0, --batch-n >= 1, --rotorpy-seconds >= 0",
+            "sim_speed: --seconds must be > 0, --batch-n and --threads >= 1, "
+            "--rotorpy-seconds >= 0",
             file=sys.stderr,
         )
         return 2
@@ -151,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
         "load_average_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
     }
     result.update(bench_single(args.seconds))
-    result.update(bench_batch(args.seconds, args.batch_n))
+    result.update(bench_batch(args.seconds, args.batch_n, args.threads))
     if args.rotorpy_seconds > 0.0:
         result.update(bench_rotorpy(args.rotorpy_seconds))
     else:
@@ -169,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{result['realtime_factor_kernel']:,.0f} x real time",
         ),
         (
-            f"batch of {result['batch_n']} vehicles",
+            f"batch of {result['batch_n']} vehicles, {result['batch_threads']} thread(s)",
             f"{result['batch_vehicle_seconds_per_s']:,.0f} vehicle-s/s",
         ),
         ("kernel load / JIT warm-up", f"{result['jit_warmup_s']:.2f} s"),

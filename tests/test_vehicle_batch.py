@@ -52,3 +52,17 @@ def test_batch_rejects_bad_sizes_and_inputs():
         batch.set_attitude_targets([[1, 0, 0, float("nan")], [1, 0, 0, 0]], [0.5, 0.5])
     with pytest.raises(ValueError, match="target"):
         batch.apply_impulse(np.zeros((2, 3)), target="moon")
+
+
+def test_threaded_batch_is_bit_identical_to_one_thread():
+    n = 150
+    rng = np.random.default_rng(3)
+    r, s = rng.uniform(-0.03, 0.03, (2, n))
+    runs = []
+    for threads in (1, 2):
+        batch = BatchSim(n, threads=threads)
+        batch.reset(r_m=r, s_m=s)
+        batch.step(300)
+        runs.append(batch.X.copy())
+        batch.close()
+    np.testing.assert_array_equal(runs[0], runs[1])

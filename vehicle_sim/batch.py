@@ -1,13 +1,16 @@
 """Many independent vehicles stepped together (Monte Carlo, sweeps, the benchmark).
 
 `BatchSim` holds N vehicles in the kernel's structure-of-arrays layout and advances them
-with `stepper.run_batch`, whose loop over vehicles LLVM vectorises; each vehicle's
-trajectory is bit-identical to a `QuadPendulumSim` given the same calls.
+with `stepper.run_batch`, whose loop over vehicles LLVM vectorises (optionally split over
+`threads` worker threads); each vehicle's trajectory is bit-identical to a
+`QuadPendulumSim` given the same calls.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -42,13 +45,21 @@ from vehicle_sim.vehicle import initial_state
 class BatchSim:
     """N vehicles sharing one `SimParams`; every setter takes per-vehicle arrays."""
 
-    def __init__(self, n_vehicles: int, params: SimParams | None = None) -> None:
+    def __init__(self, n_vehicles: int, params: SimParams | None = None, threads: int = 1) -> None:
         if n_vehicles < 1:
             raise ValueError(f"n_vehicles must be at least 1, got {n_vehicles!r}")
+        if threads < 1:
+            raise ValueError(f"threads must be at least 1, got {threads!r}")
         self.params = params if params is not None else SimParams()
         self.n = int(n_vehicles)
         self._P = pack_params(self.params)
         compile_batch_kernel()
+        # contiguous column ranges, a multiple of 8 vehicles each (SIMD width)
+        n_chunks = max(1, min(threads, self.n // 64))
+        edges = np.linspace(0, self.n, n_chunks + 1) // 8 * 8
+        edges[-1] = self.n
+        self._ranges = [(int(a), int(b)) for a, b in itertools.pairwise(edges)]
+        self._pool = ThreadPoolExecutor(len(self._ranges)) if len(self._ranges) > 1 else None
         self.X = np.zeros((NX, self.n))
         self.A = np.zeros((NA, self.n))
         self.D = np.zeros((ND, self.n))
@@ -115,8 +126,25 @@ class BatchSim:
     def step(self, n: int = 1) -> None:
         if n < 0:
             raise ValueError(f"n must be non-negative, got {n!r}")
-        if n:
-            run_batch(self.X, self._P, self.A, self.D, self.S, self.AUX, int(n))
+        if not n:
+            return
+        args = (self.X, self._P, self.A, self.D, self.S, self.AUX, int(n))
+        if self._pool is None:
+            run_batch(*args, 0, self.n)
+            return
+        for job in [self._pool.submit(run_batch, *args, lo, hi) for lo, hi in self._ranges]:
+            job.result()
+
+    def close(self) -> None:
+        """Stop the worker threads (if any); stepping continues on the calling thread."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=False)
+            self._pool = None
+            self._ranges = [(0, self.n)]
+
+    def __del__(self) -> None:
+        if getattr(self, "_pool", None) is not None:
+            self._pool.shutdown(wait=False)
 
     @property
     def t_s(self) -> np.ndarray:

@@ -77,7 +77,9 @@ _LLVM_DEFAULTS = (
     "-memory-check-merge-threshold=100",
     "-vectorize-memory-check-threshold=128",
 )
-_BATCH_SIGNATURE = "void(f8[:, ::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], i8)"
+_BATCH_SIGNATURE = (
+    "void(f8[:, ::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], i8, i8, i8)"
+)
 
 
 @njit(inline="always", **_JIT)
@@ -228,16 +230,20 @@ def run_single(X, P, A, D, S, AUX, n_steps):
         _advance(X, P, A, D, S, AUX, i, n_steps)
 
 
-@njit(**_JIT)
-def run_batch(X, P, A, D, S, AUX, n_steps):
-    """Advance every vehicle (column) by n_steps, all vehicles one step at a time.
+@njit(nogil=True, **_JIT)
+def run_batch(X, P, A, D, S, AUX, n_steps, lo, hi):
+    """Advance vehicles (columns) lo..hi-1 by n_steps, all of them one step at a time.
 
-    The inner loop over vehicles is vectorised by LLVM (SIMD lanes = vehicles).
+    The inner loop over vehicles is vectorised by LLVM (SIMD lanes = vehicles); the GIL is
+    released, so disjoint column ranges can run on several threads.
     """
     p = _load_params(P)
-    n_veh = X.shape[1]
+    # this loop shape (non-negative start, count from zero) is what LLVM vectorises
+    lo = max(lo, 0)
+    hi = min(hi, X.shape[1])
     for _ in range(n_steps):
-        for i in range(n_veh):
+        for k in range(hi - lo):
+            i = lo + k
             x, s, aux = _step(
                 _load23(X, i), p, _load8(A, i), _load19(D, i), _load6(S, i), _load10(AUX, i)
             )
