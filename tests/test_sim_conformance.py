@@ -315,16 +315,27 @@ def test_setpoint_loss_failsafe_lands_and_disarms_after_about_1_s():
         stream = gcs.streamer(50.0, thrust=hover)
         engage_offboard(gcs, stream)
         gcs.pump(0.5, every=stream)
+        gcs.send_setpoint(thrust=hover)  # the last one
+        sent_at_ms = gcs.latest["ATTITUDE"].time_boot_ms  # the vehicle's time, <= 20 ms old
         gcs.keep_log = True
-        t_last = time.monotonic()  # the last set-point was sent at most 20 ms ago
         assert gcs.pump(
             3.0, until=lambda: "Failsafe: offboard setpoints lost, landing" in gcs.texts
         )
-        t_failsafe = next(
-            t for t, m in gcs.log if m.get_type() == "STATUSTEXT" and m.text.startswith("Failsafe")
+        gcs.pump(0.1)
+        # Measured in the vehicle's simulated time: the telemetry is sent in time order, so
+        # the failsafe happened between the ATTITUDE before its STATUSTEXT and the one after.
+        i = next(
+            k
+            for k, (_, m) in enumerate(gcs.log)
+            if m.get_type() == "STATUSTEXT" and m.text.startswith("Failsafe")
         )
-        # COM_OF_LOSS_T = 1 s after the last set-point (sent within 20 ms before t_last)
-        assert 0.9 <= t_failsafe - t_last <= 1.25, t_failsafe - t_last
+        before_ms = next(
+            m.time_boot_ms for _, m in reversed(gcs.log[:i]) if m.get_type() == "ATTITUDE"
+        )
+        after_ms = next(m.time_boot_ms for _, m in gcs.log[i:] if m.get_type() == "ATTITUDE")
+        # COM_OF_LOSS_T = 1 s after the last set-point arrived (within ~20 ms of sent_at_ms)
+        assert after_ms - sent_at_ms >= 1000
+        assert before_ms - sent_at_ms <= 1000 + 40
         hb = gcs.wait_for("HEARTBEAT", 2.0)
         assert hb.custom_mode == px4_custom_mode(4, 6)  # AUTO.LAND
         ext = gcs.wait_for("EXTENDED_SYS_STATE", 2.0)
