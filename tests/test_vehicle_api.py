@@ -123,3 +123,20 @@ def test_bad_inputs_raise_value_errors():
         sim.apply_impulse([1, 0, 0], duration_s=0.0)
     with pytest.raises(ValueError, match="r_m"):
         sim.reset(r_m=0.5)
+
+
+def test_copy_continues_identically_and_independently():
+    import copy
+
+    sim = QuadPendulumSim()
+    sim.set_attitude_target(euler_to_quat(0.02, 0.0, 0.0), 0.61)
+    sim.apply_impulse([0.003, 0.0, 0.0], duration_s=0.02)
+    sim.step(7)
+    for clone in (sim.copy(), copy.deepcopy(sim)):
+        clone.step(500)
+        ref = QuadPendulumSim()
+        ref.set_attitude_target(euler_to_quat(0.02, 0.0, 0.0), 0.61)
+        ref.apply_impulse([0.003, 0.0, 0.0], duration_s=0.02)
+        ref.step(507)
+        np.testing.assert_array_equal(clone.state_vector(), ref.state_vector())
+    assert sim.t_s == pytest.approx(0.007)

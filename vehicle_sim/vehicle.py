@@ -271,6 +271,16 @@ class QuadPendulumSim:
     def holding_pendulum(self) -> bool:
         return bool(self._s[S_HOLD])
 
+    def copy(self) -> QuadPendulumSim:
+        """An independent simulator in exactly the same state (set-points, loads, modes)."""
+        clone = QuadPendulumSim(self.params, seed=self.seed)
+        for name in ("_X", "_A", "_D", "_S", "_AUX"):
+            np.copyto(getattr(clone, name), getattr(self, name))
+        return clone
+
+    def __deepcopy__(self, memo) -> QuadPendulumSim:
+        return self.copy()
+
     def state_vector(self) -> np.ndarray:
         """Copy of the raw state (layout in `vehicle_sim.dynamics`)."""
         return self._x[:].copy()
