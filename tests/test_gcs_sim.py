@@ -37,7 +37,16 @@ def _config_file(tmp_path: Path, extra: str = "") -> Path:
     return path
 
 
-def _fly(tmp_path, mission, *, duration_s=None, extra_args=(), wrap_mocap=None, on_start=None):
+def _fly(
+    tmp_path,
+    mission,
+    *,
+    duration_s=None,
+    extra_args=(),
+    wrap_mocap=None,
+    on_start=None,
+    no_pendulum=False,
+):
     config = load_config(_config_file(tmp_path))
 
     config = with_overrides(config, station={"hover_thrust_norm": SimParams().hover_thrust_norm})
@@ -49,6 +58,7 @@ def _fly(tmp_path, mission, *, duration_s=None, extra_args=(), wrap_mocap=None, 
         echo=None,
         wrap_mocap=wrap_mocap,
         on_start=on_start,
+        no_pendulum=no_pendulum,
         max_wall_s=120.0,
     )
     return fly(plan), plan.run_files
@@ -169,6 +179,27 @@ def test_ardupilot_path_flies_hover_balanced(tmp_path):
     assert result.exit_code == 0, result.failsafes
     assert result.metrics["balanced"] is True
     assert result.phase is Phase.DONE and not result.vehicle_armed
+
+
+def test_no_pendulum_takes_off_from_the_ground_flies_and_lands(tmp_path):
+    result, _ = _fly(
+        tmp_path, "hover", duration_s=4.0, extra_args=["--start", "ground"], no_pendulum=True
+    )
+    texts = _texts(result)
+    phases = [t.split(":")[0] for t in texts if " -> " in t]
+    assert phases == [
+        "preflight -> arming",
+        "arming -> takeoff",
+        "takeoff -> mission",
+        "mission -> land",
+        "land -> disarm",
+        "disarm -> done",
+    ]
+    assert result.exit_code == 0 and result.mission_completed
+    z = result.log.pos_m[:, 2]
+    assert np.all(np.abs(z - 0.8) < 0.1)  # held the take-off height through the mission
+    assert result.vehicle_landed_state == MAV_LANDED_STATE_ON_GROUND
+    assert not result.vehicle_armed
 
 
 # ---------------------------------------------------------------------------- failsafes
