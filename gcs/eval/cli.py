@@ -221,17 +221,12 @@ def _do_job(job: _Job) -> dict[str, Any]:
             spec.scenario, spec.controller, spec.seed, tau_hat=job.tau_hat, lo_ms=lo_ms, **options
         )
         key = "max_latency_ms"
-    if found.best_run is not None:
-        row = found.best_run.row()
-    else:
-        row = {"scenario": _name(spec.scenario), "controller": spec.controller}
+    # the metrics of the run at the answer; if even the start failed, of that run
+    run = found.best_run if found.best_run is not None else found.first_failed_run
+    row = run.row()
     row[key] = found.best
     row["bisection_runs"] = len(found.evaluations)
     return row
-
-
-def _name(scenario: Any) -> str:
-    return scenario if isinstance(scenario, str) else scenario.name
 
 
 def _rrd_paths(base: str, pairs: list[tuple[str, str]]) -> list[str]:

@@ -30,6 +30,7 @@ class Bisection:
     worst: float | None
     best_run: Any = None
     evaluations: list[tuple[float, bool]] = field(default_factory=list)
+    first_failed_run: Any = None  # the run at `worst`
 
 
 def bisect_max(
@@ -52,7 +53,7 @@ def bisect_max(
         if ok and (out.best is None or value > out.best):
             out.best, out.best_run = value, result
         if not ok and (out.worst is None or value < out.worst):
-            out.worst = value
+            out.worst, out.first_failed_run = value, result
         return ok
 
     if not probe(lo):
