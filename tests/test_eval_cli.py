@@ -124,3 +124,12 @@ def test_sweep_and_report_are_handed_to_the_sweep_cli(capsys):
         main(["report", "--help"])
     assert exc.value.code == 0
     assert "--out" in capsys.readouterr().out
+
+
+def test_find_max_row_has_the_largest_impulse_and_the_metrics_of_that_run(capsys):
+    doc = _json(capsys, ["knock", "--find-max", "--json"])
+    (row,) = doc["runs"]
+    assert set(METRIC_KEYS) <= set(row)
+    assert row["knock_max_impulse_Ns"] > 0.0
+    assert row["balanced"] is True  # the run at the largest survived impulse
+    assert row["bisection_runs"] >= 3
