@@ -6,6 +6,7 @@ conformance checks; the tests that change the vehicle's state start their own.
 
 from __future__ import annotations
 
+import itertools
 import math
 import struct
 import time
@@ -141,16 +142,21 @@ def test_request_message_for_a_message_it_cannot_send_is_denied(gcs):
     assert ack is not None and ack.result == MAV_RESULT_DENIED
 
 
+def _attitude_spacing_ms(gcs, seconds: float) -> set[int]:
+    """Spacing of the ATTITUDE messages received over `seconds`, in simulated ms."""
+    before = gcs.counts["ATTITUDE"]
+    gcs.pump(seconds)
+    new = list(gcs.history["ATTITUDE"])[-(gcs.counts["ATTITUDE"] - before) :]
+    assert len(new) >= 2
+    return {b.time_boot_ms - a.time_boot_ms for a, b in itertools.pairwise(new)}
+
+
 def test_set_message_interval_is_honoured(gcs):
     msg_id = mavlink.MAVLINK_MSG_ID_ATTITUDE
     ack = gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 100_000)  # 10 Hz
     assert ack.result == MAV_RESULT_ACCEPTED
     gcs.pump(0.3)
-    before = gcs.counts["ATTITUDE"]
-    t0 = time.monotonic()
-    gcs.pump(2.0)
-    rate = (gcs.counts["ATTITUDE"] - before) / (time.monotonic() - t0)
-    assert 8.0 <= rate <= 12.0
+    assert _attitude_spacing_ms(gcs, 1.5) == {100}
     n = gcs.counts["MESSAGE_INTERVAL"]
     ack = gcs.command(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, msg_id)
     assert ack.result == MAV_RESULT_ACCEPTED
@@ -164,9 +170,9 @@ def test_set_message_interval_is_honoured(gcs):
     assert gcs.counts["ATTITUDE"] == before
     assert gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 0).result == 0
     gcs.pump(0.3)
-    before = gcs.counts["ATTITUDE"]
-    gcs.pump(1.0)
-    assert gcs.counts["ATTITUDE"] - before >= 40
+    assert _attitude_spacing_ms(gcs, 1.0) == {20}
+    # other messages were not affected
+    assert gcs.wait_for("ATTITUDE_QUATERNION", 1.0) is not None
 
 
 def _param_list(gcs) -> dict[int, object]:
