@@ -30,7 +30,15 @@ import numpy as np
 
 from gcs.config import FlypendConfig
 from gcs.control.types import AttitudeCommand, Measurement, RefSample
-from gcs.flight_log import EventLog, FrameRecorder, RunFiles, timing_summary, write_json
+from gcs.flight_log import (
+    EventLog,
+    FrameRecorder,
+    RunFiles,
+    new_run_dir,
+    timing_summary,
+    write_json,
+)
+from gcs.link import ARDUCOPTER_MODE_GUIDED_NOGPS, PX4_MAIN_MODE_OFFBOARD
 from gcs.metrics import FlightLog, compute_metrics, pendulum_tilt_from_rs
 from gcs.mission import MAV_CMD_USER_1, KnockSchedule, knock_command_params, start_position
 from gcs.scenarios import Scenario
@@ -167,6 +175,7 @@ class GroundStation:
         self._knock_commands: list[Any] = []
         self._armed_by_ack: tuple[float, bool] | None = None
         self._diagnosed = False
+        self._engaged_at_s: float | None = None
         self._mission_time_s = 0.0
         self._disarm_command: Any | None = None
 
@@ -430,9 +439,16 @@ class GroundStation:
             t_ack, value = self._armed_by_ack
             if status.last_heartbeat_s is None or status.last_heartbeat_s <= t_ack:
                 armed = value
+        in_control = None
+        engaged_at = self._engaged_at_s
+        heartbeat = status.last_heartbeat_s
+        if engaged_at is not None and heartbeat is not None and heartbeat > engaged_at:
+            in_control = self._in_control_mode()
         return LinkState(
             heartbeat_age_s=age,
             armed=armed,
+            in_control=in_control,
+            mode=status.mode,
             landed=_LANDED.get(status.landed_state),
             engaged=engage is not None and engage.engaged,
             engage_error=(engage.reason or "engage failed")
@@ -440,12 +456,24 @@ class GroundStation:
             else None,
         )
 
+    def _in_control_mode(self) -> bool | None:
+        vehicle = self.link.vehicle
+        if vehicle is None:
+            return None
+        custom_mode = self.link.status.custom_mode
+        if vehicle.autopilot == "px4":
+            return (custom_mode >> 16) & 0xFF == PX4_MAIN_MODE_OFFBOARD
+        if vehicle.autopilot == "ardupilot":
+            return custom_mode == ARDUCOPTER_MODE_GUIDED_NOGPS
+        return None
+
     def _poll_engage(self, now: float) -> None:
         engage = self.engage
         if engage is not None and not engage.done:
             engage.step(now)
             if engage.engaged:
                 self._armed_by_ack = (now, True)
+                self._engaged_at_s = now
         pending = self._disarm_command
         if pending is not None and pending.done:
             self._disarm_command = None
@@ -614,8 +642,6 @@ def _as_dict(counters: Any) -> dict[str, Any]:
 
 
 def open_run(runs_dir: str | Path) -> RunFiles:
-    from gcs.flight_log import new_run_dir
-
     return RunFiles(new_run_dir(runs_dir))
 
 

@@ -90,6 +90,10 @@ class LinkState:
     landed: bool | None = None  # from EXTENDED_SYS_STATE; None when unknown
     engaged: bool = False  # the engage sequence finished (mode set and armed)
     engage_error: str | None = None
+    # The vehicle is in the mode the station flies it in (PX4 OFFBOARD, ArduPilot
+    # GUIDED_NOGPS); None when not known yet (no heartbeat since engaging).
+    in_control: bool | None = None
+    mode: str = ""
 
 
 @dataclass(frozen=True)
@@ -341,6 +345,13 @@ class Supervisor:
                         return
 
         flying = self.phase in AIRBORNE
+        if flying and not link.armed:
+            self._failsafe(t_s, Phase.DONE, "the vehicle was disarmed during the flight")
+            return
+        if flying and link.in_control is False:
+            mode = f" ({link.mode})" if link.mode else ""
+            self._failsafe(t_s, Phase.DONE, f"the vehicle left the station's control mode{mode}")
+            return
         vehicle_age = self._vehicle.age_s(t_s)
         pendulum_age = self._pendulum.age_s(t_s) if self.require_pendulum else 0.0
         if flying or self.phase is Phase.ARMING:

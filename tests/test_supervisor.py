@@ -334,3 +334,24 @@ def test_mission_clock_is_clamped_and_only_runs_in_the_mission():
     assert f.sup.mission_time_s(t0 + 1.5) == pytest.approx(1.5, abs=0.011)
     assert f.sup.mission_time_s(t0 - 1.0) == 0.0
     assert f.sup.mission_time_s(t0 + 99.0) == 2.0
+
+
+def test_vehicle_disarmed_in_flight_ends_the_flight():
+    f = Flight()
+    f.to_mission()
+    f.link = replace(f.link, armed=False)
+    out = f.run(0.02)
+    assert out.phase is Phase.DONE and out.output is Output.NONE
+    assert f.sup.exit_code == 1 and "disarmed during the flight" in f.sup.failsafes[0]
+
+
+def test_pilot_taking_over_ends_the_flight_without_commanding():
+    f = Flight()
+    f.to_mission()
+    f.link = replace(f.link, in_control=None)  # unknown: keep flying
+    f.run(0.1)
+    assert f.sup.phase is Phase.MISSION
+    f.link = replace(f.link, in_control=False, mode="POSCTL")
+    out = f.run(0.02)
+    assert out.phase is Phase.DONE and out.output is Output.NONE
+    assert "left the station's control mode (POSCTL)" in f.sup.failsafes[0]
