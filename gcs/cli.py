@@ -206,6 +206,8 @@ def _print_summary(result: Any, mission: Any, run_files: Any) -> None:
         print(f"metrics of mission {mission.name!r} (from what the station measured):")
         for key, value in result.metrics.items():
             print(f"  {key:<18} {_fmt(value)}")
+    else:
+        print(f"no metrics: mission {mission.name!r} did not start")
     t = result.timing
     if t.get("frames"):
         print(
