@@ -71,45 +71,49 @@ def planar_capture_impulse_Ns(
     g_m_s2: float = 9.81,
     nonlinear: bool = False,
     actuator_lag_s: float = 0.0,
+    fall_tilt_deg: float | None = 45.0,
     gain: float = 3.0,
     horizon_s: float = 6.0,
     dt_s: float = 1e-3,
-    tol_Ns: float = 1e-5,
+    tol_Ns: float = 1e-4,
 ) -> float:
     """Numeric check of the closed form: bisection on J for the planar pendulum driven by
     the saturated law a = clip(gain·g·ξ, ±a_max) (which recovers every state of the
     capture region of the linear model), integrated with RK4. `nonlinear` uses
     φ̈ = (3/4L)(g sin φ - a cos φ); `actuator_lag_s` > 0 makes the applied acceleration a
-    first-order lag of the commanded one. Survived: |φ| < 45° throughout and |φ| < 1° at
-    the end (so the linear model's answer sits a little below the closed form: near the
-    edge of the capture region the rod passes 45° on its way back).
+    first-order lag of the commanded one. Survived: |φ| < `fall_tilt_deg` throughout (None:
+    no limit) and |φ| < 1° at the end. With the 45° limit the linear model's answer sits a
+    little below the closed form: near the edge of the capture region the rod passes 45°
+    on its way back; without it, it is the closed form.
     """
+    fall_rad = math.inf if fall_tilt_deg is None else math.radians(fall_tilt_deg)
     lam = unstable_pole_1_s(com_length_m, g_m_s2)
     k = 0.75 / com_length_m
     steps = round(horizon_s / dt_s)
 
-    def deriv(x: np.ndarray) -> np.ndarray:
-        phi, rate, a_applied = x
-        a_cmd = min(max(gain * g_m_s2 * (phi + rate / lam), -a_max_m_s2), a_max_m_s2)
-        a = a_applied if actuator_lag_s > 0.0 else a_cmd
-        if nonlinear:
-            acc = k * (g_m_s2 * math.sin(phi) - a * math.cos(phi))
-        else:
-            acc = k * (g_m_s2 * phi - a)
-        a_dot = (a_cmd - a_applied) / actuator_lag_s if actuator_lag_s > 0.0 else 0.0
-        return np.array([rate, acc, a_dot])
+    lag = actuator_lag_s
+    g = g_m_s2
+
+    def deriv(phi: float, rate: float, a_applied: float) -> tuple[float, float, float]:
+        a_cmd = min(max(gain * g * (phi + rate / lam), -a_max_m_s2), a_max_m_s2)
+        a = a_applied if lag > 0.0 else a_cmd
+        acc = k * (g * math.sin(phi) - a * math.cos(phi)) if nonlinear else k * (g * phi - a)
+        return rate, acc, (a_cmd - a_applied) / lag if lag > 0.0 else 0.0
 
     def survives(impulse_Ns: float) -> bool:
-        x = np.array([0.0, 3.0 * impulse_Ns / (4.0 * pendulum_mass_kg * com_length_m), 0.0])
+        x0, x1, x2 = 0.0, 3.0 * impulse_Ns / (4.0 * pendulum_mass_kg * com_length_m), 0.0
+        h = dt_s
         for _ in range(steps):
-            k1 = deriv(x)
-            k2 = deriv(x + 0.5 * dt_s * k1)
-            k3 = deriv(x + 0.5 * dt_s * k2)
-            k4 = deriv(x + dt_s * k3)
-            x = x + dt_s / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-            if abs(x[0]) > math.radians(45.0):
+            a0, a1, a2 = deriv(x0, x1, x2)
+            b0, b1, b2 = deriv(x0 + 0.5 * h * a0, x1 + 0.5 * h * a1, x2 + 0.5 * h * a2)
+            c0, c1, c2 = deriv(x0 + 0.5 * h * b0, x1 + 0.5 * h * b1, x2 + 0.5 * h * b2)
+            d0, d1, d2 = deriv(x0 + h * c0, x1 + h * c1, x2 + h * c2)
+            x0 += h / 6.0 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
+            x1 += h / 6.0 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
+            x2 += h / 6.0 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
+            if abs(x0) > fall_rad:
                 return False
-        return abs(x[0]) < math.radians(1.0)
+        return abs(x0) < math.radians(1.0)
 
     lo, hi = 0.0, 2.0 * capture_impulse_Ns(pendulum_mass_kg, com_length_m, a_max_m_s2, g_m_s2)
     while hi - lo > tol_Ns:

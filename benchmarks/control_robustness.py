@@ -1,0 +1,144 @@
+"""Control robustness: cascade ADRC against the LQR baseline, measured in the same run.
+
+    python -m benchmarks.control_robustness [--flights 20] [--workers N] [--json]
+
+Figures (all lockstep `flypend-eval` runs, `paper` latency profile unless varied):
+
+- `knock_max_impulse_Ns` per controller (bisection to 0.5 mN·s on the `knock` scenario) and
+  its ratio to the ideal bound (closed form and the simulated delay-free controller,
+  `gcs.eval.ideal_bound`);
+- the largest total latency (ms, split 1 : 3, τ̂ left at 40 ms) at which `hover` stays
+  balanced (bisection to 2 ms), ADRC with and without compensation and LQR;
+- `hover` metrics (settling time, x/r maximal absolute errors) at the paper latency;
+- a small Monte Carlo (`--flights` per controller over the ranges of
+  `flypend-eval sweep montecarlo`): success rates.
+
+Every ratio is ADRC / LQR (for errors and times lower is better, for impulses and
+latencies higher is better). `--json` prints one JSON object. About 1-2 minutes on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from gcs.eval.find_max import find_max_latency
+from gcs.eval.progress import parallel_map
+from gcs.eval.runner import run_scenario
+from gcs.eval.sweeps import ControlCase, knock_sweep, montecarlo
+
+LATENCY_TOL_MS = 2.0
+
+
+@dataclass(frozen=True)
+class _Job:
+    kind: str  # "latency" | "hover"
+    case: ControlCase
+
+
+def _job(job: _Job) -> dict[str, Any]:
+    if job.kind == "latency":
+        found = find_max_latency(
+            "hover", job.case.controller, 0, tol_ms=LATENCY_TOL_MS, delay_comp=job.case.delay_comp
+        )
+        return {"case": job.case.name, "max_latency_ms": found.best, "runs": len(found.evaluations)}
+    result = run_scenario("hover", job.case.controller, "paper", 0)
+    return {"case": job.case.name, **result.metrics}
+
+
+def _ratio(a: Any, b: Any) -> float | None:
+    if a is None or b is None or b == 0:
+        return None
+    return float(a) / float(b)
+
+
+def measure(flights: int = 20, workers: int | None = None) -> dict[str, Any]:
+    start = time.perf_counter()
+    adrc, nocomp, lqr = ControlCase("adrc"), ControlCase("adrc", False), ControlCase("lqr")
+    jobs = [_Job("latency", c) for c in (adrc, nocomp, lqr)]
+    jobs += [_Job("hover", c) for c in (adrc, lqr)]
+    done = parallel_map(_job, jobs, workers)
+    latency = {r["case"]: r["max_latency_ms"] for r in done[:3]}
+    hover = {r["case"]: r for r in done[3:]}
+    knock = knock_sweep(cases=(adrc, lqr), workers=workers, progress=False)
+    impulses = {c["case"]: c["knock_max_impulse_Ns"] for c in knock["controllers"]}
+    bound = knock["ideal_bound"]
+    mc = montecarlo(flights, controllers=(adrc, lqr), workers=workers, progress=False)
+    success = {s["case"]: s["success_rate"] for s in mc["summary"]}
+
+    hover_keys = ("settling_time_s", "x_mae_mm", "y_mae_mm", "r_mae_mm", "s_mae_mm")
+    return {
+        "baseline": "LQR baseline, measured in the same run",
+        "knock_max_impulse_Ns": impulses,
+        "ideal_bound_Ns": {
+            "closed_form": bound["closed_form_Ns"],
+            "simulated_delay_free": bound["simulated_Ns"],
+        },
+        "max_balanced_latency_hover_ms": latency,
+        "hover_paper_latency": {
+            case: {k: hover[case].get(k) for k in ("balanced", *hover_keys)} for case in hover
+        },
+        "montecarlo_success_rate": success,
+        "montecarlo_flights_per_controller": flights,
+        "ratios_adrc_over_lqr": {
+            "knock_max_impulse": _ratio(impulses.get("adrc"), impulses.get("lqr")),
+            "max_balanced_latency_hover": _ratio(latency.get("adrc"), latency.get("lqr")),
+            **{f"hover_{k}": _ratio(hover["adrc"].get(k), hover["lqr"].get(k)) for k in hover_keys},
+            "montecarlo_success_rate": _ratio(success.get("adrc"), success.get("lqr")),
+        },
+        "ratios_to_ideal": {
+            f"{case}_over_closed_form": _ratio(impulses.get(case), bound["closed_form_Ns"])
+            for case in ("adrc", "lqr")
+        }
+        | {
+            f"{case}_over_simulated_delay_free": _ratio(impulses.get(case), bound["simulated_Ns"])
+            for case in ("adrc", "lqr")
+        },
+        "compensation_gain_latency_ms": (
+            None
+            if latency.get("adrc") is None or latency.get("adrc-nocomp") is None
+            else latency["adrc"] - latency["adrc-nocomp"]
+        ),
+        "wall_s": time.perf_counter() - start,
+    }
+
+
+def _fmt(value: Any) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.control_robustness", description=__doc__.split("\n")[0]
+    )
+    p.add_argument("--flights", type=int, default=20, help="Monte Carlo flights per controller")
+    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    args = p.parse_args(argv)
+    if args.flights < 1:
+        print("control_robustness: error: --flights must be at least 1", file=sys.stderr)
+        return 2
+    result = measure(args.flights, args.workers)
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    for key, value in result.items():
+        if isinstance(value, dict):
+            print(f"{key}:")
+            for sub, v in value.items():
+                print(f"  {sub}: {json.dumps(v) if isinstance(v, dict) else _fmt(v)}")
+        else:
+            print(f"{key}: {_fmt(value)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
