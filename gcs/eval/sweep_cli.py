@@ -126,10 +126,22 @@ def build_parser() -> argparse.ArgumentParser:
     kinds = sweep.add_subparsers(dest="sweep", required=True, parser_class=_Parser)
 
     lat = kinds.add_parser("latency", help="where each controller stops balancing")
-    lat.add_argument("--min-ms", type=_number(0.0, 1000.0), default=0.0)
-    lat.add_argument("--max-ms", type=_number(0.0, 1000.0), default=150.0)
-    lat.add_argument("--step-ms", type=_number(0.0, 1000.0, strict=True), default=10.0)
-    lat.add_argument("--scenarios", nargs="+", choices=SCENARIO_NAMES, default=["hover", "knock"])
+    lat.add_argument(
+        "--min-ms", type=_number(0.0, 1000.0), default=0.0, help="first latency (default 0)"
+    )
+    lat.add_argument(
+        "--max-ms", type=_number(0.0, 1000.0), default=150.0, help="last latency (default 150)"
+    )
+    lat.add_argument(
+        "--step-ms", type=_number(0.0, 1000.0, strict=True), default=10.0, help="(default 10)"
+    )
+    lat.add_argument(
+        "--scenarios",
+        nargs="+",
+        choices=SCENARIO_NAMES,
+        default=["hover", "knock"],
+        help="(default hover knock)",
+    )
     lat.add_argument(
         "--cases",
         nargs="+",
@@ -151,8 +163,16 @@ def build_parser() -> argparse.ArgumentParser:
     knock.add_argument(
         "--cases", nargs="+", type=_case, default=None, metavar="CASE", help="default adrc lqr"
     )
-    knock.add_argument("--scenario", choices=("knock", "paper"), default="knock")
-    knock.add_argument("--latency", type=_latency, default="paper", metavar="paper|ideal|MS")
+    knock.add_argument(
+        "--scenario", choices=("knock", "paper"), default="knock", help="(default knock)"
+    )
+    knock.add_argument(
+        "--latency",
+        type=_latency,
+        default="paper",
+        metavar="paper|ideal|MS",
+        help="(default paper)",
+    )
     knock.add_argument(
         "--hi",
         type=_number(0.0, 1.0, strict=True),
@@ -160,7 +180,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NS",
         help="first upper bracket of the bisection (doubles while it balances; default 0.02)",
     )
-    knock.add_argument("--tol", type=_number(0.0, 1.0, strict=True), default=0.0005, metavar="NS")
+    knock.add_argument(
+        "--tol",
+        type=_number(0.0, 1.0, strict=True),
+        default=0.0005,
+        metavar="NS",
+        help="bisection resolution (default 0.0005)",
+    )
     knock.add_argument(
         "--no-simulated-bound",
         action="store_true",
@@ -169,11 +195,11 @@ def build_parser() -> argparse.ArgumentParser:
     _common(knock)
 
     mc = kinds.add_parser("montecarlo", help="success rate over drawn vehicles")
-    mc.add_argument("-n", "--flights", type=_count, default=200)
+    mc.add_argument("-n", "--flights", type=_count, default=200, help="(default 200)")
     mc.add_argument(
         "--cases", nargs="+", type=_case, default=None, metavar="CASE", help="default adrc lqr"
     )
-    mc.add_argument("--scenario", choices=SCENARIO_NAMES, default="hover")
+    mc.add_argument("--scenario", choices=SCENARIO_NAMES, default="hover", help="(default hover)")
     mc.add_argument(
         "--duration",
         type=_number(0.0, 600.0, strict=True),
@@ -181,16 +207,36 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="flight length (default: the scenario's, 30 s for hover)",
     )
-    mc.add_argument("--latency-ms", type=_range_ms, default=(20.0, 80.0), metavar="LO:HI")
-    mc.add_argument("--spread", type=_number(0.0, 0.49), default=0.10, help="±physical (0.10)")
     mc.add_argument(
-        "--hover-spread", type=_number(0.0, 0.49), default=0.10, help="±hover-thrust estimate"
+        "--latency-ms",
+        type=_range_ms,
+        default=(20.0, 80.0),
+        metavar="LO:HI",
+        help="total latency, uniform, split 1:3 like the paper profile (default 20:80)",
+    )
+    mc.add_argument(
+        "--spread",
+        type=_number(0.0, 0.49),
+        default=0.10,
+        help="± relative spread of the physical parameters (default 0.10)",
+    )
+    mc.add_argument(
+        "--hover-spread",
+        type=_number(0.0, 0.49),
+        default=0.10,
+        help="± relative error of the hover-thrust estimate (default 0.10)",
     )
     _common(mc)
 
     rep = sub.add_parser("report", help="paper-style PNG figures (needs matplotlib)")
     rep.add_argument("--out", metavar="DIR", default="report", help="folder (default ./report)")
-    rep.add_argument("--latency", type=_latency, default="paper", metavar="paper|ideal|MS")
+    rep.add_argument(
+        "--latency",
+        type=_latency,
+        default="paper",
+        metavar="paper|ideal|MS",
+        help="(default paper)",
+    )
     rep.add_argument(
         "--knock-impulse",
         type=_number(0.0, 1.0),
@@ -198,9 +244,9 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NS",
         help="the paper scenario's knock in N·s (default 0.01)",
     )
-    rep.add_argument("--seed", type=_seed, default=0)
-    rep.add_argument("--config", metavar="FILE")
-    rep.add_argument("--workers", type=_count, default=None)
+    rep.add_argument("--seed", type=_seed, default=0, help="mocap noise seed (default 0)")
+    rep.add_argument("--config", metavar="FILE", help="flypend TOML configuration")
+    rep.add_argument("--workers", type=_count, default=None, help="processes (default 2)")
     return p
 
 
