@@ -112,7 +112,7 @@ FRAME_COLUMNS = (
 
 @dataclass
 class FrameRecorder:
-    """Per-frame numbers in preallocated growth-by-doubling arrays (cheap on the hot path)."""
+    """Per-frame numbers, one tuple per frame (an append is all the hot path pays)."""
 
     rows: list[tuple[float, ...]] = field(default_factory=list)
 
