@@ -314,9 +314,11 @@ class RealtimeSimulator:
             self.pacer.start()
         while not should_stop():
             if max_sim_s is not None and self.t_s >= max_sim_s:
-                break
+                return
             self.run_pass()
             self.pacer.sleep_until_next_step()
+        # Stop at "now": a stall just before the stop request is caught up, not dropped.
+        self.run_pass()
 
     def run_pass(self) -> int:
         """One loop pass: read links, run the due steps with their events, send telemetry."""
