@@ -31,7 +31,9 @@ from vehicle_sim.px4 import px4_custom_mode
 def sim():
     proc = start_sim("--latency", "ideal")
     yield proc
-    proc.stop()
+    summary = proc.stop_and_summary()
+    # the garbage test's datagrams were counted, none raised (the process exited 0)
+    assert summary["bad_data"] >= 5
 
 
 @pytest.fixture
@@ -399,3 +401,17 @@ def test_malformed_setpoints_rejected_counted_reported_never_applied():
         summary = sim.stop_and_summary()
     assert summary["setpoints_rejected"] == len(bad) + 1
     assert sum("setpoint rejected" in t for t in gcs.texts) == len(bad) + 1
+
+
+def test_garbage_datagrams_are_counted_and_dropped(gcs):
+    rng = np.random.default_rng(5)
+    addr = next(iter(gcs.conn.clients))
+    for n in (1, 7, 40, 280):
+        gcs.conn.port.sendto(bytes(rng.integers(0, 256, n, dtype=np.uint8)), addr)
+    gcs.conn.port.sendto(
+        b"\xfd\x09\x00\x00\x00\xff\xbe\x00\x00\x00" + b"\x00" * 11, addr
+    )  # bad CRC
+    gcs.pump(0.3)
+    # still alive and answering
+    ack = gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF)
+    assert ack is not None and ack.result == MAV_RESULT_UNSUPPORTED
