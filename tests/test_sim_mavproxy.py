@@ -1,6 +1,6 @@
 """MAVProxy routes between `flypend-sim` and a ground station: telemetry out, commands
 and set-points in. Skipped only when MAVProxy is not installed
-(`pip install --no-deps MAVProxy` plus pyserial, defusedxml, pynmeagps).
+(`pip install --no-deps MAVProxy pyserial`: its core needs only pyserial, numpy, pymavlink).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from vehicle_sim.px4 import px4_custom_mode
 
 pytestmark = pytest.mark.skipif(
     importlib.util.find_spec("MAVProxy") is None,
-    reason="needs `pip install --no-deps MAVProxy pyserial defusedxml pynmeagps`",
+    reason="needs `pip install --no-deps MAVProxy pyserial`",
 )
 
 
