@@ -152,6 +152,8 @@ class CascadeADRC:
         self._v = (0.0, 0.0)
         self._pendulum_ref_m = (0.0, 0.0)
         self._engaged_at: tuple[float, tuple[float, float]] = (0.0, (0.0, 0.0))
+        self._outer_t_s: float | None = None
+        self._outer_ref_m = (0.0, 0.0)
         self._last_cmd: AttitudeCommand | None = None
 
     @property
@@ -283,7 +285,19 @@ class CascadeADRC:
         norm = math.hypot(r_d, s_d)
         if norm > limit:
             r_d, s_d = r_d * limit / norm, s_d * limit / norm
-            self._x.ref_m, self._y.ref_m = r_d, s_d
+        rate_limit = c.position.pendulum_ref_rate_limit_m_s
+        if rate_limit is not None and self._outer_t_s is not None:
+            r_d, s_d = limit_tilt_rate(
+                (r_d, s_d), self._outer_ref_m, rate_limit * (t - self._outer_t_s)
+            )
+        self._outer_t_s, self._outer_ref_m = t, (r_d, s_d)
+        self._x.ref_m, self._y.ref_m = r_d, s_d
+        if rate_limit is not None:
+            # keep the feed-forward derivatives consistent with the limited reference
+            for axis in (self._x, self._y):
+                axis.ref_rate_m_s = min(max(axis.ref_rate_m_s, -rate_limit), rate_limit)
+                acc_limit = rate_limit * c.pendulum.omega_c_rad_s
+                axis.ref_acc_m_s2 = min(max(axis.ref_acc_m_s2, -acc_limit), acc_limit)
         if c.position.observer_input == "pendulum_ref":
             self._x.loop.apply(t, gains.b_x * r_d)
             self._y.loop.apply(t, gains.b_x * s_d)
@@ -308,6 +322,7 @@ class CascadeADRC:
             w = gains.b_x * lean if c.position.observer_input == "pendulum" else 0.0
             outer.loop.apply(t, w)
         self._pendulum_ref_m = (0.0, 0.0)
+        self._outer_t_s, self._outer_ref_m = None, (0.0, 0.0)
         self._engaged_at = (t, self._v)
         self._outer_gate.reset()
         self._middle_gate.reset()

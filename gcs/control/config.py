@@ -102,6 +102,7 @@ class PositionLoopConfig(LoopBandwidths):
     omega_o_rad_s: float = 4.0
     rate_hz: float = 50.0
     pendulum_ref_limit_m: float = 0.12
+    pendulum_ref_rate_limit_m_s: float | None = None
     velocity_feedforward: bool = True
     acceleration_feedforward: bool = True
     output: OuterOutput = "flat"
@@ -111,6 +112,8 @@ class PositionLoopConfig(LoopBandwidths):
     def __post_init__(self) -> None:
         super().__post_init__()
         _positive("pendulum_ref_limit_m", self.pendulum_ref_limit_m)
+        if self.pendulum_ref_rate_limit_m_s is not None:
+            _positive("pendulum_ref_rate_limit_m_s", self.pendulum_ref_rate_limit_m_s)
         if self.output not in ("flat", "vehicle"):
             raise ValueError(f"output {self.output!r}: expected 'flat' or 'vehicle'")
         if self.observer_input not in ("pendulum", "pendulum_ref"):
