@@ -198,3 +198,14 @@ def test_param_table_refuses_out_of_bounds_non_integer_and_unknown():
         t.add(Param("X", 0.0))
     with pytest.raises(ValueError):
         t.add(Param("A_NAME_LONGER_THAN_16", 0.0))
+
+
+def test_rejections_all_counted_but_reported_once_a_second_per_reason():
+    stack = _px4()
+    for k in range(100):  # 2 s of a bad stream at 50 Hz
+        stack.on_rejected_setpoint("thrust 2 outside 0..1", k * 0.02)
+    stack.on_rejected_setpoint("quaternion is not finite", 1.99)
+    texts = [t.text for t in stack.take_texts()]
+    assert stack.counters["setpoints_rejected"] == 101
+    assert texts.count("setpoint rejected: thrust 2 outside 0..1") == 2
+    assert texts.count("setpoint rejected: quaternion is not finite") == 1

@@ -45,6 +45,7 @@ FORCE_MAGIC = 21196
 
 # A set-point stream counts as "streaming" while set-points arrive faster than 2 Hz.
 STREAM_GAP_S = 0.5
+REJECTION_TEXT_PERIOD_S = 1.0
 
 # Onboard vertical-speed loop used for hold, land and ArduPilot's climb-rate thrust.
 _VZ_GAIN_1_S = 3.0
@@ -94,6 +95,7 @@ class FlightStack:
         self.last_setpoint_s: float | None = None
         self.stream_start_s: float | None = None
         self._texts: list[StatusText] = []
+        self._rejection_texts_s: dict[str, float] = {}
         self._hold_z_m: float | None = None
         self._hold_yaw_rad = 0.0
         self._airborne_since_arm = False
@@ -180,8 +182,13 @@ class FlightStack:
         return True
 
     def on_rejected_setpoint(self, reason: str, t_s: float) -> None:
+        """Count every rejection; report each distinct reason at most once a second
+        (a client streaming bad set-points at 50 Hz must not flood the link)."""
         self.counters["setpoints_rejected"] += 1
-        self.say(MAV_SEVERITY_WARNING, f"setpoint rejected: {reason}")
+        last = self._rejection_texts_s.get(reason)
+        if last is None or t_s - last >= REJECTION_TEXT_PERIOD_S:
+            self._rejection_texts_s[reason] = t_s
+            self.say(MAV_SEVERITY_WARNING, f"setpoint rejected: {reason}")
 
     def set_mode(
         self,

@@ -147,11 +147,9 @@ class MavlinkVehicle:
         self.params = params
         self._knock = knock
         self.signing_counters = SigningCounters()
-        self.signing = signing_key is not None
         self.links: list[Link] = []
         self._queue: LatencyQueue[Arrival] = LatencyQueue(link_latency_s)
         self.counters: Counter[str] = Counter()
-        self.last_setpoint_sent: Any = None
         try:
             for i, url in enumerate(endpoints):
                 conn = connect(
@@ -270,7 +268,6 @@ class MavlinkVehicle:
             self.stack.on_rejected_setpoint(decoded.reason, t_s)
         else:
             self.stack.on_setpoint(decoded, t_s)
-            self.last_setpoint_sent = msg
 
     # --- commands -------------------------------------------------------------------
 
