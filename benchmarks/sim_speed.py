@@ -8,6 +8,8 @@ loop, RK4 at 1 kHz) and reports
   10 ms, i.e. a 100 Hz controller), and `realtime_factor_kernel` (one `step(n)` call);
 - `batch_vehicle_seconds_per_s`: vehicle-seconds per wall second of `BatchSim` with
   `batch_n` vehicles, again with 100 Hz set-point updates;
+- the same per CPU-second of this process (`*_per_cpu_s`: what an unloaded core gives;
+  wall-clock figures drop when other jobs share the cores);
 - RotorPy 3's hover at 1 kHz (its `Multirotor` + `SE3Control`, default RK45 integrator)
   if it is installed, and the ratio; otherwise why not.
 
@@ -43,23 +45,27 @@ def bench_single(seconds: float) -> dict:
 
     sim.reset(r_m=0.0, s_m=0.0)
     n_calls = round(seconds / (CONTROL_STEPS * p.dt_s))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(n_calls):
         sim.set_attitude_target(LEVEL, p.hover_thrust_norm)
         sim.step(CONTROL_STEPS)
         truth = sim.truth()
     loop_wall_s = time.perf_counter() - t0
+    loop_cpu_s = time.process_time() - c0
     drift_m = float(np.max(np.abs(truth.pos_m - np.array([0.0, 0.0, 0.8]))))
 
     sim.reset(r_m=0.0, s_m=0.0)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     sim.step(round(seconds / p.dt_s))
     kernel_wall_s = time.perf_counter() - t0
+    kernel_cpu_s = time.process_time() - c0
     return {
         "sim_seconds": seconds,
         "jit_warmup_s": warmup_s,
         "realtime_factor": seconds / loop_wall_s,
         "realtime_factor_kernel": seconds / kernel_wall_s,
+        "realtime_factor_per_cpu_s": seconds / loop_cpu_s,
+        "realtime_factor_kernel_per_cpu_s": seconds / kernel_cpu_s,
         "hover_drift_m": drift_m,
     }
 
@@ -72,11 +78,12 @@ def bench_batch(seconds: float, n: int, threads: int) -> dict:
     quats = np.tile(LEVEL, (n, 1))
     thrust = np.full(n, p.hover_thrust_norm)
     n_calls = round(seconds / (CONTROL_STEPS * p.dt_s))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(n_calls):
         batch.set_attitude_targets(quats, thrust)
         batch.step(CONTROL_STEPS)
     wall_s = time.perf_counter() - t0
+    cpu_s = time.process_time() - c0
     drift_m = float(np.max(np.abs(batch.pos_m - np.array([0.0, 0.0, 0.8]))))
     batch.close()
     return {
@@ -84,6 +91,7 @@ def bench_batch(seconds: float, n: int, threads: int) -> dict:
         "batch_threads": threads,
         "batch_sim_seconds": seconds,
         "batch_vehicle_seconds_per_s": n * seconds / wall_s,
+        "batch_vehicle_seconds_per_cpu_s": n * seconds / cpu_s,
         "batch_hover_drift_m": drift_m,
     }
 
@@ -169,14 +177,20 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(result))
         return 0
     rows = [
-        ("single vehicle, 100 Hz set-points", f"{result['realtime_factor']:,.0f} x real time"),
+        (
+            "single vehicle, 100 Hz set-points",
+            f"{result['realtime_factor']:,.0f} x real time "
+            f"({result['realtime_factor_per_cpu_s']:,.0f} per CPU-second)",
+        ),
         (
             "single vehicle, one step(n) call",
-            f"{result['realtime_factor_kernel']:,.0f} x real time",
+            f"{result['realtime_factor_kernel']:,.0f} x real time "
+            f"({result['realtime_factor_kernel_per_cpu_s']:,.0f} per CPU-second)",
         ),
         (
             f"batch of {result['batch_n']} vehicles, {result['batch_threads']} thread(s)",
-            f"{result['batch_vehicle_seconds_per_s']:,.0f} vehicle-s/s",
+            f"{result['batch_vehicle_seconds_per_s']:,.0f} vehicle-s/s "
+            f"({result['batch_vehicle_seconds_per_cpu_s']:,.0f} per CPU-second)",
         ),
         ("kernel load / JIT warm-up", f"{result['jit_warmup_s']:.2f} s"),
         (
