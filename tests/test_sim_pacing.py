@@ -91,15 +91,29 @@ def test_a_stall_beyond_max_catchup_is_slipped_and_reported():
     pacer.start()
     clock.advance_s(1.0)  # the process was stopped for a second
     n = pacer.due_steps()
-    assert n == 250
     pacer.advance(n)
     stats = pacer.stats()
     assert stats.slips == 1
     assert stats.slipped_s == pytest.approx(0.75)
-    # from then on it keeps pace, 0.75 s behind
-    clock.advance_s(0.010)
-    pacer.advance(pacer.due_steps())
+    # the kept 0.25 s are caught up over the next passes; then it keeps pace, 0.75 s behind
+    for _ in range(20):
+        clock.advance_s(0.0005)
+        pacer.advance(pacer.due_steps())
     assert pacer.stats().error_s == pytest.approx(-0.75, abs=1e-3)
+    assert pacer.stats().slips == 1
+
+
+def test_one_pass_runs_at_most_20_ms_of_steps():
+    for speed in (1.0, 10.0):
+        clock = FakeClock()
+        pacer = Pacer(0.001, speed, clock_ns=clock, sleep=clock.sleep)
+        pacer.start()
+        clock.advance_s(0.2)
+        n = pacer.due_steps()
+        assert n == round(20 * speed)
+        pacer.advance(n)
+        assert pacer.due_steps() == round(20 * speed)  # the rest is still due, not slipped
+        assert pacer.stats().slipped_s == 0.0
 
 
 def test_sleeps_until_the_next_step_and_never_negative():

@@ -7,9 +7,11 @@ the target is recomputed from the start time every pass, never accumulated.
 
 - A pass that starts more than `overrun_lag_s` of wall time behind schedule is an
   *overrun* (counted; the chunk still catches up).
+- One pass runs at most `max_pass_s` worth of wall time in steps (so the loop still
+  reads its links during a catch-up); the rest stays due for the next passes.
 - A backlog larger than `max_catchup_s` of wall time (the process was stopped, the
-  machine stalled) is not run: it is *slipped*, counted, and simulated time then lags
-  wall time by that amount for the rest of the run.
+  machine stalled, or it cannot keep up with `speed`) is not run: it is *slipped*,
+  counted, and simulated time then lags wall time by that amount for the rest of the run.
 
 The clock and the sleep function are injected so the pacer itself is tested without
 waiting.
@@ -54,6 +56,7 @@ class Pacer:
         *,
         overrun_lag_s: float = 0.002,
         max_catchup_s: float = 1.0,
+        max_pass_s: float = 0.02,
         clock_ns: Callable[[], int] = time.monotonic_ns,
         sleep: Callable[[float], None] = time.sleep,
     ) -> None:
@@ -65,6 +68,7 @@ class Pacer:
         self.speed = speed
         self._overrun_lag_s = overrun_lag_s
         self._max_catchup_s = max_catchup_s
+        self._max_pass_steps = max(1, int(max_pass_s * _NS_PER_S / (dt_s * _NS_PER_S / speed)))
         self._clock_ns = clock_ns
         self._sleep = sleep
         # Wall nanoseconds per simulated step.
@@ -119,7 +123,7 @@ class Pacer:
             self._slipped_steps += due - max_due
             self._slips += 1
             due = max_due
-        return due
+        return min(due, self._max_pass_steps)
 
     def advance(self, n_steps: int) -> None:
         self._steps += n_steps

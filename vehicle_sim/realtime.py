@@ -20,6 +20,7 @@ Start states:
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -51,6 +52,7 @@ STACK_PERIOD_STEPS = 4
 SETPOINT_IDS = frozenset({82})  # SET_ATTITUDE_TARGET
 COMMAND_IDS = frozenset({75, 76, 11})  # COMMAND_INT, COMMAND_LONG, SET_MODE
 STAND_RELEASE_HEIGHT_M = 0.3
+STOP_CATCHUP_WALL_S = 0.2
 # The paper's profile: 0.5 mm and 0.2° per axis; --noise-mm scales both together.
 PAPER_NOISE = NoiseProfile()
 PAPER_NOISE_MM = PAPER_NOISE.pos_sigma_m * 1000.0
@@ -317,8 +319,11 @@ class RealtimeSimulator:
                 return
             self.run_pass()
             self.pacer.sleep_until_next_step()
-        # Stop at "now": a stall just before the stop request is caught up, not dropped.
-        self.run_pass()
+        # Stop at "now": a stall just before the stop request is caught up (for at most
+        # STOP_CATCHUP_WALL_S), not dropped.
+        deadline = time.monotonic() + STOP_CATCHUP_WALL_S
+        while self.run_pass() and time.monotonic() < deadline:
+            pass
 
     def run_pass(self) -> int:
         """One loop pass: read links, run the due steps with their events, send telemetry."""
