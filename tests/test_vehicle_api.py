@@ -140,3 +140,14 @@ def test_copy_continues_identically_and_independently():
         ref.step(507)
         np.testing.assert_array_equal(clone.state_vector(), ref.state_vector())
     assert sim.t_s == pytest.approx(0.007)
+
+
+def test_kernel_cache_is_stamped_with_every_kernel_module():
+    """numba alone would key the cached kernel on stepper.py only (see _jit_cache)."""
+    from vehicle_sim import _jit_cache, dynamics, motors, stepper
+
+    stamp = _jit_cache.kernel_source_hash()
+    for fn in (stepper.run_single, stepper.run_batch, dynamics.derivative, motors._allocate_array):
+        locator = fn._cache._impl._locator
+        assert isinstance(locator, _jit_cache._KernelStampMixin)
+        assert locator.get_source_stamp() == stamp

@@ -9,10 +9,11 @@
 import math
 
 import numpy as np
+import pytest
 
 from motion_capture.frames import quat_to_matrix
 from vehicle_sim.params import SimParams
-from vehicle_sim.vehicle import QuadPendulumSim
+from vehicle_sim.vehicle import QuadPendulumSim, pendulum_frame_matrix
 
 
 def bodies(sim: QuadPendulumSim):
@@ -132,3 +133,34 @@ def test_impulse_and_wind_change_momentum_by_exactly_their_integral():
     sim.step(1000)
     p2, _ = momenta(sim)
     np.testing.assert_allclose(p2 - p1, wind * 1.0 - J, rtol=0, atol=1e-8 * np.linalg.norm(J))
+
+
+def application_point(sim, target, point):
+    b = bodies(sim)
+    x = sim.state_vector()
+    if target == "vehicle":
+        return b["pos"] + quat_to_matrix(x[6:10]) @ np.asarray(point)
+    return b["c"] + pendulum_frame_matrix(x[13:16]) @ np.asarray(point)
+
+
+@pytest.mark.parametrize(
+    ("target", "point"), [("vehicle", (0.12, -0.05, 0.02)), ("pendulum", (0.0, 0.0, 0.39))]
+)
+def test_off_centre_impulse_changes_angular_momentum_by_its_moment(target, point):
+    sim = tumbling_sim(SimParams(g_m_s2=0.0, ground_enabled=False))
+    _, h0 = momenta(sim)
+    J = np.array([0.004, 0.01, -0.003])
+    duration_s = 0.02
+    force = J / duration_s
+    expected = np.zeros(3)
+    for _ in range(round(duration_s / sim.params.dt_s)):
+        before = application_point(sim, target, point)
+        sim.apply_impulse(force * sim.params.dt_s, sim.params.dt_s, target, point)
+        sim.step()
+        after = application_point(sim, target, point)
+        expected += np.cross(0.5 * (before + after), force) * sim.params.dt_s
+    _, h1 = momenta(sim)
+    assert np.linalg.norm(expected) > 1e-4
+    # (on the rod's axis: an off-axis point would also push about the axis, where the rod
+    # has no inertia, and that part of the moment is dropped by the model)
+    np.testing.assert_allclose(h1 - h0, expected, rtol=0, atol=1e-5 * np.linalg.norm(expected))

@@ -209,6 +209,8 @@ class QuadPendulumSim:
         target "pendulum": point_b is in the pendulum frame (origin at its centre of mass,
         Z toward the tip; default the centre of mass, (0, 0, L) is the tip). target
         "vehicle": point_b is in B relative to its centre of mass (default the centre).
+        The rod has no inertia about its own axis: the part of a moment about that axis
+        (from a point off the axis) has no effect.
         A new impulse on a target replaces the one acting on it.
         """
         J = _vec3(impulse_Ns, "impulse_Ns")
