@@ -190,6 +190,15 @@ def test_montecarlo_four_short_flights() -> None:
     assert doc["settings"]["duration_s"] == 12.0
 
 
+def test_montecarlo_tau_hat_follows_the_drawn_latency_when_matched() -> None:
+    doc = sweeps.montecarlo(
+        2, controllers=[ADRC], duration_s=2.0, tau_hat="match", workers=1, progress=False
+    )
+    assert [r["tau_hat_ms"] for r in doc["runs"]] == [r["latency_ms"] for r in doc["runs"]]
+    fixed = sweeps.montecarlo(2, controllers=[ADRC], duration_s=2.0, workers=1, progress=False)
+    assert [r["tau_hat_ms"] for r in fixed["runs"]] == [pytest.approx(40.0)] * 2
+
+
 def test_montecarlo_refuses_a_flight_that_ends_before_its_knock() -> None:
     with pytest.raises(ValueError, match="before the knock"):
         sweeps.montecarlo(2, scenario="knock", duration_s=10.0, progress=False)

@@ -7,7 +7,8 @@
     flypend-eval sweep knock      [--cases adrc lqr] [--scenario knock] [--latency paper]
                                   [--hi NS] [--tol NS] [--no-simulated-bound]
     flypend-eval sweep montecarlo [-n 200] [--cases adrc lqr] [--scenario hover] [--duration S]
-                                  [--latency-ms 20:80] [--spread 0.10] [--hover-spread 0.10]
+                                  [--latency-ms 20:80] [--tau-hat MS|match]
+                                  [--spread 0.10] [--hover-spread 0.10]
     common: [--seed N] [--config FILE] [--workers N] [--quiet]
             [--out DIR] [--json] [--csv PATH]
     flypend-eval report [--out DIR] [--latency paper|ideal|MS] [--knock-impulse NS]
@@ -215,6 +216,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="total latency, uniform, split 1:3 like the paper profile (default 20:80)",
     )
     mc.add_argument(
+        "--tau-hat",
+        type=_tau_hat,
+        default=None,
+        metavar="MS|match",
+        help="compensation estimate τ̂: ms, or match = each flight's drawn latency "
+        "(default: config, 40)",
+    )
+    mc.add_argument(
         "--spread",
         type=_number(0.0, 0.49),
         default=0.10,
@@ -310,6 +319,7 @@ def _sweep(args: argparse.Namespace) -> int:
             seed=args.seed,
             ranges=ranges,
             config=config,
+            tau_hat=args.tau_hat,
             workers=args.workers,
             progress=progress,
         )
@@ -395,7 +405,8 @@ def format_summary(doc: dict[str, Any]) -> str:
         lines.append(
             f"{s['flights']} flights of {s['scenario']} ({s['duration_s']:g} s), "
             f"latency {s['ranges']['latency_ms']} ms, ±{100 * s['ranges']['physical_rel']:.0f} % "
-            f"physical, ±{100 * s['ranges']['hover_thrust_rel']:.0f} % hover thrust"
+            f"physical, ±{100 * s['ranges']['hover_thrust_rel']:.0f} % hover thrust, "
+            f"τ̂ {s['tau_hat_ms']} ms"
         )
         lines.append(
             f"{'case':<12} {'success':>8} {'r_mae p50/p95':>14} {'x_mae p50/p95':>14} "
@@ -413,6 +424,24 @@ def format_summary(doc: dict[str, Any]) -> str:
                 f"{row['case']:<12} {_fmt(100 * rate if rate is not None else None, '{:.1f}'):>7}% "
                 f"{pair('r_mae_mm'):>14} {pair('x_mae_mm'):>14} {pair('settling_time_s'):>15}"
             )
+        for row in doc["summary"]:
+            split = row.get("draws_balanced_vs_failed", {})
+            if not row["failed_flights"] or not split:
+                continue
+            parts = []
+            for key, label, scale in (
+                ("latency_ms", "latency ms", 1.0),
+                ("hover_error_rel", "hover-thrust error %", 100.0),
+                ("pendulum_length_m", "L mm", 1e3),
+                ("vehicle_mass_kg", "mass g", 1e3),
+            ):
+                d = split[key]
+                if d["failed_mean"] is None or d["balanced_mean"] is None:
+                    parts.append(f"{label} -")
+                    continue
+                bad, ok = scale * d["failed_mean"], scale * d["balanced_mean"]
+                parts.append(f"{label} {bad:.1f} (balanced {ok:.1f})")
+            lines.append(f"  {row['case']} failed flights' means: " + ", ".join(parts))
     lines.append(f"{len(doc['runs'])} runs in {doc['wall_seconds']:.1f} s wall")
     return "\n".join(lines)
 

@@ -156,11 +156,7 @@ def latency_sweep(
     for case in cases:
         for name in scenarios:
             for latency_ms in latencies_ms:
-                tau_hat_s = None
-                if tau_hat == "match":
-                    tau_hat_s = latency_ms / 1e3
-                elif tau_hat is not None:
-                    tau_hat_s = float(tau_hat) / 1e3
+                tau_hat_s = _tau_hat_s(tau_hat, latency_ms)
                 options = {"config": config, "delay_comp": case.delay_comp, "tau_hat_s": tau_hat_s}
                 spec = RunSpec(
                     name, case.controller, parse_latency(f"{latency_ms:g}"), seed, options
@@ -200,6 +196,14 @@ def latency_sweep(
         "runs": rows,
         "wall_seconds": time.perf_counter() - wall_start,
     }
+
+
+def _tau_hat_s(tau_hat: str | float | None, latency_ms: float) -> float | None:
+    if tau_hat == "match":
+        return latency_ms / 1e3
+    if tau_hat is not None:
+        return float(tau_hat) / 1e3
+    return None
 
 
 def _config_tau_hat_ms(config: FlypendConfig | None) -> float:
@@ -330,8 +334,9 @@ class MonteCarloRanges:
     - the controller's hover-thrust estimate: the drawn vehicle's true hover thrust ×
       U(1 - hover_thrust_rel, 1 + hover_thrust_rel);
     - latency: total U(latency_ms) split 1 : 3 (mocap : link) like the `paper` profile,
-      with the compensation's τ̂ left at the paper profile's 40 ms (the controller does not
-      know the drawn latency);
+      with the compensation's τ̂ left at the paper profile's 40 ms by default (the
+      controller does not know the drawn latency; `montecarlo(tau_hat="match")` gives it
+      each flight's latency instead);
     - noise: mocap position σ U(pos_sigma_mm), rotation σ U(rot_sigma_deg).
 
     The station's configuration (pendulum length for the controller and the mocap) stays
@@ -456,6 +461,40 @@ def distribution(values: Sequence[float | None]) -> dict[str, float | int | None
     }
 
 
+DRAW_KEYS = (
+    "vehicle_mass_kg",
+    "Jxx_kg_m2",
+    "Jyy_kg_m2",
+    "Jzz_kg_m2",
+    "pendulum_length_m",
+    "pendulum_mass_kg",
+    "true_hover_thrust_norm",
+    "hover_thrust_estimate_norm",
+    "latency_ms",
+    "pos_sigma_mm",
+    "rot_sigma_deg",
+)
+
+
+def _draw_split(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, float | None]]:
+    """Mean of each drawn quantity over the balanced and over the failed flights (which
+    parameters the failures cluster in)."""
+    out = {}
+    for key in (*DRAW_KEYS, "hover_error_rel"):
+        ok, bad = [], []
+        for r in rows:
+            if key == "hover_error_rel":
+                value = r["hover_thrust_estimate_norm"] / r["true_hover_thrust_norm"] - 1.0
+            else:
+                value = r[key]
+            (ok if r["balanced"] else bad).append(value)
+        out[key] = {
+            "balanced_mean": float(np.mean(ok)) if ok else None,
+            "failed_mean": float(np.mean(bad)) if bad else None,
+        }
+    return out
+
+
 def _scenario_for(name: str, duration_s: float | None) -> Scenario:
     scenario = get_scenario(name)
     if duration_s is None:
@@ -476,12 +515,15 @@ def montecarlo(
     seed: int = 0,
     ranges: MonteCarloRanges = MonteCarloRanges(),
     config: FlypendConfig | None = None,
+    tau_hat: str | float | None = None,
     workers: int | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
     """`n_flights` drawn flights, each flown by every controller case (the same draws, so
     the comparison is paired). Success = `balanced`; metric distributions are over the
-    balanced flights."""
+    balanced flights. `tau_hat`: None keeps the config's τ̂ (40 ms: the station does not
+    know the drawn latency), "match" sets it to each flight's latency (a station whose
+    latency was measured), a number is τ̂ in ms."""
     wall_start = time.perf_counter()
     scen = _scenario_for(scenario, duration_s)
     draws = draw_flights(n_flights, seed, ranges)
@@ -494,11 +536,17 @@ def montecarlo(
                 "sim_params": d.sim_params(),
                 "hover_thrust_norm": d.hover_thrust_estimate_norm,
                 "noise": d.noise(),
+                "tau_hat_s": _tau_hat_s(tau_hat, d.latency_ms),
             }
             spec = RunSpec(
                 scen, case.controller, parse_latency(f"{d.latency_ms:.6g}"), d.seed, options
             )
-            extra = {"case": case.name, **dataclasses.asdict(d)}
+            tau_s = options["tau_hat_s"]
+            extra = {
+                "case": case.name,
+                **dataclasses.asdict(d),
+                "tau_hat_ms": _config_tau_hat_ms(config) if tau_s is None else 1e3 * tau_s,
+            }
             jobs.append(_Job(spec, extra))
     bar = Progress(len(jobs), "monte carlo", enabled=progress)
     rows = parallel_map(_do_job, jobs, workers, bar)
@@ -516,6 +564,7 @@ def montecarlo(
                 "success_rate": len(ok) / len(mine) if mine else None,
                 "metrics": {k: distribution([r.get(k) for r in ok]) for k in SUMMARY_KEYS},
                 "failed_flights": [r["flight"] for r in mine if not r["balanced"]],
+                "draws_balanced_vs_failed": _draw_split(mine),
             }
         )
     return {
@@ -527,8 +576,8 @@ def montecarlo(
             "seed": seed,
             "cases": [c.name for c in controllers],
             "ranges": dataclasses.asdict(ranges),
-            "tau_hat_ms": _config_tau_hat_ms(config),
-            "latency_split": "1:3 mocap:link (paper profile), tau_hat fixed",
+            "tau_hat_ms": tau_hat if tau_hat is not None else _config_tau_hat_ms(config),
+            "latency_split": "1:3 mocap:link (paper profile)",
         },
         "summary": summary,
         "runs": rows,
