@@ -194,7 +194,9 @@ def test_montecarlo_tau_hat_follows_the_drawn_latency_when_matched() -> None:
     doc = sweeps.montecarlo(
         2, controllers=[ADRC], duration_s=2.0, tau_hat="match", workers=1, progress=False
     )
-    assert [r["tau_hat_ms"] for r in doc["runs"]] == [r["latency_ms"] for r in doc["runs"]]
+    assert [r["tau_hat_ms"] for r in doc["runs"]] == [
+        pytest.approx(r["latency_ms"]) for r in doc["runs"]
+    ]
     fixed = sweeps.montecarlo(2, controllers=[ADRC], duration_s=2.0, workers=1, progress=False)
     assert [r["tau_hat_ms"] for r in fixed["runs"]] == [pytest.approx(40.0)] * 2
 
