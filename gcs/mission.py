@@ -12,7 +12,7 @@
     [[waypoints]]
     t_s = 5.0                # when the move towards this way-point starts (mission time)
     pos_m = [1.0, 0.0, 0.8]
-    move_s = 4.0             # optional: how long the minimum-jerk move takes (default 4 s)
+    move_s = 4.0             # optional: how long the smooth move takes (default 4 s)
 
     [[knocks]]               # delivered by the simulator (ignored by real vehicles)
     t_s = 20.0
@@ -31,10 +31,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from gcs.config_loader import ConfigError, build, read_toml
-from gcs.control.reference import Circle, quintic_blend
+from gcs.control.reference import Circle, Hover, SmoothStep
 from gcs.control.types import RefSample
 from gcs.scenarios import SCENARIO_NAMES, Knock, Scenario, full_laps, get_scenario
 
@@ -73,7 +71,8 @@ class KnockSpec:
 
 
 class Waypoints:
-    """Hold the first way-point, then move to each next one with a minimum-jerk blend."""
+    """Hold the first way-point, then move to each next one with the controller's smooth
+    step (`gcs.control.reference.SmoothStep`: zero velocity and acceleration at both ends)."""
 
     def __init__(self, points: Sequence[WaypointSpec]) -> None:
         if not points:
@@ -85,7 +84,11 @@ class Waypoints:
                     f"way-point at t_s={after.t_s:g} starts before the move that began at "
                     f"t_s={before.t_s:g} ends ({before.t_s + before.move_s:g} s)"
                 )
-        self._pos = [np.asarray(p.pos_m, dtype=float) for p in self.points]
+        self._hold = Hover(self.points[0].pos_m)
+        self._moves = [
+            SmoothStep(a.pos_m, b.pos_m, b.t_s, b.move_s)
+            for a, b in zip(self.points, self.points[1:], strict=False)
+        ]
 
     @property
     def end_s(self) -> float:
@@ -93,18 +96,11 @@ class Waypoints:
         return last.t_s + last.move_s if len(self.points) > 1 else 0.0
 
     def sample(self, t_s: float) -> RefSample:
-        index = 0
-        for i in range(1, len(self.points)):
-            if t_s >= self.points[i].t_s:
-                index = i
-        if index == 0:
-            return RefSample(self._pos[0].copy())
-        spec = self.points[index]
-        start, end = self._pos[index - 1], self._pos[index]
-        T = spec.move_s
-        s, ds, dds = quintic_blend((t_s - spec.t_s) / T)
-        delta = end - start
-        return RefSample(start + s * delta, ds / T * delta, dds / (T * T) * delta)
+        current = self._hold
+        for move in self._moves:
+            if t_s >= move.t0_s:
+                current = move
+        return current.sample(t_s)
 
 
 def _checked(cls, table: Any, where: str):
