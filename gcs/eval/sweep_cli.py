@@ -3,7 +3,7 @@
     flypend-eval sweep latency    [--min-ms 0] [--max-ms 150] [--step-ms 10]
                                   [--scenarios hover knock]
                                   [--cases adrc adrc-nocomp lqr lqr-nocomp]
-                                  [--tau-hat MS|match]
+                                  [--tau-hat MS|match] [--knock-impulse NS]
     flypend-eval sweep knock      [--cases adrc lqr] [--scenario knock] [--latency paper]
                                   [--hi NS] [--tol NS] [--no-simulated-bound]
     flypend-eval sweep montecarlo [-n 200] [--cases adrc lqr] [--scenario hover] [--duration S]
@@ -158,6 +158,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="MS|match",
         help="compensation estimate τ̂: ms, or match = each run's latency (default: config, 40)",
     )
+    lat.add_argument(
+        "--knock-impulse",
+        type=_number(0.0, 1.0),
+        default=None,
+        metavar="NS",
+        help="impulse of the knocks in N·s (default 0.01)",
+    )
     _common(lat)
 
     knock = kinds.add_parser("knock", help="largest knock survived, against the ideal bound")
@@ -289,6 +296,7 @@ def _sweep(args: argparse.Namespace) -> int:
             seed=args.seed,
             config=config,
             tau_hat=args.tau_hat,
+            knock_impulse_Ns=args.knock_impulse,
             workers=args.workers,
             progress=progress,
         )

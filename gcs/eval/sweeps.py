@@ -143,10 +143,12 @@ def latency_sweep(
     seed: int = 0,
     config: FlypendConfig | None = None,
     tau_hat: str | float | None = None,
+    knock_impulse_Ns: float | None = None,
     workers: int | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Every (case, scenario, latency) once. `tau_hat`: None keeps the config's τ̂ (what a
+    """Every (case, scenario, latency) once. `knock_impulse_Ns` replaces the knocks' impulse
+    (default: the scenario's, 0.01 N·s). `tau_hat`: None keeps the config's τ̂ (what a
     user would have configured: 40 ms), "match" sets τ̂ to each run's latency, a number is
     τ̂ in ms. Latencies are totals split 1 : 3 (mocap : link) like the paper profile."""
     wall_start = time.perf_counter()
@@ -157,7 +159,12 @@ def latency_sweep(
         for name in scenarios:
             for latency_ms in latencies_ms:
                 tau_hat_s = _tau_hat_s(tau_hat, latency_ms)
-                options = {"config": config, "delay_comp": case.delay_comp, "tau_hat_s": tau_hat_s}
+                options = {
+                    "config": config,
+                    "delay_comp": case.delay_comp,
+                    "tau_hat_s": tau_hat_s,
+                    "knock_impulse_Ns": knock_impulse_Ns,
+                }
                 spec = RunSpec(
                     name, case.controller, parse_latency(f"{latency_ms:g}"), seed, options
                 )
@@ -191,6 +198,7 @@ def latency_sweep(
             "seed": seed,
             "tau_hat_ms": tau_hat if tau_hat is not None else _config_tau_hat_ms(config),
             "latency_split": "1:3 mocap:link (paper profile)",
+            "knock_impulse_Ns": knock_impulse_Ns,
         },
         "limits": limits,
         "runs": rows,
