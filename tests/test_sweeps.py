@@ -187,6 +187,9 @@ def test_montecarlo_four_short_flights() -> None:
         1 for r in balanced if r["r_mae_mm"] is not None
     )
     assert all(r["sim_seconds"] <= 12.0 + 1e-9 for r in doc["runs"])
+    by_latency = summary["success_by_latency_ms"]
+    assert sum(b["flights"] for b in by_latency) == 4
+    assert by_latency[0]["from_ms"] == 20.0 and by_latency[-1]["to_ms"] == 80.0
     assert doc["settings"]["duration_s"] == 12.0
 
 

@@ -450,6 +450,14 @@ def format_summary(doc: dict[str, Any]) -> str:
                 bad, ok = scale * d["failed_mean"], scale * d["balanced_mean"]
                 parts.append(f"{label} {bad:.1f} (balanced {ok:.1f})")
             lines.append(f"  {row['case']} failed flights' means: " + ", ".join(parts))
+        for row in doc["summary"]:
+            cells = [
+                f"{b['from_ms']:.0f}-{b['to_ms']:.0f}: "
+                + ("-" if b["success_rate"] is None else f"{100 * b['success_rate']:.0f}%")
+                for b in row.get("success_by_latency_ms", [])
+            ]
+            if cells:
+                lines.append(f"  {row['case']} success by latency (ms): " + ", ".join(cells))
     lines.append(f"{len(doc['runs'])} runs in {doc['wall_seconds']:.1f} s wall")
     return "\n".join(lines)
 

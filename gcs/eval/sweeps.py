@@ -503,6 +503,38 @@ def _draw_split(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, float | N
     return out
 
 
+def _success_by_latency(
+    rows: Sequence[dict[str, Any]], latency_range_ms: tuple[float, float], bins: int = 6
+) -> list[dict[str, Any]]:
+    """Success rate per latency bin (equal bins over the drawn range)."""
+    lo, hi = latency_range_ms
+    if hi <= lo:
+        return [{"from_ms": lo, "to_ms": hi, "flights": len(rows),
+                 "success_rate": _rate(rows)}]  # fmt: skip
+    edges = np.linspace(lo, hi, bins + 1)
+    out = []
+    for i in range(bins):
+        last = i == bins - 1
+        mine = [
+            r
+            for r in rows
+            if edges[i] <= r["latency_ms"] < edges[i + 1] or (last and r["latency_ms"] == hi)
+        ]
+        out.append(
+            {
+                "from_ms": float(edges[i]),
+                "to_ms": float(edges[i + 1]),
+                "flights": len(mine),
+                "success_rate": _rate(mine),
+            }
+        )
+    return out
+
+
+def _rate(rows: Sequence[dict[str, Any]]) -> float | None:
+    return sum(1 for r in rows if r["balanced"]) / len(rows) if rows else None
+
+
 def _scenario_for(name: str, duration_s: float | None) -> Scenario:
     scenario = get_scenario(name)
     if duration_s is None:
@@ -573,6 +605,7 @@ def montecarlo(
                 "metrics": {k: distribution([r.get(k) for r in ok]) for k in SUMMARY_KEYS},
                 "failed_flights": [r["flight"] for r in mine if not r["balanced"]],
                 "draws_balanced_vs_failed": _draw_split(mine),
+                "success_by_latency_ms": _success_by_latency(mine, ranges.latency_ms),
             }
         )
     return {
