@@ -315,3 +315,21 @@ def test_attitude_target_stream_reports_the_setpoint_in_ned():
     assert 4 <= len(targets) <= 6  # 10 Hz
     assert targets[-1].thrust == pytest.approx(0.61)
     assert np.allclose(targets[-1].q, q_ned, atol=1e-6)
+
+
+def test_a_diagonal_knock_sent_per_axis_delivers_both_components():
+    """Two USER_1 commands in the same instant (x and y): both impulses act."""
+    rig = Lockstep("--latency", "ideal")
+    stream = rig.engage_px4()
+    before = rig.sim.truth()
+    rig.gcs.command(31010, 0.01, 0)
+    rig.gcs.command(31010, 0.01, 1)
+    rig.run(0.004, stream)
+    assert rig.sim.counters["knocks"] == 2
+    assert rig.sim.truth().disturbance_force_N == pytest.approx([1.0, 1.0, 0.0])
+    rig.run(0.012, stream)
+    after = rig.sim.truth()
+    gain_r = after.r_dot_m_s - before.r_dot_m_s
+    gain_s = after.s_dot_m_s - before.s_dot_m_s
+    assert gain_r == pytest.approx(gain_s, rel=0.2)
+    assert gain_r > 0.3

@@ -28,7 +28,14 @@ import numpy as np
 
 from motion_capture import frames
 from vehicle_sim.ardupilot import ArduCopterFlightStack, add_ardupilot_params
-from vehicle_sim.disturbances import AXES, Knock, KnockSchedule, axis_vector, check_impulse
+from vehicle_sim.disturbances import (
+    AXES,
+    KNOCK_DURATION_S,
+    Knock,
+    KnockSchedule,
+    axis_vector,
+    check_impulse,
+)
 from vehicle_sim.flight_stack import (
     MAV_SEVERITY_CRITICAL,
     MAV_SEVERITY_INFO,
@@ -132,6 +139,7 @@ class RealtimeSimulator:
         self._stand_released_at_s: float | None = None
         self._fallen_reported = False
         self.counters: dict[str, int] = {"knocks": 0}
+        self._active_knocks: dict[str, tuple[float, np.ndarray]] = {}
         try:
             if options.mocap_out is not None:
                 self.mocap = MocapOut(
@@ -294,7 +302,16 @@ class RealtimeSimulator:
             return "knock refused: physics held until armed with set-points"
         if target == "pendulum" and self.sim.holding_pendulum:
             return "knock refused: the pendulum is on its stand"
-        self.sim.apply_impulse(axis_vector(axis) * impulse_Ns, 0.01, target)
+        impulse = axis_vector(axis) * impulse_Ns
+        # The physics keeps one impulse per target: a knock that lands while another is
+        # still acting (a diagonal knock sent as one command per axis) carries the rest
+        # of the earlier one, so no impulse is lost.
+        active = self._active_knocks.get(target)
+        if active is not None and self.t_s < active[0] + KNOCK_DURATION_S - 1e-9:
+            remaining = (active[0] + KNOCK_DURATION_S - self.t_s) / KNOCK_DURATION_S
+            impulse = impulse + active[1] * remaining
+        self.sim.apply_impulse(impulse, KNOCK_DURATION_S, target)
+        self._active_knocks[target] = (self.t_s, impulse)
         self.counters["knocks"] += 1
         self.stack.say(MAV_SEVERITY_INFO, f"knock {impulse_Ns:g} Ns along {axis} ({target})")
         return None
