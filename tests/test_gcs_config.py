@@ -123,4 +123,4 @@ def test_example_config_lists_every_key():
         for table, key in _keys(getattr(cfg, section), section)
         if key not in tables.get(table, set())
     ]
-    assert missing == []
+    assert missing == [], "run: python docs/make_example_config.py"
