@@ -195,6 +195,8 @@ def run(argv: Sequence[str] | None = None) -> int:
         print(f"{PROG}: {exc}", file=sys.stderr)
         return 1
     _print_summary(result, mission, run_files)
+    if plan.telemetry_sink.startswith("save="):
+        print(f"recording: rerun {plan.telemetry_sink.removeprefix('save=')}")
     return result.exit_code
 
 
