@@ -9,7 +9,9 @@ Figures (all lockstep `flypend-eval` runs, `paper` latency profile unless varied
   `gcs.eval.ideal_bound`);
 - the largest total latency (ms, split 1 : 3, τ̂ left at 40 ms) at which `hover` stays
   balanced (bisection to 2 ms), ADRC with and without compensation and LQR;
-- `hover` metrics (settling time, x/r maximal absolute errors) at the paper latency;
+- `hover` metrics (settling time, x/r maximal absolute errors) at the paper latency, beside
+  the paper's Table II; `step` settling and the recovery from a 0.005 N·s knock, beside the
+  paper's simulated comparison;
 - a small Monte Carlo (`--flights` per controller over the ranges of
   `flypend-eval sweep montecarlo`): success rates.
 
@@ -34,9 +36,14 @@ from gcs.eval.sweeps import ControlCase, knock_sweep, montecarlo
 LATENCY_TOL_MS = 2.0
 
 
+# A knock both controllers survive, for the paper's recovery comparison (its 5 N x 10 ms
+# knock is beyond any controller with this vehicle's limits: specs/scenarios.md).
+COMPARISON_KNOCK_NS = 0.005
+
+
 @dataclass(frozen=True)
 class _Job:
-    kind: str  # "latency" | "hover"
+    kind: str  # "latency" | "hover" | "step" | "knock"
     case: ControlCase
 
 
@@ -46,8 +53,9 @@ def _job(job: _Job) -> dict[str, Any]:
             "hover", job.case.controller, 0, tol_ms=LATENCY_TOL_MS, delay_comp=job.case.delay_comp
         )
         return {"case": job.case.name, "max_latency_ms": found.best, "runs": len(found.evaluations)}
-    result = run_scenario("hover", job.case.controller, "paper", 0)
-    return {"case": job.case.name, **result.metrics}
+    impulse = COMPARISON_KNOCK_NS if job.kind == "knock" else None
+    result = run_scenario(job.kind, job.case.controller, "paper", 0, knock_impulse_Ns=impulse)
+    return {"case": job.case.name, "kind": job.kind, **result.metrics}
 
 
 def _ratio(a: Any, b: Any) -> float | None:
@@ -60,10 +68,12 @@ def measure(flights: int = 20, workers: int | None = None) -> dict[str, Any]:
     start = time.perf_counter()
     adrc, nocomp, lqr = ControlCase("adrc"), ControlCase("adrc", False), ControlCase("lqr")
     jobs = [_Job("latency", c) for c in (adrc, nocomp, lqr)]
-    jobs += [_Job("hover", c) for c in (adrc, lqr)]
+    jobs += [_Job(kind, c) for kind in ("hover", "step", "knock") for c in (adrc, lqr)]
     done = parallel_map(_job, jobs, workers)
     latency = {r["case"]: r["max_latency_ms"] for r in done[:3]}
-    hover = {r["case"]: r for r in done[3:]}
+    hover = {r["case"]: r for r in done[3:] if r["kind"] == "hover"}
+    step = {r["case"]: r for r in done[3:] if r["kind"] == "step"}
+    knocked = {r["case"]: r for r in done[3:] if r["kind"] == "knock"}
     knock = knock_sweep(cases=(adrc, lqr), workers=workers, progress=False)
     impulses = {c["case"]: c["knock_max_impulse_Ns"] for c in knock["controllers"]}
     bound = knock["ideal_bound"]
@@ -82,6 +92,22 @@ def measure(flights: int = 20, workers: int | None = None) -> dict[str, Any]:
         "hover_paper_latency": {
             case: {k: hover[case].get(k) for k in ("balanced", *hover_keys)} for case in hover
         },
+        "paper_comparison": {
+            "note": "paper: Table II experimental hover (mean of 10 flights); simulated knock "
+            "recovery ADRC ~5 s vs LQR ~10 s, displacement 10 % vs 40 %; LQR ~10 s to reach "
+            f"the step's set point. Ours: lockstep, paper latency, knock {COMPARISON_KNOCK_NS} N·s",
+            "paper_hover": {
+                "settling_time_s": 7.53,
+                "x_mae_mm": 41.31,
+                "y_mae_mm": 47.64,
+                "r_mae_mm": 27.99,
+                "s_mae_mm": 33.76,
+            },
+            "step_settling_time_s": {c: step[c].get("settling_time_s") for c in step},
+            "knock_recovery_s": {c: knocked[c].get("knock_recovery_s") for c in knocked},
+            "knock_peak_x_mm": {c: knocked[c].get("knock_peak_x_mm") for c in knocked},
+            "knock_balanced": {c: knocked[c].get("balanced") for c in knocked},
+        },
         "montecarlo_success_rate": success,
         "montecarlo_flights_per_controller": flights,
         "ratios_adrc_over_lqr": {
@@ -89,6 +115,12 @@ def measure(flights: int = 20, workers: int | None = None) -> dict[str, Any]:
             "max_balanced_latency_hover": _ratio(latency.get("adrc"), latency.get("lqr")),
             **{f"hover_{k}": _ratio(hover["adrc"].get(k), hover["lqr"].get(k)) for k in hover_keys},
             "montecarlo_success_rate": _ratio(success.get("adrc"), success.get("lqr")),
+            "step_settling_time": _ratio(
+                step["adrc"].get("settling_time_s"), step["lqr"].get("settling_time_s")
+            ),
+            "knock_recovery_time": _ratio(
+                knocked["adrc"].get("knock_recovery_s"), knocked["lqr"].get("knock_recovery_s")
+            ),
         },
         "ratios_to_ideal": {
             f"{case}_over_closed_form": _ratio(impulses.get(case), bound["closed_form_Ns"])
