@@ -28,8 +28,8 @@ def test_smooth_step_has_bounded_continuous_derivatives():
     ref = SmoothStep([0, 0, 0.8], [1.0, 0, 0.8], 5.0, 4.0)
     P, V, A = _check_derivatives(ref, 0.0, 12.0)
     assert P[0].tolist() == [0, 0, 0.8] and P[-1] == pytest.approx([1.0, 0, 0.8])
-    assert V[:, 0].max() == pytest.approx(1.875 / 4.0, rel=1e-3)
-    assert np.abs(A[:, 0]).max() == pytest.approx(5.7735 / 16.0, rel=1e-3)
+    assert V[:, 0].max() == pytest.approx(2.1875 / 4.0, rel=1e-3)
+    assert np.abs(A[:, 0]).max() == pytest.approx(7.5132 / 16.0, rel=1e-3)
     assert np.abs(np.diff(A[:, 0])).max() < 0.01  # no acceleration jumps
 
 

@@ -73,7 +73,11 @@ class OuterAxis:
         self.ref_m = 0.0
         self.ref_rate_m_s = 0.0
         self.ref_acc_m_s2 = 0.0
+        self.ff_m = self.ff_rate_m_s = self.ff_acc_m_s2 = 0.0
+        self.fb_rate_m_s = self.fb_acc_m_s2 = 0.0
         self.t_s = 0.0
+        self._acc_prev = None
+        self._jerk_prev = None
 
     def output(self, pos_m: float, lean_m: float) -> float:
         return pos_m + self.flat_gain * lean_m
@@ -81,6 +85,8 @@ class OuterAxis:
     def reset(self, t_s: float, pos_m: float, vel_m_s: float, lean_m: float) -> None:
         self.loop.reset(t_s, self.output(pos_m, lean_m), vel_m_s)
         self.ref_m, self.ref_rate_m_s, self.ref_acc_m_s2, self.t_s = 0.0, 0.0, 0.0, t_s
+        self._acc_prev: tuple[float, float] | None = None
+        self._jerk_prev: float | None = None
 
     def step(
         self,
@@ -99,17 +105,39 @@ class OuterAxis:
         lp.update(t_s, self.output(pos_m, lean_m))
         acc = ref_acc_m_s2 if cfg.acceleration_feedforward else 0.0
         vel = ref_vel_m_s if cfg.velocity_feedforward else 0.0
+        jerk, snap = self._reference_jerk(t_s, acc)
         # the flat output's reference carries the steady lean L·a/g of the reference
-        target = ref_pos_m + self.flat_gain * self.length_m * acc / self.gravity_m_s2
-        r_d = lp.control(target, vel, b_x, acc)
+        lean_gain = self.flat_gain * self.length_m / self.gravity_m_s2
+        target = ref_pos_m + lean_gain * acc
+        target_rate = vel + lean_gain * jerk
+        target_acc = acc + lean_gain * snap
+        r_d = lp.control(target, target_rate, b_x, target_acc)
+        # the reference's own part of r_d and of its derivatives (feed-forward)
+        self.ff_m = target_acc / b_x
+        self.ff_rate_m_s, self.ff_acc_m_s2 = jerk / b_x, snap / b_x
+        self.fb_rate_m_s, self.fb_acc_m_s2 = 0.0, 0.0
         if cfg.pendulum_ref_derivatives:
             _, rate, f = lp.state
             acc_hat = b_x * lean_m + f
-            self.ref_rate_m_s = (lp.kp * (vel - rate) + lp.kd * (acc - acc_hat)) / b_x
-            self.ref_acc_m_s2 = (lp.kp * (acc - acc_hat) - lp.kd * b_x * lean_rate_m_s) / b_x
+            self.fb_rate_m_s = (lp.kp * (target_rate - rate) + lp.kd * (target_acc - acc_hat)) / b_x
+            self.fb_acc_m_s2 = (lp.kp * (target_acc - acc_hat) - lp.kd * b_x * lean_rate_m_s) / b_x
         self.ref_m = r_d
         self.t_s = t_s
         return r_d
+
+    def _reference_jerk(self, t_s: float, acc: float) -> tuple[float, float]:
+        """Jerk and snap of the reference by finite differences at the outer rate."""
+        if not self.config.reference_jerk_feedforward:
+            return 0.0, 0.0
+        jerk, snap = 0.0, 0.0
+        if self._acc_prev is not None and t_s > self._acc_prev[0]:
+            dt = t_s - self._acc_prev[0]
+            jerk = (acc - self._acc_prev[1]) / dt
+            if self._jerk_prev is not None:
+                snap = (jerk - self._jerk_prev) / dt
+            self._jerk_prev = jerk
+        self._acc_prev = (t_s, acc)
+        return jerk, snap
 
     def reference_at(self, t_s: float) -> tuple[float, float, float]:
         """(r_d, dr_d/dt, d²r_d/dt²) for the middle loop at `t_s` (first-order hold)."""
@@ -153,7 +181,7 @@ class CascadeADRC:
         self._pendulum_ref_m = (0.0, 0.0)
         self._engaged_at: tuple[float, tuple[float, float]] = (0.0, (0.0, 0.0))
         self._outer_t_s: float | None = None
-        self._outer_ref_m = (0.0, 0.0)
+        self._outer_fb_m = (0.0, 0.0)
         self._last_cmd: AttitudeCommand | None = None
 
     @property
@@ -282,22 +310,27 @@ class CascadeADRC:
             t, y, s, s_rate, ref.pos_m[1], ref.vel_m_s[1], ref.acc_m_s2[1], gains.b_x
         )
         limit = c.position.pendulum_ref_limit_m
-        norm = math.hypot(r_d, s_d)
-        if norm > limit:
-            r_d, s_d = r_d * limit / norm, s_d * limit / norm
         rate_limit = c.position.pendulum_ref_rate_limit_m_s
-        if rate_limit is not None and self._outer_t_s is not None:
-            r_d, s_d = limit_tilt_rate(
-                (r_d, s_d), self._outer_ref_m, rate_limit * (t - self._outer_t_s)
-            )
-        self._outer_t_s, self._outer_ref_m = t, (r_d, s_d)
-        self._x.ref_m, self._y.ref_m = r_d, s_d
         if rate_limit is not None:
-            # keep the feed-forward derivatives consistent with the limited reference
-            for axis in (self._x, self._y):
-                axis.ref_rate_m_s = min(max(axis.ref_rate_m_s, -rate_limit), rate_limit)
+            # only the feedback part is slowed down; the reference's lean passes as it is
+            fb = _limit_norm(r_d - self._x.ff_m, s_d - self._y.ff_m, limit)
+            if self._outer_t_s is not None:
+                fb = limit_tilt_rate(fb, self._outer_fb_m, rate_limit * (t - self._outer_t_s))
+            r_d, s_d = self._x.ff_m + fb[0], self._y.ff_m + fb[1]
+        r_d, s_d = _limit_norm(r_d, s_d, limit)
+        if rate_limit is not None:
+            self._outer_t_s = t
+            self._outer_fb_m = (r_d - self._x.ff_m, s_d - self._y.ff_m)
+        for axis, ref_m in ((self._x, r_d), (self._y, s_d)):
+            axis.ref_m = ref_m
+            fb_rate, fb_acc = axis.fb_rate_m_s, axis.fb_acc_m_s2
+            if rate_limit is not None:
+                # keep the feedback derivatives consistent with its rate limit
                 acc_limit = rate_limit * c.pendulum.omega_c_rad_s
-                axis.ref_acc_m_s2 = min(max(axis.ref_acc_m_s2, -acc_limit), acc_limit)
+                fb_rate = min(max(fb_rate, -rate_limit), rate_limit)
+                fb_acc = min(max(fb_acc, -acc_limit), acc_limit)
+            axis.ref_rate_m_s = axis.ff_rate_m_s + fb_rate
+            axis.ref_acc_m_s2 = axis.ff_acc_m_s2 + fb_acc
         if c.position.observer_input == "pendulum_ref":
             self._x.loop.apply(t, gains.b_x * r_d)
             self._y.loop.apply(t, gains.b_x * s_d)
@@ -322,7 +355,7 @@ class CascadeADRC:
             w = gains.b_x * lean if c.position.observer_input == "pendulum" else 0.0
             outer.loop.apply(t, w)
         self._pendulum_ref_m = (0.0, 0.0)
-        self._outer_t_s, self._outer_ref_m = None, (0.0, 0.0)
+        self._outer_t_s, self._outer_fb_m = None, (0.0, 0.0)
         self._engaged_at = (t, self._v)
         self._outer_gate.reset()
         self._middle_gate.reset()
@@ -367,3 +400,10 @@ class CascadeADRC:
         out["b_r"], out["b_s"], out["b_x"] = self._gains.b_r, self._gains.b_s, self._gains.b_x
         out["balancing"] = 1.0 if self._balancing else 0.0
         return out
+
+
+def _limit_norm(a: float, b: float, limit: float) -> tuple[float, float]:
+    n = math.hypot(a, b)
+    if n > limit:
+        return a * limit / n, b * limit / n
+    return a, b

@@ -96,18 +96,23 @@ class PositionLoopConfig(LoopBandwidths):
     `pendulum_ref_derivatives` feeds dr_d/dt and d²r_d/dt² (from the outer law and the
     observers' states) to the middle loop's ref_dot/ref_ddot terms, so the middle loop
     follows r_d without lag and the two loops' poles stay where each was placed.
+    `reference_jerk_feedforward`: the reference's jerk and snap (finite differences of
+    its acceleration at the outer rate) complete the flat output's reference
+    (Ḟ_d = v + (4/3)(L/g)·j, F̈_d = a + (4/3)(L/g)·snap) and feed dr_d/dt = j/b_x,
+    d²r_d/dt² = snap/b_x to the middle loop, so a circle's rotating lean is not lagged.
     """
 
-    omega_c_rad_s: float = 0.9
-    omega_o_rad_s: float = 4.0
+    omega_c_rad_s: float = 1.2
+    omega_o_rad_s: float = 3.0
     rate_hz: float = 50.0
     pendulum_ref_limit_m: float = 0.12
-    pendulum_ref_rate_limit_m_s: float | None = None
+    pendulum_ref_rate_limit_m_s: float | None = 0.2
     velocity_feedforward: bool = True
     acceleration_feedforward: bool = True
     output: OuterOutput = "flat"
     observer_input: OuterObserverInput = "pendulum"
     pendulum_ref_derivatives: bool = False
+    reference_jerk_feedforward: bool = True
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -13,17 +13,23 @@ import numpy as np
 from gcs.control.types import RefSample
 
 
-def quintic_blend(tau: float) -> tuple[float, float, float]:
-    """Minimum-jerk blend s(τ) = 10τ³ - 15τ⁴ + 6τ⁵ on [0, 1] and its first two derivatives."""
+def smooth_blend(tau: float) -> tuple[float, float, float]:
+    """Septic blend s(τ) = 35τ⁴ - 84τ⁵ + 70τ⁶ - 20τ⁷ on [0, 1] and its first two derivatives.
+
+    Velocity, acceleration and jerk are zero at both ends, so the jerk is continuous too
+    (the controller's feed-forward differentiates the reference acceleration).
+    """
     if tau <= 0.0:
         return 0.0, 0.0, 0.0
     if tau >= 1.0:
         return 1.0, 0.0, 0.0
     t2 = tau * tau
+    t3 = t2 * tau
+    one = 1.0 - tau
     return (
-        t2 * tau * (10.0 - 15.0 * tau + 6.0 * t2),
-        30.0 * t2 * (1.0 - 2.0 * tau + t2),
-        60.0 * tau * (1.0 - 3.0 * tau + 2.0 * t2),
+        t2 * t2 * (35.0 - 84.0 * tau + 70.0 * t2 - 20.0 * t3),
+        140.0 * t3 * one**3,
+        420.0 * t2 * one**2 * (1.0 - 2.0 * tau),
     )
 
 
@@ -45,9 +51,10 @@ class Hover:
 
 
 class SmoothStep:
-    """Minimum-jerk move from `start` to `end` beginning at `t0_s`, lasting `duration_s`.
+    """Smooth move from `start` to `end` beginning at `t0_s`, lasting `duration_s`.
 
-    Peak speed 1.875·|Δ|/T, peak acceleration 5.77·|Δ|/T².
+    Septic blend (`smooth_blend`): peak speed 2.1875·|Δ|/T, peak acceleration
+    7.51·|Δ|/T², jerk continuous.
     """
 
     def __init__(
@@ -65,7 +72,7 @@ class SmoothStep:
         self.duration_s = float(duration_s)
 
     def sample(self, t_s: float) -> RefSample:
-        s, ds, dds = quintic_blend((t_s - self.t0_s) / self.duration_s)
+        s, ds, dds = smooth_blend((t_s - self.t0_s) / self.duration_s)
         delta = self.end_m - self.start_m
         T = self.duration_s
         return RefSample(self.start_m + s * delta, ds / T * delta, dds / (T * T) * delta)
@@ -75,9 +82,9 @@ class Circle:
     """Horizontal circle about `center_m`, counter-clockwise seen from above, from `t0_s`.
 
     Before t0 it holds the centre. During the spin-up (`spin_up_s`, default one period)
-    the radius and the angular rate both grow from zero with a minimum-jerk blend, so
-    position, velocity and acceleration are continuous; afterwards it is the plain circle
-    at angular rate 2π/period.
+    the radius and the angular rate both grow from zero with `smooth_blend`, so position
+    and its first three derivatives are continuous; afterwards it is the plain circle at
+    angular rate 2π/period.
     """
 
     def __init__(
@@ -107,11 +114,11 @@ class Circle:
         if elapsed <= 0.0:
             return RefSample(self.center_m.copy(), np.zeros(3), np.zeros(3))
         tau = elapsed / T
-        s, ds, dds = quintic_blend(tau)
+        s, ds, dds = smooth_blend(tau)
         rho, d_rho, dd_rho = self.radius_m * s, self.radius_m * ds / T, self.radius_m * dds / T**2
         if tau < 1.0:
-            # phase = ω ∫ s dt = ω T (2.5τ⁴ - 3τ⁵ + τ⁶)
-            phase = omega * T * tau**4 * (2.5 - 3.0 * tau + tau * tau)
+            # phase = ω ∫ s dt = ω T (7τ⁵ - 14τ⁶ + 10τ⁷ - 2.5τ⁸)
+            phase = omega * T * tau**5 * (7.0 - 14.0 * tau + 10.0 * tau**2 - 2.5 * tau**3)
         else:
             phase = omega * (0.5 * T + (elapsed - T))
         d_phase, dd_phase = omega * s, omega * ds / T
