@@ -46,6 +46,7 @@ FORCE_MAGIC = 21196
 # A set-point stream counts as "streaming" while set-points arrive faster than 2 Hz.
 STREAM_GAP_S = 0.5
 REJECTION_TEXT_PERIOD_S = 1.0
+MAX_REJECTION_REASONS = 64
 
 # Onboard vertical-speed loop used for hold, land and ArduPilot's climb-rate thrust.
 _VZ_GAIN_1_S = 3.0
@@ -187,6 +188,8 @@ class FlightStack:
         self.counters["setpoints_rejected"] += 1
         last = self._rejection_texts_s.get(reason)
         if last is None or t_s - last >= REJECTION_TEXT_PERIOD_S:
+            if len(self._rejection_texts_s) >= MAX_REJECTION_REASONS:  # reasons carry values
+                self._rejection_texts_s.clear()
             self._rejection_texts_s[reason] = t_s
             self.say(MAV_SEVERITY_WARNING, f"setpoint rejected: {reason}")
 
