@@ -102,11 +102,11 @@ class PositionLoopConfig(LoopBandwidths):
     d²r_d/dt² = snap/b_x to the middle loop, so a circle's rotating lean is not lagged.
     """
 
-    omega_c_rad_s: float = 1.2
-    omega_o_rad_s: float = 3.0
+    omega_c_rad_s: float = 0.9
+    omega_o_rad_s: float = 4.0
     rate_hz: float = 50.0
     pendulum_ref_limit_m: float = 0.12
-    pendulum_ref_rate_limit_m_s: float | None = 0.2
+    pendulum_ref_rate_limit_m_s: float | None = None
     velocity_feedforward: bool = True
     acceleration_feedforward: bool = True
     output: OuterOutput = "flat"
