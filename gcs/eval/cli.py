@@ -380,9 +380,10 @@ def _main(args: argparse.Namespace) -> int:
                 "latency": args.latency,
                 "latency_ms": 1e3 * parse_latency(args.latency).total_s,
                 "delay_comp": not args.no_delay_comp,
-                "tau_hat_ms": None
-                if args.tau_hat is None
-                else ("match" if args.tau_hat == "match" else args.tau_hat),
+                "tau_hat_ms": "match"
+                if args.tau_hat == "match" and kind == "latency"
+                else 1e3 * (tau_hat_s if tau_hat_s is not None else config.control.delay.latency_s),
+                "delay_method": "none" if args.no_delay_comp else config.control.delay.method,
                 "knock_impulse_Ns": args.knock_impulse,
                 "noise": args.noise,
                 "seed": args.seed,
