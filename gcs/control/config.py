@@ -105,7 +105,7 @@ class PositionLoopConfig(LoopBandwidths):
     omega_c_rad_s: float = 0.9
     omega_o_rad_s: float = 4.0
     rate_hz: float = 50.0
-    pendulum_ref_limit_m: float = 0.12
+    pendulum_ref_limit_m: float = 0.14
     pendulum_ref_rate_limit_m_s: float | None = None
     velocity_feedforward: bool = True
     acceleration_feedforward: bool = True
@@ -245,8 +245,8 @@ class ControllerConfig:
     pendulum_length_m: float = 0.39
     pivot_offset_m: float = 0.07
     gravity_m_s2: float = 9.81
-    tilt_limit_deg: float = 35.0
-    tilt_rate_limit_rad_s: float | None = None
+    tilt_limit_deg: float = 40.0
+    tilt_rate_limit_rad_s: float | None = 8.0
     yaw_setpoint_rad: float | None = None
     tilt_yaw_source: YawSource = "measured"
     switch_on_window_m: float = 0.03
