@@ -102,7 +102,7 @@ class PositionLoopConfig(LoopBandwidths):
     d²r_d/dt² = snap/b_x to the middle loop, so a circle's rotating lean is not lagged.
     """
 
-    omega_c_rad_s: float = 0.9
+    omega_c_rad_s: float = 1.5
     omega_o_rad_s: float = 4.0
     rate_hz: float = 50.0
     pendulum_ref_limit_m: float = 0.14

@@ -20,7 +20,8 @@ method "model" it is fed the input sent τ̂ earlier and its estimate is run for
 τ̂ with the inputs sent since (the same Smith-style predictor as the ADRC), with "td"
 it is given the paper's TD-predicted measurements. It observes the same lever-arm
 compensated pendulum output r + ¾·d·n_x as the cascade (`PendulumLoopConfig`). The
-altitude loop, tilt limit, yaw handling and switch-on rule are those of the cascade.
+altitude loop, tilt and tilt-rate limits, yaw handling and switch-on rule are those of
+the cascade.
 """
 
 from __future__ import annotations
@@ -30,7 +31,14 @@ import math
 import numpy as np
 import scipy.linalg
 
-from gcs.control.attitude import AltitudeLoop, RateGate, limit_tilt, make_command, yaw_of
+from gcs.control.attitude import (
+    AltitudeLoop,
+    RateGate,
+    limit_tilt,
+    limit_tilt_rate,
+    make_command,
+    yaw_of,
+)
 from gcs.control.config import ControllerConfig, LQRConfig
 from gcs.control.ladrc import LADRCLoop
 from gcs.control.predictor import InputHistory
@@ -149,6 +157,7 @@ class LQRController:
         self._yaw_setpoint_rad: float | None = c.yaw_setpoint_rad
         self._t_last_s: float | None = None
         self._t_filter_s: float | None = None
+        self._t_cmd_s: float | None = None
         self._v = (0.0, 0.0)
         self._predicted = [np.zeros(4), np.zeros(4)]
         self._last_cmd: AttitudeCommand | None = None
@@ -229,7 +238,11 @@ class LQRController:
                     u_ff = ref.acc_m_s2[k] / g
                     target = np.array([L * u_ff, 0.0, ref.pos_m[k], ref.vel_m_s[k]])
                     u.append(u_ff - float(kgain @ (pred - target)))
-                self._v = limit_tilt(u[0], u[1], c.tilt_limit_rad)
+                v = limit_tilt(u[0], u[1], c.tilt_limit_rad)
+                if c.tilt_rate_limit_rad_s is not None and self._t_cmd_s is not None:
+                    v = limit_tilt_rate(v, self._v, c.tilt_rate_limit_rad_s * (t - self._t_cmd_s))
+                self._v = v
+            self._t_cmd_s = t
 
         v_x, v_y = self._v
         self._history[0].record(t, v_x)
