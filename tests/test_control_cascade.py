@@ -45,6 +45,8 @@ def fly(
     s_m: float = -0.015,
     hold_pendulum: bool = False,
     seed: int = 0,
+    knock_at_s: float | None = None,
+    knock_Ns: float = 0.01,
 ) -> Flight:
     sim = QuadPendulumSim()
     sim.reset(pos_m=(0.0, 0.0, 0.8), r_m=r_m, s_m=s_m, yaw_rad=yaw_rad)
@@ -55,6 +57,8 @@ def fly(
     latest = None
     log = []
     for tick in range(round(seconds * 100)):
+        if knock_at_s is not None and tick == round(knock_at_s * 100):
+            sim.apply_impulse((knock_Ns, 0.0, 0.0), 0.01, target="pendulum")
         truth = sim.truth()
         log.append((tick * 0.01, *truth.pos_m, truth.r_m, truth.s_m, truth.quat_wxyz))
         if truth.fallen:
@@ -314,6 +318,17 @@ def test_hover_with_the_paper_latency():
     assert np.abs(flight.s_m[last]).max() < 0.010
     assert np.abs(flight.pos_m[last, :2]).max() < 0.030
     assert np.abs(flight.pos_m[last, 2] - 0.8).max() < 0.03
+
+
+def test_survives_the_default_knock():
+    """specs/scenarios.md's knock: 0.01 N·s along +X on the pendulum's centre of mass."""
+    flight = fly(CascadeADRC(), 22.0, knock_at_s=8.0)
+    assert not flight.fallen
+    after = flight.t_s > 8.0
+    assert np.abs(flight.r_m[after]).max() > 0.05  # it was a real knock
+    assert np.abs(flight.pos_m[:, :2]).max() < 2.5  # inside the 3 m geofence
+    assert flight.pos_m[:, 2].min() > 0.15  # above the 0.1 m floor
+    assert np.abs(flight.r_m[flight.t_s > 19.0]).max() < 0.01  # recovered
 
 
 @pytest.mark.parametrize("latency_s", [0.04, 0.1])
