@@ -125,6 +125,11 @@ class LADRCLoop:
     def control(self, ref: float, ref_dot: float, b: float, ref_ddot: float = 0.0) -> float:
         """The LADRC law on the current state (unsaturated unless u_limits were given)."""
         y, v, f = self.state
+        if self.horizon_s > 0.0:
+            # the state was predicted to when the command lands: compare it with the
+            # reference of that moment, not of now
+            h = self.horizon_s
+            ref, ref_dot = ref + h * ref_dot + 0.5 * h * h * ref_ddot, ref_dot + h * ref_ddot
         u = (self.kp * (ref - y) + self.kd * (ref_dot - v) + ref_ddot - f) / b
         if self.u_limits is not None:
             u = min(max(u, self.u_limits[0]), self.u_limits[1])
