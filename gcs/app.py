@@ -30,6 +30,7 @@ import numpy as np
 
 from gcs.config import FlypendConfig
 from gcs.control.types import AttitudeCommand, Measurement, RefSample
+from gcs.engage import EngageSequence
 from gcs.flight_log import (
     EventLog,
     FrameRecorder,
@@ -524,8 +525,6 @@ class GroundStation:
     def _act(self, action: Action, t_s: float) -> None:
         link = self.link
         if action is Action.ENGAGE:
-            from gcs.engage import EngageSequence
-
             self.engage = EngageSequence(link)
             self.engage.step(self.clock())
         elif action is Action.RESET_CONTROLLER:
