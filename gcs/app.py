@@ -132,6 +132,7 @@ class GroundStation:
         self.supervisor = Supervisor(
             cfg.station,
             start_pos_m=start_position(self.mission),
+            end_pos_m=tuple(self.mission.reference.sample(self.mission.duration_s).pos_m),
             mission_duration_s=self.mission.duration_s,
             require_pendulum=self.require_pendulum,
             pendulum_length_m=cfg.control.pendulum_length_m,

@@ -136,8 +136,9 @@ class _BodyTrack:
 class Supervisor:
     """State machine of one flight.
 
-    `start_pos_m` is where the mission begins (its reference at time 0); `mission_duration_s`
-    how long the mission phase lasts; `require_pendulum=False` is `--no-pendulum`.
+    `start_pos_m` is where the mission begins (its reference at time 0), `end_pos_m` where
+    it ends (the landing starts there); `mission_duration_s` how long the mission phase
+    lasts; `require_pendulum=False` is `--no-pendulum`.
     """
 
     def __init__(
@@ -149,6 +150,7 @@ class Supervisor:
         require_pendulum: bool = True,
         pendulum_length_m: float = 0.39,
         floor_z_m: float = 0.0,
+        end_pos_m: tuple[float, float, float] | None = None,
     ) -> None:
         self.config = config
         self.start_pos_m = tuple(float(v) for v in start_pos_m)
@@ -156,6 +158,7 @@ class Supervisor:
         self.require_pendulum = require_pendulum
         self.pendulum_length_m = pendulum_length_m
         self.floor_z_m = floor_z_m
+        self.end_pos_m = tuple(float(v) for v in end_pos_m) if end_pos_m is not None else None
         self.phase = Phase.PREFLIGHT
         self.failsafes: list[str] = []
         self.interrupted = False
@@ -275,9 +278,14 @@ class Supervisor:
         elif phase is Phase.MISSION:
             self._mission_t0_s = t_s
         elif phase is Phase.LAND:
-            x, y = self._clamp_xy(pos)
+            # After the mission: straight down from where it ended (the vehicle is there);
+            # otherwise from where the vehicle is, inside the fence.
+            if self.mission_completed and self.end_pos_m is not None:
+                x, y, z = self.end_pos_m
+            else:
+                (x, y), z = self._clamp_xy(pos), pos[2]
             below_floor = (x, y, self.floor_z_m - 0.2)
-            self._start_ramp(t_s, (x, y, pos[2]), below_floor, self.config.land_descent_rate_m_s)
+            self._start_ramp(t_s, (x, y, z), below_floor, self.config.land_descent_rate_m_s)
         elif phase is Phase.AUTOPILOT_LAND:
             self._actions.append(Action.AUTOPILOT_LAND)
         elif phase is Phase.DISARM:

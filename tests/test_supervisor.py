@@ -70,7 +70,7 @@ class Flight:
 
 
 def test_nominal_flight_from_hover_to_disarm():
-    f = Flight()
+    f = Flight(end_pos_m=(0.5, 0.0, 0.8))
     out = f.run(0.5)
     assert out.phase is Phase.PREFLIGHT and out.output is Output.NONE
     f.to_mission()
@@ -84,8 +84,9 @@ def test_nominal_flight_from_hover_to_disarm():
     land_t = f.sup.events[-1].t_s
     mission_t = next(e.t_s for e in f.sup.events if "-> mission" in e.text)
     assert land_t - mission_t == pytest.approx(3.0, abs=0.02)
-    # The landing reference descends at the configured rate.
+    # The landing reference descends at the configured rate from where the mission ended.
     a = f.run(0.5)
+    assert a.setpoint.pos_m[:2] == (0.5, 0.0)
     b = f.run(0.5)
     assert a.setpoint.pos_m[2] - b.setpoint.pos_m[2] == pytest.approx(0.15, abs=0.01)
     assert b.setpoint.vel_m_s[2] == pytest.approx(-0.3)
