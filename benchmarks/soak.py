@@ -10,7 +10,10 @@ simulator's own `paper` latency. The station flies the `hover` mission for `--mi
 Printed (and with `--json` as one JSON object):
 
 - balanced throughout: the station finished its mission without failsafes, its measured
-  pendulum tilt asin(|(r, s)|/L) stayed under 45°, and no gap between frames exceeded 1 s;
+  pendulum tilt asin(|(r, s)|/L) stayed under 45° from the start of balancing to the end of
+  the mission, and no gap between frames exceeded 1 s (the station's own exit status and
+  `balanced` metric are printed beside it: they also cover the landing, after which the
+  simulated rod may fall off the landed vehicle);
 - memory: RSS of both processes sampled every `--sample-s`, first and last sample after the
   mission started, and the least-squares slope (MB/min);
 - loop timing per `--window-s` window of the mission: per-frame compute time (datagram in ->
@@ -315,13 +318,7 @@ def _summarise(
         "controller": args.controller,
         "impairment": {"drop_prob": imp.drop_prob, "jitter_ms": 1e3 * imp.jitter_s},
         "heartbeat_timeout_s": args.heartbeat_timeout_s,
-        "balanced_throughout": bool(
-            no_failsafe
-            and check["tilt_ok"]
-            and check["gaps_ok"]
-            and gcs is not None
-            and gcs.returncode == 0
-        ),
+        "balanced_throughout": bool(no_failsafe and check["tilt_ok"] and check["gaps_ok"]),
         "station_exit": None if gcs is None else gcs.returncode,
         "station_summary": finished.strip(),
         "station_warnings": warnings,
@@ -362,6 +359,7 @@ def format_report(r: dict[str, Any]) -> str:
         f"balanced throughout: {'yes' if r['balanced_throughout'] else 'NO'} "
         f"(max pendulum tilt {r['checks']['max_pendulum_tilt_deg']:.2f}°, largest frame gap "
         f"{1e3 * r['checks']['max_frame_gap_s']:.0f} ms, station: {r['station_summary']}; "
+        f"its metrics.json balanced={r['metrics'].get('balanced')}; "
         f"{r['station_warnings']} warnings in events.log)",
     ]
     for name in ("sim", "gcs"):
