@@ -226,6 +226,7 @@ def _do_job(job: _Job) -> dict[str, Any]:
     row = run.row()
     row[key] = found.best
     row["bisection_runs"] = len(found.evaluations)
+    row["bisection_probes"] = [[value, ok] for value, ok in found.evaluations]
     return row
 
 
