@@ -9,11 +9,12 @@
 simulator's own `paper` latency. The station flies the `hover` mission for `--minutes`.
 Printed (and with `--json` as one JSON object):
 
-- balanced throughout: the station finished its mission without failsafes, its measured
-  pendulum tilt asin(|(r, s)|/L) stayed under 45° from the start of balancing to the end of
-  the mission, and no gap between frames exceeded 1 s (the station's own exit status and
-  `balanced` metric are printed beside it: they also cover the landing, after which the
-  simulated rod may fall off the landed vehicle);
+- balanced throughout: the station finished its mission without failsafes and, from the
+  start of balancing to the end of the mission, its measured pendulum tilt
+  asin(|(r, s)|/L) stayed under 45°, the vehicle inside the geofence of
+  `specs/scenarios.md` (|x|, |y| <= 3 m, 0.1 <= z <= 3 m) and no gap between frames
+  exceeded 1 s (the station's exit status and its own `balanced` metric are printed
+  beside it);
 - memory: RSS of both processes sampled every `--sample-s`, first and last sample after the
   mission started, and the least-squares slope (MB/min);
 - loop timing per `--window-s` window of the mission: per-frame compute time (datagram in ->
@@ -44,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.netem import Impairment, UdpRelay
+from gcs.metrics import Geofence
 
 PENDULUM_LENGTH_M = 0.39
 FALL_TILT_RAD = math.radians(45.0)
@@ -153,7 +155,16 @@ def balanced_check(frames: dict[str, np.ndarray], t0: float, t1: float) -> dict[
     finite = rs[np.isfinite(rs)]
     tilt = np.arcsin(np.clip(finite / PENDULUM_LENGTH_M, 0.0, 1.0)) if finite.size else finite
     gaps = np.diff(t[sel]) if np.count_nonzero(sel) > 1 else np.array([0.0])
+    fence = Geofence()
+    x, y, z = frames["x_m"][sel], frames["y_m"][sel], frames["z_m"][sel]
+    inside = (np.abs(x) <= fence.xy_max_m) & (np.abs(y) <= fence.xy_max_m)
+    inside &= (z >= fence.z_min_m) & (z <= fence.z_max_m)
+    outside_t = t[sel][~inside]
     return {
+        "min_z_m": float(np.min(z)) if z.size else None,
+        "max_horizontal_m": float(np.max(np.hypot(x, y))) if x.size else None,
+        "outside_geofence_s": [float(v) for v in outside_t[:20]],
+        "geofence_ok": bool(inside.all()),
         "max_pendulum_tilt_deg": float(np.degrees(tilt.max())) if tilt.size else None,
         "max_frame_gap_s": float(gaps.max()),
         "tilt_ok": bool(tilt.size and tilt.max() < FALL_TILT_RAD),
@@ -318,7 +329,9 @@ def _summarise(
         "controller": args.controller,
         "impairment": {"drop_prob": imp.drop_prob, "jitter_ms": 1e3 * imp.jitter_s},
         "heartbeat_timeout_s": args.heartbeat_timeout_s,
-        "balanced_throughout": bool(no_failsafe and check["tilt_ok"] and check["gaps_ok"]),
+        "balanced_throughout": bool(
+            no_failsafe and check["tilt_ok"] and check["gaps_ok"] and check["geofence_ok"]
+        ),
         "station_exit": None if gcs is None else gcs.returncode,
         "station_summary": finished.strip(),
         "station_warnings": warnings,
@@ -358,7 +371,9 @@ def format_report(r: dict[str, Any]) -> str:
         f"jitter on both links",
         f"balanced throughout: {'yes' if r['balanced_throughout'] else 'NO'} "
         f"(max pendulum tilt {r['checks']['max_pendulum_tilt_deg']:.2f}°, largest frame gap "
-        f"{1e3 * r['checks']['max_frame_gap_s']:.0f} ms, station: {r['station_summary']}; "
+        f"{1e3 * r['checks']['max_frame_gap_s']:.0f} ms, lowest altitude "
+        f"{r['checks']['min_z_m']:.3f} m, outside the geofence at "
+        f"{r['checks']['outside_geofence_s'][:1] or 'no time'}; station: {r['station_summary']}; "
         f"its metrics.json balanced={r['metrics'].get('balanced')}; "
         f"{r['station_warnings']} warnings in events.log)",
     ]

@@ -19,6 +19,9 @@ def _frames(t: np.ndarray, r_m: np.ndarray) -> dict[str, np.ndarray]:
         "sent": (np.arange(n) % 2 == 0).astype(float),
         "r_m": r_m,
         "s_m": np.zeros(n),
+        "x_m": np.zeros(n),
+        "y_m": np.zeros(n),
+        "z_m": np.full(n, 0.8),
     }
 
 
@@ -49,11 +52,16 @@ def test_timing_windows_split_the_mission() -> None:
 def test_balanced_check_catches_a_fall_and_a_gap() -> None:
     t = np.arange(0.0, 10.0, 0.01)
     ok = soak.balanced_check(_frames(t, np.full(len(t), 0.01)), 0.0, 10.0)
-    assert ok["tilt_ok"] and ok["gaps_ok"]
+    assert ok["tilt_ok"] and ok["gaps_ok"] and ok["geofence_ok"]
     assert ok["max_pendulum_tilt_deg"] == pytest.approx(math.degrees(math.asin(0.01 / 0.39)))
     r = np.full(len(t), 0.01)
     r[500] = 0.30  # asin(0.30/0.39) = 50°
     assert not soak.balanced_check(_frames(t, r), 0.0, 10.0)["tilt_ok"]
+    low = _frames(t, np.zeros(len(t)))
+    low["z_m"][700] = 0.05  # on the floor
+    check = soak.balanced_check(low, 0.0, 10.0)
+    assert not check["geofence_ok"] and check["min_z_m"] == 0.05
+    assert check["outside_geofence_s"] == [pytest.approx(7.0)]
     gap = np.concatenate([t[:300], t[300:] + 1.5])
     assert not soak.balanced_check(_frames(gap, np.zeros(len(gap))), 0.0, 20.0)["gaps_ok"]
 
