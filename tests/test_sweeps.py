@@ -78,13 +78,21 @@ def test_ideal_bound_without_simulation_reports_every_estimate() -> None:
 # --- latency -------------------------------------------------------------------------------
 
 
-def test_largest_balanced_latency_stops_at_the_first_failure() -> None:
-    points = [(30.0, True), (0.0, True), (20.0, False), (10.0, True)]
-    out = sweeps._largest_balanced(points)
-    assert out["max_balanced_latency_ms"] == 10.0
-    assert out["first_unbalanced_latency_ms"] == 20.0
-    assert out["balanced_above_first_failure_ms"] == [30.0]
-    assert sweeps._largest_balanced([(0.0, False)])["max_balanced_latency_ms"] is None
+def test_balanced_band_around_the_paper_latency() -> None:
+    grid = [0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0]
+    ok = [False, False, True, True, True, True, False, True, False]
+    band = sweeps.balanced_band(list(zip(grid, ok, strict=True)))
+    assert band["min_balanced_latency_ms"] == 20.0
+    assert band["max_balanced_latency_ms"] == 50.0
+    assert band["first_unbalanced_above_ms"] == 60.0
+    assert band["balanced_latencies_ms"] == [20.0, 30.0, 40.0, 50.0, 70.0]
+    # 40 ms itself failing: the band of the balanced latency nearest to it
+    near = sweeps.balanced_band([(0.0, True), (10.0, True), (40.0, False), (60.0, True)])
+    assert (near["min_balanced_latency_ms"], near["max_balanced_latency_ms"]) == (60.0, 60.0)
+    # balanced to the end of the grid: no failure above
+    top = sweeps.balanced_band([(30.0, True), (50.0, True)])
+    assert top["max_balanced_latency_ms"] == 50.0 and top["first_unbalanced_above_ms"] is None
+    assert sweeps.balanced_band([(0.0, False)])["max_balanced_latency_ms"] is None
 
 
 def test_latency_grid_and_cases() -> None:
@@ -107,8 +115,9 @@ def test_latency_sweep_two_latencies() -> None:
     assert ok[400.0] is False  # 400 ms is ~1.7 s of the rod's unstable time constants
     (limit,) = doc["limits"]
     assert limit["case"] == "adrc" and limit["scenario"] == "hover"
-    assert limit["first_unbalanced_latency_ms"] == (400.0 if ok[0.0] else 0.0)
+    assert limit["first_unbalanced_above_ms"] == (400.0 if ok[0.0] else None)
     assert limit["max_balanced_latency_ms"] == (0.0 if ok[0.0] else None)
+    assert limit["balanced_latencies_ms"] == ([0.0] if ok[0.0] else [])
     assert doc["settings"]["tau_hat_ms"] == pytest.approx(40.0)
     json.dumps(doc)  # JSON-able as it is
 

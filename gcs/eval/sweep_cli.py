@@ -378,14 +378,16 @@ def format_summary(doc: dict[str, Any]) -> str:
     kind = doc["sweep"]
     if kind == "latency":
         lines.append(
-            f"largest balanced latency (ms, contiguous from 0; τ̂ {doc['settings']['tau_hat_ms']})"
+            "balanced latency band around the paper's 40 ms (τ̂ "
+            f"{doc['settings']['tau_hat_ms']}): lowest and highest balanced, first failure above"
         )
-        lines.append(f"{'case':<12} {'scenario':<10} {'max_ok_ms':>9} {'first_fail_ms':>13}")
+        lines.append(f"{'case':<12} {'scenario':<10} {'from_ms':>7} {'to_ms':>6} {'fails_at':>8}")
         for row in doc["limits"]:
             lines.append(
                 f"{row['case']:<12} {row['scenario']:<10} "
-                f"{_fmt(row['max_balanced_latency_ms'], '{:.0f}'):>9} "
-                f"{_fmt(row['first_unbalanced_latency_ms'], '{:.0f}'):>13}"
+                f"{_fmt(row['min_balanced_latency_ms'], '{:.0f}'):>7} "
+                f"{_fmt(row['max_balanced_latency_ms'], '{:.0f}'):>6} "
+                f"{_fmt(row['first_unbalanced_above_ms'], '{:.0f}'):>8}"
             )
     elif kind == "knock":
         b = doc["ideal_bound"]

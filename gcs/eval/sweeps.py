@@ -118,21 +118,39 @@ def latency_grid_ms(
     return [round(min_ms + i * step_ms, 6) for i in range(count)]
 
 
-def _largest_balanced(points: list[tuple[float, bool]]) -> dict[str, Any]:
-    """Largest latency below the first failure, the first failure, and stray successes."""
-    points = sorted(points)
-    best, first_fail = None, None
-    for value, ok in points:
-        if not ok:
-            first_fail = value
-            break
-        best = value
-    above = [v for v, ok in points if ok and first_fail is not None and v > first_fail]
-    return {
-        "max_balanced_latency_ms": best,
-        "first_unbalanced_latency_ms": first_fail,
-        "balanced_above_first_failure_ms": above,
+PAPER_LATENCY_MS = 40.0
+
+
+def balanced_band(
+    points: Sequence[tuple[float, bool]], reference_ms: float = PAPER_LATENCY_MS
+) -> dict[str, Any]:
+    """The contiguous run of balanced grid latencies around `reference_ms` (the paper's
+    40 ms; the grid point nearest to it when it is not on the grid, or else the balanced
+    point nearest to it): its ends, the first failure above it, and every balanced latency.
+    `max_balanced_latency_ms` is where the controller stops balancing as latency grows."""
+    points = sorted((float(v), bool(ok)) for v, ok in points)
+    balanced = [v for v, ok in points if ok]
+    out: dict[str, Any] = {
+        "max_balanced_latency_ms": None,
+        "min_balanced_latency_ms": None,
+        "first_unbalanced_above_ms": None,
+        "balanced_latencies_ms": balanced,
     }
+    if not balanced:
+        return out
+    values = [v for v, _ in points]
+    start = min(range(len(points)), key=lambda i: abs(values[i] - reference_ms))
+    if not points[start][1]:
+        start = values.index(min(balanced, key=lambda v: abs(v - reference_ms)))
+    lo = hi = start
+    while lo > 0 and points[lo - 1][1]:
+        lo -= 1
+    while hi + 1 < len(points) and points[hi + 1][1]:
+        hi += 1
+    out["min_balanced_latency_ms"] = values[lo]
+    out["max_balanced_latency_ms"] = values[hi]
+    out["first_unbalanced_above_ms"] = values[hi + 1] if hi + 1 < len(points) else None
+    return out
 
 
 def latency_sweep(
@@ -147,7 +165,8 @@ def latency_sweep(
     workers: int | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Every (case, scenario, latency) once. `knock_impulse_Ns` replaces the knocks' impulse
+    """Every (case, scenario, latency) once; per (case, scenario) the balanced band around
+    the paper's 40 ms (`balanced_band`). `knock_impulse_Ns` replaces the knocks' impulse
     (default: the scenario's, 0.01 N·s). `tau_hat`: None keeps the config's τ̂ (what a
     user would have configured: 40 ms), "match" sets τ̂ to each run's latency, a number is
     τ̂ in ms. Latencies are totals split 1 : 3 (mocap : link) like the paper profile."""
@@ -186,7 +205,7 @@ def latency_sweep(
                     "controller": case.controller,
                     "delay_comp": case.delay_comp,
                     "scenario": name,
-                    **_largest_balanced(points),
+                    **balanced_band(points),
                 }
             )
     return {
