@@ -444,13 +444,14 @@ def format_summary(doc: dict[str, Any]) -> str:
                 ("hover_error_rel", "hover-thrust error %", 100.0),
                 ("pendulum_length_m", "L mm", 1e3),
                 ("vehicle_mass_kg", "mass g", 1e3),
+                ("pos_sigma_mm", "noise mm", 1.0),
             ):
                 d = split[key]
                 if d["failed_mean"] is None or d["balanced_mean"] is None:
                     parts.append(f"{label} -")
                     continue
                 bad, ok = scale * d["failed_mean"], scale * d["balanced_mean"]
-                parts.append(f"{label} {bad:.1f} (balanced {ok:.1f})")
+                parts.append(f"{label} {bad:.3g} (balanced {ok:.3g})")
             lines.append(f"  {row['case']} failed flights' means: " + ", ".join(parts))
         for row in doc["summary"]:
             cells = [
