@@ -111,6 +111,7 @@ def _read_rrd(path: Path) -> dict[str, list]:
 # --------------------------------------------------------------------------- the paper
 
 
+@pytest.mark.realtime_flight
 def test_cli_sim_paper_flies_balanced_and_records(tmp_path):
     rrd = tmp_path / "paper.rrd"
     cfg = _config_file(tmp_path)
@@ -160,7 +161,10 @@ def test_cli_sim_paper_flies_balanced_and_records(tmp_path):
     ):
         assert entity in series, entity
     x_ref = np.array(series["/position/x_m/reference"])
-    assert x_ref.max() == pytest.approx(1.0, abs=1e-6)  # the step to (1, 0, 0.8)
+    # The step to (1, 0, 0.8) is in the recording. After touchdown the set-point is the
+    # measured position, a few mm off, so the series as a whole is not exactly 1.0 at most.
+    assert np.isclose(x_ref, 1.0, atol=1e-6).any()
+    assert x_ref.max() < 1.05
     assert np.array(series["/position/x_m/measured"]).max() > 0.9
     frames = np.load(folder / "frames.npz")
     assert len(frames["t_s"]) > 3000 and np.isfinite(frames["compute_s"]).all()
@@ -170,6 +174,7 @@ def test_cli_sim_paper_flies_balanced_and_records(tmp_path):
     assert len(compute_ms) > 3000 and np.median(compute_ms) < 2.0
 
 
+@pytest.mark.realtime_flight
 def test_ardupilot_path_flies_hover_balanced(tmp_path):
     result, files = _fly(
         tmp_path, "hover", duration_s=12.0, extra_args=["--autopilot", "ardupilot"]
