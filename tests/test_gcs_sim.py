@@ -161,8 +161,9 @@ def test_cli_sim_paper_flies_balanced_and_records(tmp_path):
     ):
         assert entity in series, entity
     x_ref = np.array(series["/position/x_m/reference"])
-    # The step to (1, 0, 0.8) is in the recording. After touchdown the set-point is the
-    # measured position, a few mm off, so the series as a whole is not exactly 1.0 at most.
+    # The step to (1, 0, 0.8) is in the recording. The series also carries the set-points of
+    # the phases around the mission, some taken from measured positions, so check the
+    # step's value rather than the series maximum.
     assert np.isclose(x_ref, 1.0, atol=1e-6).any()
     assert x_ref.max() < 1.05
     assert np.array(series["/position/x_m/measured"]).max() > 0.9
