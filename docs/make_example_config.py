@@ -23,7 +23,7 @@ HEADER = """\
 """
 
 COMMENTS = {
-    "control": "The control law (gcs/control/config.py, docs/readme/control.md).",
+    "control": "The control law (gcs/control/config.py, README.md, 'Control laws').",
     "control.controller": '"adrc" (the paper\'s cascade LADRC) or "lqr"; --controller',
     "control.pendulum_length_m": "pivot to the pendulum's centre of mass, L",
     "control.pivot_offset_m": "pivot height above the vehicle's centre of mass along Z_B",

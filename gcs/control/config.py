@@ -4,7 +4,7 @@ Frozen dataclasses validated in `__post_init__` (a `ValueError` naming the field
 `[control]` table of the TOML config maps onto `ControllerConfig` through
 `gcs.config_loader.build(ControllerConfig, table, "control")`; unknown keys are a
 `ConfigError` naming the dotted key. The defaults are the tuned values (see
-`docs/readme/control.md`).
+README.md, section "Control laws").
 """
 
 from __future__ import annotations
