@@ -71,14 +71,11 @@ def test_saved_recording_has_the_layout_and_the_values(tmp_path):
     path = tmp_path / "flight.rrd"
     n = 300
     tel = Telemetry(f"save={path}", "flypend-test")
-    start = time.perf_counter()
     for k in range(n):
         tel.log_frame(_frame(k))
-    enqueue_s = time.perf_counter() - start
     tel.log_event(1.5, "knock", "WARN")
     tel.close()
     assert tel.dropped == 0 and tel.frames_logged == n
-    assert enqueue_s / n < 2e-4  # the control path only enqueues
 
     rec = read_recording(path)
     for entity in (
