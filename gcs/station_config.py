@@ -80,7 +80,9 @@ class StationConfig:
     # Failsafes.
     estimate_timeout_s: float = 0.1
     mocap_lost_land_s: float = 0.5
-    heartbeat_timeout_s: float = 2.0
+    # 1 Hz heartbeats: 2.5 s rides out one lost heartbeat on a lossy link and still notices
+    # a dead vehicle within 3 s of its last one.
+    heartbeat_timeout_s: float = 2.5
     fallen_lean_deg: float = 30.0
     # After a fall: hover this long with balancing off, then land.
     fall_hover_s: float = 1.0

@@ -283,7 +283,11 @@ def test_geofence_breach_lands_inside_the_fence():
 def test_heartbeat_lost_aborts_immediately():
     f = Flight()
     f.to_mission()
-    f.link = replace(f.link, heartbeat_age_s=2.5)
+    timeout_s = f.sup.config.heartbeat_timeout_s
+    assert 2.0 < timeout_s <= 3.0  # one lost 1 Hz heartbeat is ridden out; noticed within 3 s
+    f.link = replace(f.link, heartbeat_age_s=timeout_s - 0.1)
+    assert f.run(0.02).phase is Phase.MISSION
+    f.link = replace(f.link, heartbeat_age_s=timeout_s + 0.1)
     out = f.run(0.02)
     assert out.phase is Phase.ABORTED and out.output is Output.NONE
     assert f.sup.exit_code == 1 and "heartbeat lost" in f.texts()[-1]
