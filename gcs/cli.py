@@ -12,10 +12,12 @@ failsafe, a fall or an abort, 2 bad usage, 130 interrupted (Ctrl-C: lands first)
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any, NoReturn
 
 PROG = "flypend-gcs"
@@ -190,6 +192,7 @@ def run(argv: Sequence[str] | None = None) -> int:
     try:
         result = fly(plan)
     except StationError as exc:
+        _remove_if_empty(run_files.folder)
         raise UsageError(str(exc)) from None
     except SimLaunchError as exc:
         print(f"{PROG}: {exc}", file=sys.stderr)
@@ -198,6 +201,12 @@ def run(argv: Sequence[str] | None = None) -> int:
     if plan.telemetry_sink.startswith("save="):
         print(f"recording: rerun {plan.telemetry_sink.removeprefix('save=')}")
     return result.exit_code
+
+
+def _remove_if_empty(folder: Path) -> None:
+    """A flight that never started (bad link, port in use) leaves no empty run folder."""
+    with contextlib.suppress(OSError):
+        folder.rmdir()
 
 
 def _print_summary(result: Any, mission: Any, run_files: Any) -> None:

@@ -55,6 +55,8 @@ def _one_line_usage_error(proc, pattern):
 )
 def test_bad_flags_are_one_line_and_exit_2(tmp_path, args, pattern):
     _one_line_usage_error(_gcs(args, tmp_path), pattern)
+    runs = tmp_path / "runs"
+    assert not runs.exists() or not any(runs.iterdir())  # no empty run folder left behind
 
 
 def test_bad_config_key_names_the_key(tmp_path):
