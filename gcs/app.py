@@ -692,7 +692,15 @@ def fly(plan: FlightPlan) -> FlightResult:
     try:
         link_conn = "udpin:127.0.0.1:0" if plan.sim is not None else st.link
         try:
-            link = MavLink(link_conn, signing_key=plan.signing_key, tlog_path=files.tlog)
+            link = MavLink(
+                link_conn,
+                signing_key=plan.signing_key,
+                tlog_path=files.tlog,
+                # Signing timestamps must keep increasing across runs (specs/mavlink.md).
+                signing_timestamp_path=(
+                    Path(st.runs_dir) / "signing_timestamp" if plan.signing_key else None
+                ),
+            )
         except LinkError as exc:
             raise StationError(str(exc)) from None
         bind = "127.0.0.1:0" if plan.sim is not None else st.mocap_bind
