@@ -12,9 +12,14 @@ import math
 
 import numpy as np
 
-from gcs.control.config import AltitudeLoopConfig, DelayCompensationConfig, Discretisation
+from gcs.control.config import (
+    AltitudeLoopConfig,
+    ControllerConfig,
+    DelayCompensationConfig,
+    Discretisation,
+)
 from gcs.control.ladrc import LADRCLoop
-from gcs.control.types import AttitudeCommand
+from gcs.control.types import AttitudeCommand, RefSample
 from motion_capture import frames
 
 
@@ -72,6 +77,55 @@ def make_command(
         thrust_norm=thrust,
         thrust_norm_level=thrust * tilt_cos,
     )
+
+
+def hover_tilt(
+    ref: RefSample, hover: tuple[LADRCLoop, LADRCLoop], config: ControllerConfig
+) -> tuple[float, float]:
+    """Virtual tilts of the position-only (not balancing) loops, within the tilt limit."""
+    g = config.gravity_m_s2
+    v = (
+        hover[0].control(ref.pos_m[0], ref.vel_m_s[0], g, ref.acc_m_s2[0]),
+        hover[1].control(ref.pos_m[1], ref.vel_m_s[1], g, ref.acc_m_s2[1]),
+    )
+    return limit_tilt(*v, config.tilt_limit_rad)
+
+
+def vehicle_command(
+    t_s: float,
+    v: tuple[float, float],
+    z_m: float,
+    ref: RefSample,
+    *,
+    hover: tuple[LADRCLoop, LADRCLoop],
+    altitude: AltitudeLoop,
+    config: ControllerConfig,
+    yaw_measured_rad: float,
+    yaw_setpoint_rad: float,
+) -> AttitudeCommand:
+    """The command for the virtual tilts `v` that both controllers end every update with.
+
+    The hover observers are fed the tilt actually commanded (so they stay ready for a
+    bumpless switch), the altitude loop runs, the tilts map through the yaw chosen by
+    `config.tilt_yaw_source`, and the altitude observer is fed the thrust after limits.
+    """
+    v_x, v_y = v
+    g = config.gravity_m_s2
+    hover[0].apply(t_s, g * v_x)
+    hover[1].apply(t_s, g * v_y)
+    thrust_level = altitude.update(t_s, z_m, ref.pos_m[2], ref.vel_m_s[2], ref.acc_m_s2[2])
+    mapping_yaw = yaw_measured_rad if config.tilt_yaw_source == "measured" else yaw_setpoint_rad
+    cmd = make_command(
+        t_s,
+        v_x,
+        v_y,
+        mapping_yaw,
+        yaw_setpoint_rad,
+        thrust_level,
+        config.altitude.thrust_max_norm,
+    )
+    altitude.applied(t_s, cmd.thrust_norm_level)
+    return cmd
 
 
 class RateGate:

@@ -28,9 +28,10 @@ import numpy as np
 from gcs.control.attitude import (
     AltitudeLoop,
     RateGate,
+    hover_tilt,
     limit_tilt,
     limit_tilt_rate,
-    make_command,
+    vehicle_command,
     yaw_of,
 )
 from gcs.control.config import ControllerConfig
@@ -204,7 +205,6 @@ class CascadeADRC:
         if self._last_cmd is not None and self._t_last_s is not None and t <= self._t_last_s:
             return self._last_cmd
         c = self.config
-        g = c.gravity_m_s2
         x, y, z = (float(v) for v in meas.pos_m)
         yaw_m = yaw_of(meas.quat_wxyz)
         r, s = float(meas.r_m), float(meas.s_m)
@@ -247,11 +247,7 @@ class CascadeADRC:
             self._xh.update(t, x)
             self._yh.update(t, y)
             if not self._balancing:
-                hover_v = (
-                    self._xh.control(ref.pos_m[0], ref.vel_m_s[0], g, ref.acc_m_s2[0]),
-                    self._yh.control(ref.pos_m[1], ref.vel_m_s[1], g, ref.acc_m_s2[1]),
-                )
-                self._v = limit_tilt(*hover_v, c.tilt_limit_rad)
+                self._v = hover_tilt(ref, (self._xh, self._yh), c)
 
         if self._balancing and self._outer_gate.due(t):
             self._outer_step(t, x, y, r_obs, s_obs, ref)
@@ -281,20 +277,17 @@ class CascadeADRC:
         if pendulum_ok:
             self._r.apply(t, b_r * v_x)
             self._s.apply(t, b_s * v_y)
-        self._xh.apply(t, g * v_x)
-        self._yh.apply(t, g * v_y)
-
-        thrust_level = self._alt.update(t, z, ref.pos_m[2], ref.vel_m_s[2], ref.acc_m_s2[2])
-        cmd = make_command(
+        cmd = vehicle_command(
             t,
-            v_x,
-            v_y,
-            yaw_m if c.tilt_yaw_source == "measured" else self._yaw_setpoint_rad,
-            self._yaw_setpoint_rad,
-            thrust_level,
-            c.altitude.thrust_max_norm,
+            self._v,
+            z,
+            ref,
+            hover=(self._xh, self._yh),
+            altitude=self._alt,
+            config=c,
+            yaw_measured_rad=yaw_m,
+            yaw_setpoint_rad=self._yaw_setpoint_rad,
         )
-        self._alt.applied(t, cmd.thrust_norm_level)
         self._last_cmd = cmd
         return cmd
 

@@ -34,9 +34,10 @@ import scipy.linalg
 from gcs.control.attitude import (
     AltitudeLoop,
     RateGate,
+    hover_tilt,
     limit_tilt,
     limit_tilt_rate,
-    make_command,
+    vehicle_command,
     yaw_of,
 )
 from gcs.control.config import ControllerConfig, LQRConfig
@@ -222,11 +223,7 @@ class LQRController:
             self._xh.update(t, x)
             self._yh.update(t, y)
             if not self._balancing:
-                hv = (
-                    self._xh.control(ref.pos_m[0], ref.vel_m_s[0], g, ref.acc_m_s2[0]),
-                    self._yh.control(ref.pos_m[1], ref.vel_m_s[1], g, ref.acc_m_s2[1]),
-                )
-                self._v = limit_tilt(*hv, c.tilt_limit_rad)
+                self._v = hover_tilt(ref, (self._xh, self._yh), c)
 
         filter_ready = self._t_filter_s is not None and t > self._t_filter_s
         if pendulum_ok and filter_ready and self._gate.due(t):
@@ -247,19 +244,17 @@ class LQRController:
         v_x, v_y = self._v
         self._history[0].record(t, v_x)
         self._history[1].record(t, v_y)
-        self._xh.apply(t, g * v_x)
-        self._yh.apply(t, g * v_y)
-        thrust_level = self._alt.update(t, z, ref.pos_m[2], ref.vel_m_s[2], ref.acc_m_s2[2])
-        cmd = make_command(
+        cmd = vehicle_command(
             t,
-            v_x,
-            v_y,
-            yaw_m if c.tilt_yaw_source == "measured" else self._yaw_setpoint_rad,
-            self._yaw_setpoint_rad,
-            thrust_level,
-            c.altitude.thrust_max_norm,
+            self._v,
+            z,
+            ref,
+            hover=(self._xh, self._yh),
+            altitude=self._alt,
+            config=c,
+            yaw_measured_rad=yaw_m,
+            yaw_setpoint_rad=self._yaw_setpoint_rad,
         )
-        self._alt.applied(t, cmd.thrust_norm_level)
         self._last_cmd = cmd
         return cmd
 
