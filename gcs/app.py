@@ -39,6 +39,7 @@ from gcs.flight_log import (
     timing_summary,
     write_json,
 )
+from gcs.frame_store import FrameStore
 from gcs.link import ARDUCOPTER_MODE_GUIDED_NOGPS, PX4_MAIN_MODE_OFFBOARD
 from gcs.metrics import FlightLog, compute_metrics, pendulum_tilt_from_rs
 from gcs.mission import MAV_CMD_USER_1, KnockSchedule, knock_command_params, start_position
@@ -83,7 +84,7 @@ class FlightResult:
     interrupted: bool
     mission_completed: bool
     frames: FrameRecorder
-    setpoint_ages_s: list[float] = field(default_factory=list)
+    setpoint_ages_s: np.ndarray = field(default_factory=lambda: np.empty(0))
     vehicle_armed: bool = False  # at the end: the last heartbeat, or a newer arm/disarm ACK
     vehicle_landed_state: int = 0  # MAV_LANDED_STATE at the end (1 on the ground)
 
@@ -144,10 +145,15 @@ class GroundStation:
             if settings.run_files is not None
             else None
         )
-        self.frames = FrameRecorder()
+        # Per-frame rows stay in memory one block at a time, the rest goes to the run
+        # folder until the end of the flight (no run folder: all in memory).
+        files = settings.run_files
+        self.frames = FrameRecorder(spill_path=files.frames_spill if files else None)
         # Per set-point written: seconds since the newest mocap datagram (grows in a stall).
-        self.setpoint_ages_s: list[float] = []
-        self.log = FlightLog()
+        self.setpoint_ages = FrameStore(
+            ("age_s",), spill_path=files.setpoint_ages_spill if files else None
+        )
+        self.log = FlightLog(spill_path=files.flight_log_spill if files else None)
         self.knocks = KnockSchedule(self.mission.knocks)
         self.engage: Any | None = None
         self._stop_requests = 0
@@ -366,7 +372,7 @@ class GroundStation:
         if self._cmd is not None and self.link.can_transmit:
             self.link.send_attitude_target(self._cmd)
             if self._last_recv_s is not None:
-                self.setpoint_ages_s.append(self.clock() - self._last_recv_s)
+                self.setpoint_ages.append((self.clock() - self._last_recv_s,))
         nxt = self._next_send_s + self._period_s
         self._next_send_s = nxt if nxt > now - self._period_s else now + self._period_s
 
@@ -578,6 +584,8 @@ class GroundStation:
             self.link.close()
         with contextlib.suppress(Exception):
             self.mocap.close()
+        for store in (self.frames.store, self.log.rows, self.setpoint_ages):
+            store.close()  # what was spilled stays on disk until _result
 
     def _result(self, wall_s: float) -> FlightResult:
         sup = self.supervisor
@@ -585,7 +593,8 @@ class GroundStation:
         self.log.sim_seconds = float(self.log.t_s[-1]) if len(self.log) else 0.0
         self.log.wall_seconds = wall_s
         metrics = compute_metrics(self.log, self.mission) if len(self.log) else None
-        timing = timing_summary(self.frames, self.setpoint_ages_s)
+        setpoint_ages_s = self.setpoint_ages.column("age_s")
+        timing = timing_summary(self.frames, setpoint_ages_s)
         timing["mocap"] = _as_dict(getattr(self.mocap, "counters", None))
         timing["link"] = _as_dict(getattr(self.link, "counters", None))
         exit_code = sup.exit_code
@@ -601,6 +610,9 @@ class GroundStation:
                 files.folder / "timing.json",
                 {k: v for k, v in timing.items() if not isinstance(v, dict)},
             )
+        # The run's files are written: the spill files go (frames' went in save()).
+        self.log.load_spill()
+        self.setpoint_ages.load_spill()
         if self.events is not None:
             self.events.close()
         return FlightResult(
@@ -614,7 +626,7 @@ class GroundStation:
             interrupted=sup.interrupted,
             mission_completed=sup.mission_completed,
             frames=self.frames,
-            setpoint_ages_s=self.setpoint_ages_s,
+            setpoint_ages_s=setpoint_ages_s,
             vehicle_armed=self._link_state(self.clock()).armed,
             vehicle_landed_state=int(self.link.status.landed_state),
         )

@@ -7,6 +7,11 @@ runs/<YYYYmmdd-HHMMSS>/
     events.log      one line per supervisor event: time, level, phase, text
     frames.npz      per-frame loop timing and what the station measured and commanded
     metrics.json    the metrics of specs/scenarios.md (missions with a name or file)
+    *.spill         only during a flight (or after a crash): the per-frame rows beyond the
+                    one block kept in memory, raw float64 (`gcs.frame_store.read_spill`):
+                    frames.spill (FRAME_COLUMNS), flight_log.spill
+                    (gcs.metrics.FLIGHT_LOG_COLUMNS), setpoint_ages.spill (one column);
+                    deleted once frames.npz and metrics.json are written
 """
 
 from __future__ import annotations
@@ -14,11 +19,14 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+from gcs.frame_store import FrameStore
 
 
 def new_run_dir(runs_dir: str | Path, now: _dt.datetime | None = None) -> Path:
@@ -59,6 +67,18 @@ class RunFiles:
     @property
     def metrics(self) -> Path:
         return self.folder / "metrics.json"
+
+    @property
+    def frames_spill(self) -> Path:
+        return self.folder / "frames.spill"
+
+    @property
+    def flight_log_spill(self) -> Path:
+        return self.folder / "flight_log.spill"
+
+    @property
+    def setpoint_ages_spill(self) -> Path:
+        return self.folder / "setpoint_ages.spill"
 
 
 class EventLog:
@@ -110,31 +130,36 @@ FRAME_COLUMNS = (
 )
 
 
-@dataclass
 class FrameRecorder:
-    """Per-frame numbers, one tuple per frame (an append is all the hot path pays)."""
+    """Per-frame numbers (`FRAME_COLUMNS`), one row per frame, in a `FrameStore`.
 
-    rows: list[tuple[float, ...]] = field(default_factory=list)
+    With a `spill_path` at most one block of rows is in memory, the rest in that file;
+    `save` writes frames.npz and deletes the file (the rows come back into memory).
+    """
+
+    def __init__(self, spill_path: str | Path | None = None) -> None:
+        self.store = FrameStore(FRAME_COLUMNS, spill_path=spill_path)
 
     def add(self, *values: float) -> None:
-        self.rows.append(values)
+        self.store.append(values)
 
     def __len__(self) -> int:
-        return len(self.rows)
+        return len(self.store)
 
     def array(self) -> np.ndarray:
-        return np.array(self.rows, dtype=float).reshape(-1, len(FRAME_COLUMNS))
+        return self.store.array()
 
     def column(self, name: str) -> np.ndarray:
-        return self.array()[:, FRAME_COLUMNS.index(name)]
+        return self.store.column(name)
 
     def save(self, path: str | Path) -> None:
         a = self.array()
         np.savez_compressed(path, **{name: a[:, i] for i, name in enumerate(FRAME_COLUMNS)})
+        self.store.load_spill()
 
 
 def timing_summary(
-    recorder: FrameRecorder, setpoint_ages_s: list[float] | None = None
+    recorder: FrameRecorder, setpoint_ages_s: ArrayLike | None = None
 ) -> dict[str, float | int]:
     """Median / p99 / max of compute time, frame age (per set-point) and jitter, in ms."""
     if not len(recorder):
@@ -142,8 +167,9 @@ def timing_summary(
     a = recorder.array()
     compute = a[:, FRAME_COLUMNS.index("compute_s")] * 1e3
     sent = a[:, FRAME_COLUMNS.index("sent")] > 0.5
-    if setpoint_ages_s:
-        age = np.asarray(setpoint_ages_s) * 1e3
+    ages_s = np.asarray(setpoint_ages_s, dtype=float) if setpoint_ages_s is not None else None
+    if ages_s is not None and ages_s.size:
+        age = ages_s.reshape(-1) * 1e3
     else:
         age = a[sent, FRAME_COLUMNS.index("frame_age_s")] * 1e3
     jitter = a[:, FRAME_COLUMNS.index("jitter_s")] * 1e3

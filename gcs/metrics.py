@@ -20,9 +20,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from gcs.frame_store import FrameStore
 
 if TYPE_CHECKING:
     from gcs.scenarios import Scenario
@@ -67,7 +70,21 @@ class SettlingBands:
     position_m: float = 0.020
 
 
-# Column order of FlightLog rows.
+FLIGHT_LOG_COLUMNS: tuple[str, ...] = (
+    "t_s",
+    "x_m",
+    "y_m",
+    "z_m",
+    "x_ref_m",
+    "y_ref_m",
+    "z_ref_m",
+    "r_m",
+    "s_m",
+    "pendulum_tilt_rad",
+    "cmd_roll_rad",
+    "cmd_pitch_rad",
+    "vehicle_tilt_rad",
+)
 _T, _X, _Y, _Z, _XR, _YR, _ZR, _R, _S, _PTILT, _ROLL, _PITCH, _VTILT = range(13)
 
 
@@ -76,15 +93,21 @@ class FlightLog:
     """One row per control frame, plus how the run ended.
 
     `fallen` is the simulator's own latch (tilt > 45° at any physics step, even between
-    frames); the station leaves it False and relies on `pendulum_tilt_rad`.
+    frames); the station leaves it False and relies on `pendulum_tilt_rad`. The rows
+    (`FLIGHT_LOG_COLUMNS`) are kept in a `FrameStore`: with a `spill_path` (the station)
+    at most one block is in memory, the rest in that file until `load_spill()`.
     """
 
-    rows: list[tuple[float, ...]] = field(default_factory=list)
     finished: bool = False
     fallen: bool = False
     sim_seconds: float | None = None
     wall_seconds: float | None = None
-    _array: np.ndarray | None = field(default=None, repr=False)
+    spill_path: Path | None = None
+    _store: FrameStore = field(init=False, repr=False, compare=False)
+    _array: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        self._store = FrameStore(FLIGHT_LOG_COLUMNS, spill_path=self.spill_path)
 
     def append(
         self,
@@ -98,7 +121,7 @@ class FlightLog:
         cmd_pitch_rad: float,
         vehicle_tilt_rad: float = math.nan,
     ) -> None:
-        self.rows.append(
+        self._store.append(
             (
                 t_s,
                 float(pos_m[0]),
@@ -118,12 +141,22 @@ class FlightLog:
         self._array = None
 
     def __len__(self) -> int:
-        return len(self.rows)
+        return len(self._store)
+
+    @property
+    def rows(self) -> FrameStore:
+        """The rows: `len(rows)`, `rows[i]` (a tuple in column order), `rows.array()`."""
+        return self._store
+
+    def load_spill(self) -> None:
+        """Bring spilled rows back into memory and delete the spill file (end of a flight)."""
+        self._store.load_spill()
+        self.spill_path = None
 
     @property
     def array(self) -> np.ndarray:
         if self._array is None:
-            self._array = np.array(self.rows, dtype=float).reshape(-1, 13)
+            self._array = self._store.array()
         return self._array
 
     @property
