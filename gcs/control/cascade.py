@@ -35,6 +35,7 @@ from gcs.control.attitude import (
     yaw_of,
 )
 from gcs.control.config import ControllerConfig
+from gcs.control.delay_estimator import LoopDelayEstimator
 from gcs.control.ladrc import LADRCLoop
 from gcs.control.types import AttitudeCommand, Measurement, RefSample
 from motion_capture import frames
@@ -167,6 +168,11 @@ class CascadeADRC:
         self._xh = LADRCLoop(c.no_pendulum_position, c.delay, disc)
         self._yh = LADRCLoop(c.no_pendulum_position, c.delay, disc)
         self._alt = AltitudeLoop(c.altitude, c.delay, disc, c.gravity_m_s2)
+        self._delay_estimator = (
+            LoopDelayEstimator(c.delay)
+            if c.delay.method == "model" and c.delay.estimate_horizon
+            else None
+        )
         self._middle_gate = RateGate(c.pendulum.rate_hz)
         self._outer_gate = RateGate(c.position.rate_hz)
         self._hover_gate = RateGate(c.no_pendulum_position.rate_hz)
@@ -252,7 +258,11 @@ class CascadeADRC:
         if self._balancing and self._outer_gate.due(t):
             self._outer_step(t, x, y, r_obs, s_obs, ref)
 
-        if pendulum_ok and self._middle_gate.due(t):
+        middle_due = self._middle_gate.due(t) if pendulum_ok else False
+        if self._delay_estimator is not None and (middle_due or not pendulum_ok):
+            self._set_horizon(self._delay_estimator.observe(t, tilt_x, tilt_y))
+
+        if middle_due:
             measured = c.delay.method == "model" and c.delay.measured_tilt_input
             self._r.update(t, r_obs, b_r * tilt_x if measured else None)
             self._s.update(t, s_obs, b_s * tilt_y if measured else None)
@@ -274,6 +284,8 @@ class CascadeADRC:
                 self._y.loop.apply(t, gains.b_x * s_obs)
 
         v_x, v_y = self._v
+        if self._delay_estimator is not None:
+            self._delay_estimator.command(t, v_x, v_y)
         if pendulum_ok:
             self._r.apply(t, b_r * v_x)
             self._s.apply(t, b_s * v_y)
@@ -290,6 +302,13 @@ class CascadeADRC:
         )
         self._last_cmd = cmd
         return cmd
+
+    def _set_horizon(self, horizon_s: float) -> None:
+        if horizon_s == self._r.horizon_s:
+            return
+        for loop in (self._r, self._s, self._x.loop, self._y.loop, self._xh, self._yh):
+            loop.set_horizon(horizon_s)
+        self._alt.loop.set_horizon(horizon_s)
 
     def _outer_step(self, t: float, x: float, y: float, r: float, s: float, ref: RefSample):
         c = self.config
@@ -392,6 +411,7 @@ class CascadeADRC:
         out["r_ref_m"], out["s_ref_m"] = self._pendulum_ref_m
         out["b_r"], out["b_s"], out["b_x"] = self._gains.b_r, self._gains.b_s, self._gains.b_x
         out["balancing"] = 1.0 if self._balancing else 0.0
+        out["loop_delay_s"] = self._r.horizon_s
         return out
 
 

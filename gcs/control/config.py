@@ -76,7 +76,7 @@ class PendulumLoopConfig(LoopBandwidths):
     """
 
     omega_c_rad_s: float = 6.0
-    omega_o_rad_s: float = 14.0
+    omega_o_rad_s: float = 11.0
     rate_hz: float = 100.0
     lever_compensation: bool = True
     model_assisted: bool = True
@@ -180,12 +180,25 @@ class DelayCompensationConfig:
     command sent τ̂ + lag earlier; the prediction then starts from that measured tilt,
     its difference from the modelled one decaying with `attitude_time_constant_s`
     (large, rate-limited attitude moves lag more than the small-signal 50 ms).
+
+    `estimate_horizon` ("model" only): the horizon starts at latency_s + actuator_lag_s
+    and is then measured in flight (`delay_estimator.LoopDelayEstimator`): the delay
+    from a tilt command sent to that tilt seen in the mocap, which is exactly what the
+    predictor runs over, searched in `horizon_range_s` over the last
+    `estimate_window_s`, moving at most `estimate_slew` seconds per second.
     """
 
     @property
     def horizon_s(self) -> float:
-        """Prediction horizon of the "model" method."""
+        """Initial (or fixed) prediction horizon of the "model" method."""
         return self.latency_s + self.actuator_lag_s
+
+    @property
+    def max_horizon_s(self) -> float:
+        """The longest horizon the loops may be asked to predict over."""
+        if self.method == "model" and self.estimate_horizon:
+            return max(self.horizon_s, self.horizon_range_s[1])
+        return self.horizon_s
 
     method: DelayMethod = "model"
     latency_s: float = 0.040
@@ -194,8 +207,19 @@ class DelayCompensationConfig:
     measured_tilt_input: bool = True
     td_r0_m_s2: float = 300.0
     td_h0_s: float = 0.02
+    estimate_horizon: bool = True
+    horizon_range_s: tuple[float, float] = (0.04, 0.25)
+    estimate_window_s: float = 0.5
+    estimate_slew: float = 0.2
 
     def __post_init__(self) -> None:
+        lo, hi = self.horizon_range_s
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi <= 0.5):
+            raise ValueError(
+                f"horizon_range_s must be 0 < lo < hi <= 0.5, got {self.horizon_range_s!r}"
+            )
+        _positive("estimate_window_s", self.estimate_window_s)
+        _positive("estimate_slew", self.estimate_slew)
         if self.method not in ("model", "td", "none"):
             raise ValueError(f"method {self.method!r}: expected 'model', 'td' or 'none'")
         _non_negative("latency_s", self.latency_s)

@@ -47,7 +47,7 @@ class LADRCLoop:
         self.linear_gain_1_s2 = float(linear_gain_1_s2)
         self.u_limits = u_limits
         self.td = TrackingDifferentiator(delay.td_r0_m_s2, delay.td_h0_s, self.period_s)
-        self.history = InputHistory(keep_s=delay.horizon_s + 4.0 * self.period_s)
+        self.history = InputHistory(keep_s=delay.max_horizon_s + 4.0 * self.period_s)
         self._t_last_s: float | None = None
         self.state = (0.0, 0.0, 0.0)
 
@@ -64,6 +64,11 @@ class LADRCLoop:
         self.history.reset(w_hold)
         self._t_last_s = float(t_s)
         self.state = (float(y), float(y_dot), float(f))
+
+    def set_horizon(self, horizon_s: float) -> None:
+        """Predict over `horizon_s` from now on (method "model"; the measured loop delay)."""
+        if self.method == "model":
+            self.horizon_s = min(float(horizon_s), self.history.keep_s - 4.0 * self.period_s)
 
     def match_output(
         self, u_now: float, b: float, ref: float, ref_dot: float = 0.0, ref_ddot: float = 0.0

@@ -41,6 +41,7 @@ from gcs.control.attitude import (
     yaw_of,
 )
 from gcs.control.config import ControllerConfig, LQRConfig
+from gcs.control.delay_estimator import LoopDelayEstimator
 from gcs.control.ladrc import LADRCLoop
 from gcs.control.predictor import InputHistory
 from gcs.control.td import TrackingDifferentiator
@@ -143,7 +144,7 @@ class LQRController:
         self._kf = [
             _AxisKalman(c.pendulum_length_m, c.gravity_m_s2, period, c.lqr) for _ in range(2)
         ]
-        keep = c.delay.horizon_s + 4.0 * period
+        keep = c.delay.max_horizon_s + 4.0 * period
         self._history = [InputHistory(keep), InputHistory(keep)]
         self._tds = [
             TrackingDifferentiator(c.delay.td_r0_m_s2, c.delay.td_h0_s, period) for _ in range(4)
@@ -153,6 +154,12 @@ class LQRController:
         self._hover_gate = RateGate(c.no_pendulum_position.rate_hz)
         self._gate = RateGate(c.lqr.rate_hz)
         self._alt = AltitudeLoop(c.altitude, c.delay, c.eso_discretisation, c.gravity_m_s2)
+        self._delay_estimator = (
+            LoopDelayEstimator(c.delay)
+            if c.delay.method == "model" and c.delay.estimate_horizon
+            else None
+        )
+        self._horizon_s = c.delay.horizon_s
         self._requested = c.auto_engage and not c.no_pendulum
         self._balancing = False
         self._yaw_setpoint_rad: float | None = c.yaw_setpoint_rad
@@ -196,10 +203,13 @@ class LQRController:
         if first:
             self._xh.reset(t, x)
             self._yh.reset(t, y)
+        n_x, n_y, n_z = frames.rotate(meas.quat_wxyz, _E_Z)
         if pendulum_ok and c.pendulum.lever_compensation:
             # the same lever-arm compensated pendulum output as the cascade (cascade.py)
-            n_x, n_y, _ = frames.rotate(meas.quat_wxyz, _E_Z)
             r, s = r + 0.75 * c.pivot_offset_m * n_x, s + 0.75 * c.pivot_offset_m * n_y
+        if self._delay_estimator is not None:
+            tilt_x, tilt_y = n_x / max(n_z, 0.1), n_y / max(n_z, 0.1)
+            self._set_horizon(self._delay_estimator.observe(t, tilt_x, tilt_y))
         if pendulum_ok and self._t_filter_s is None:
             for kf, (p, q) in zip(self._kf, ((r, x), (s, y)), strict=True):
                 kf.state = np.array([p, 0.0, q, 0.0])
@@ -242,6 +252,8 @@ class LQRController:
             self._t_cmd_s = t
 
         v_x, v_y = self._v
+        if self._delay_estimator is not None:
+            self._delay_estimator.command(t, v_x, v_y)
         self._history[0].record(t, v_x)
         self._history[1].record(t, v_y)
         cmd = vehicle_command(
@@ -258,6 +270,13 @@ class LQRController:
         self._last_cmd = cmd
         return cmd
 
+    def _set_horizon(self, horizon_s: float) -> None:
+        if horizon_s == self._horizon_s:
+            return
+        self._horizon_s = horizon_s
+        for loop in (self._xh, self._yh, self._alt.loop):
+            loop.set_horizon(horizon_s)
+
     def _filter(self, t: float, values: tuple[float, float, float, float]) -> None:
         c = self.config
         assert self._t_filter_s is not None
@@ -266,7 +285,7 @@ class LQRController:
         self._t_filter_s = t
         method = c.delay.method
         tau = c.delay.latency_s
-        horizon = c.delay.horizon_s
+        horizon = self._horizon_s
         if method == "td":
             vals = []
             for td, val in zip(self._tds, values, strict=True):
@@ -290,4 +309,5 @@ class LQRController:
             out[f"{q}_z1"], out[f"{q}_z2"] = float(st[2]), float(st[3])
         out.update(self._alt.estimates())
         out["balancing"] = 1.0 if self._balancing else 0.0
+        out["loop_delay_s"] = self._horizon_s
         return out
