@@ -269,7 +269,7 @@ class ControllerConfig:
     pendulum_length_m: float = 0.39
     pivot_offset_m: float = 0.07
     gravity_m_s2: float = 9.81
-    tilt_limit_deg: float = 40.0
+    tilt_limit_deg: float = 45.0
     tilt_rate_limit_rad_s: float | None = 8.0
     yaw_setpoint_rad: float | None = None
     tilt_yaw_source: YawSource = "measured"
