@@ -14,7 +14,6 @@ below `MIN_COMMAND_VAR_RAD2`) or no clear minimum the estimate is held.
 
 from __future__ import annotations
 
-import bisect
 import math
 
 import numpy as np
@@ -22,6 +21,7 @@ import numpy as np
 from gcs.control.config import DelayCompensationConfig
 
 GRID_STEP_S = 0.005
+HISTORY_ROWS = 512  # commands kept before compaction (>= 0.25 s at any rate)
 HORIZON_QUANTUM_S = 0.001
 # (0.2°)²: below this the command barely moves and every candidate fits alike
 MIN_COMMAND_VAR_RAD2 = math.radians(0.2) ** 2
@@ -56,32 +56,39 @@ class LoopDelayEstimator:
         self._cmd_square = np.zeros(2)
         self._seen_s = 0.0
         self._t_last_s: float | None = None
-        self._t: list[float] = []
-        self._v: list[tuple[float, float]] = []
+        self._t = np.zeros(HISTORY_ROWS)
+        self._v = np.zeros((HISTORY_ROWS, 2))
+        self._n = 0
 
     def command(self, t_s: float, v_x: float, v_y: float) -> None:
         """Record the tilt command (virtual tilts) applied from `t_s` on."""
-        if self._t and t_s <= self._t[-1]:
-            self._v[-1] = (v_x, v_y)
+        n = self._n
+        if n and t_s <= self._t[n - 1]:
+            self._v[n - 1] = (v_x, v_y)
             return
-        self._t.append(t_s)
-        self._v.append((v_x, v_y))
-        cut = bisect.bisect_left(self._t, t_s - self.candidates_s[-1]) - 1
-        if cut > 0:
-            del self._t[:cut]
-            del self._v[:cut]
+        if n == len(self._t):
+            # keep the commands the longest candidate delay still reaches back to
+            first = max(int(np.searchsorted(self._t, t_s - self.candidates_s[-1])) - 1, 1)
+            kept = n - first
+            self._t[:kept] = self._t[first:n]
+            self._v[:kept] = self._v[first:n]
+            n = kept
+        self._t[n] = t_s
+        self._v[n] = (v_x, v_y)
+        self._n = n + 1
 
     def observe(self, t_s: float, tilt_x: float, tilt_y: float) -> float:
         """Feed the tilt measured in a mocap sample stamped `t_s`; returns `horizon_s`."""
-        if not self._t or self._t_last_s is None or t_s <= self._t_last_s:
+        n = self._n
+        if not n or self._t_last_s is None or t_s <= self._t_last_s:
             self._t_last_s = t_s if self._t_last_s is None else max(t_s, self._t_last_s)
             return self.horizon_s
         dt = t_s - self._t_last_s
         self._t_last_s = t_s
         if t_s - self.candidates_s[-1] < self._t[0]:
             return self.horizon_s  # not yet a command history as long as the grid
-        idx = np.searchsorted(self._t, t_s - self.candidates_s, side="right") - 1
-        sent = np.asarray(self._v)[np.maximum(idx, 0)]  # (n, 2)
+        idx = np.searchsorted(self._t[:n], t_s - self.candidates_s, side="right") - 1
+        sent = self._v[idx]  # (candidates, 2); idx >= 0 by the check above
         measured = np.array([tilt_x, tilt_y])
         residual = measured[:, None] - sent.T  # (2, n)
         a = min(dt / self.window_s, 1.0)
