@@ -424,8 +424,8 @@ def main(argv: list[str] | None = None) -> int:
         "--heartbeat-timeout-s",
         type=float,
         default=None,
-        help="the station's heartbeat failsafe (default: its own, 2 s, which one lost "
-        "heartbeat already trips at 1 %% loss; 4.5 tolerates two in a row)",
+        help="the station's heartbeat failsafe (default: its own, 2.5 s, which tolerates "
+        "one lost 1 Hz heartbeat; 4.5 tolerates two in a row)",
     )
     p.add_argument("--sample-s", type=float, default=5.0, help="RSS sampling period")
     p.add_argument("--window-s", type=float, default=60.0, help="timing window")

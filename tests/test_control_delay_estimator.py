@@ -97,6 +97,7 @@ def test_closed_loop_follows_a_slow_link():
     assert not fixed.metrics["balanced"]
     measured, cols = _hover("80", estimate=True)
     assert measured.metrics["balanced"]
+    assert measured.metrics["r_mae_mm"] < 15.0  # steady, not a limit cycle (7.1 mm measured)
     horizon = cols["est/loop_delay_s"]
     assert horizon[0] == pytest.approx(0.09)
     # transport 80 ms + the attitude loop's ~50 ms: the horizon settles well above 90 ms

@@ -306,9 +306,10 @@ class CascadeADRC:
     def _set_horizon(self, horizon_s: float) -> None:
         if horizon_s == self._r.horizon_s:
             return
-        for loop in (self._r, self._s, self._x.loop, self._y.loop, self._xh, self._yh):
+        # the loops driven by the tilt command; the outer loops (fed the measured lean)
+        # and the altitude loop (thrust) keep the configured horizon
+        for loop in (self._r, self._s, self._xh, self._yh):
             loop.set_horizon(horizon_s)
-        self._alt.loop.set_horizon(horizon_s)
 
     def _outer_step(self, t: float, x: float, y: float, r: float, s: float, ref: RefSample):
         c = self.config

@@ -274,7 +274,8 @@ class LQRController:
         if horizon_s == self._horizon_s:
             return
         self._horizon_s = horizon_s
-        for loop in (self._xh, self._yh, self._alt.loop):
+        # the loops driven by the tilt command; the altitude loop (thrust) keeps its own
+        for loop in (self._xh, self._yh):
             loop.set_horizon(horizon_s)
 
     def _filter(self, t: float, values: tuple[float, float, float, float]) -> None:
