@@ -72,6 +72,11 @@ class OuterAxis:
         self.gravity_m_s2 = config.gravity_m_s2
         self.flat_gain = 4.0 / 3.0 if self.config.output == "flat" else 0.0
         self.loop = LADRCLoop(config.position, config.delay, config.eso_discretisation)
+        if self.config.observer_input == "pendulum":
+            # input (b_x·r) and output (x + 4r/3) come from the same mocap sample: nothing
+            # to predict over (over the loop delay it turned 50-65 ms hovers into limit
+            # cycles of r ≈ 110 mm)
+            self.loop.set_horizon(0.0)
         self.ref_m = 0.0
         self.ref_rate_m_s = 0.0
         self.ref_acc_m_s2 = 0.0
