@@ -149,7 +149,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=_tau_hat,
         default=None,
         metavar="MS|match",
-        help="the compensation's latency estimate τ̂ in ms, or 'match' for the run's latency "
+        help="the compensation's latency estimate τ̂ in ms (where the in-flight estimate "
+        "starts), or 'match' for the run's latency "
         "(default: control.delay.latency_s of the config, 40 ms)",
     )
     p.add_argument(
