@@ -44,6 +44,12 @@ def limit_tilt_rate(
     return v_new
 
 
+def measured_virtual_tilt(n_x: float, n_y: float, n_z: float) -> tuple[float, float]:
+    """The virtual tilt (ẍ, ÿ)/g of level flight for a thrust axis n = R e_z (world)."""
+    n_z = max(n_z, 0.1)
+    return n_x / n_z, n_y / n_z
+
+
 def virtual_tilt_to_euler(v_x: float, v_y: float, yaw_rad: float) -> tuple[float, float]:
     """(roll, pitch) in radians whose thrust axis at yaw `yaw_rad` points along (v_x, v_y, 1)."""
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)

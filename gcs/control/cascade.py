@@ -31,6 +31,7 @@ from gcs.control.attitude import (
     hover_tilt,
     limit_tilt,
     limit_tilt_rate,
+    measured_virtual_tilt,
     vehicle_command,
     yaw_of,
 )
@@ -173,11 +174,7 @@ class CascadeADRC:
         self._xh = LADRCLoop(c.no_pendulum_position, c.delay, disc)
         self._yh = LADRCLoop(c.no_pendulum_position, c.delay, disc)
         self._alt = AltitudeLoop(c.altitude, c.delay, disc, c.gravity_m_s2)
-        self._delay_estimator = (
-            LoopDelayEstimator(c.delay)
-            if c.delay.method == "model" and c.delay.estimate_horizon
-            else None
-        )
+        self._delay_estimator = LoopDelayEstimator(c.delay) if c.delay.horizon_measured else None
         self._middle_gate = RateGate(c.pendulum.rate_hz)
         self._outer_gate = RateGate(c.position.rate_hz)
         self._hover_gate = RateGate(c.no_pendulum_position.rate_hz)
@@ -229,7 +226,7 @@ class CascadeADRC:
         else:
             r_obs, s_obs = r, s
         # the measured virtual tilt (ẍ, ÿ)/g of level flight
-        tilt_x, tilt_y = n_x / max(n_z, 0.1), n_y / max(n_z, 0.1)
+        tilt_x, tilt_y = measured_virtual_tilt(n_x, n_y, n_z)
         first = self._t_last_s is None
         self._t_last_s = t
         if self._yaw_setpoint_rad is None:

@@ -194,9 +194,14 @@ class DelayCompensationConfig:
         return self.latency_s + self.actuator_lag_s
 
     @property
+    def horizon_measured(self) -> bool:
+        """True when the loops' horizon follows the in-flight estimate."""
+        return self.method == "model" and self.estimate_horizon
+
+    @property
     def max_horizon_s(self) -> float:
         """The longest horizon the loops may be asked to predict over."""
-        if self.method == "model" and self.estimate_horizon:
+        if self.horizon_measured:
             return max(self.horizon_s, self.horizon_range_s[1])
         return self.horizon_s
 

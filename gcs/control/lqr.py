@@ -37,6 +37,7 @@ from gcs.control.attitude import (
     hover_tilt,
     limit_tilt,
     limit_tilt_rate,
+    measured_virtual_tilt,
     vehicle_command,
     yaw_of,
 )
@@ -154,11 +155,7 @@ class LQRController:
         self._hover_gate = RateGate(c.no_pendulum_position.rate_hz)
         self._gate = RateGate(c.lqr.rate_hz)
         self._alt = AltitudeLoop(c.altitude, c.delay, c.eso_discretisation, c.gravity_m_s2)
-        self._delay_estimator = (
-            LoopDelayEstimator(c.delay)
-            if c.delay.method == "model" and c.delay.estimate_horizon
-            else None
-        )
+        self._delay_estimator = LoopDelayEstimator(c.delay) if c.delay.horizon_measured else None
         self._horizon_s = c.delay.horizon_s
         self._requested = c.auto_engage and not c.no_pendulum
         self._balancing = False
@@ -208,7 +205,7 @@ class LQRController:
             # the same lever-arm compensated pendulum output as the cascade (cascade.py)
             r, s = r + 0.75 * c.pivot_offset_m * n_x, s + 0.75 * c.pivot_offset_m * n_y
         if self._delay_estimator is not None:
-            tilt_x, tilt_y = n_x / max(n_z, 0.1), n_y / max(n_z, 0.1)
+            tilt_x, tilt_y = measured_virtual_tilt(n_x, n_y, n_z)
             self._set_horizon(self._delay_estimator.observe(t, tilt_x, tilt_y))
         if pendulum_ok and self._t_filter_s is None:
             for kf, (p, q) in zip(self._kf, ((r, x), (s, y)), strict=True):
