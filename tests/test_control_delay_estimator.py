@@ -107,3 +107,40 @@ def test_closed_loop_follows_a_slow_link():
 def test_closed_loop_at_the_paper_latency_stays_near_the_configured_horizon():
     _, cols = _hover("paper", estimate=True)
     assert abs(float(np.median(cols["est/loop_delay_s"][-1000:])) - 0.09) <= 0.01
+
+
+@pytest.mark.parametrize("kind", ["adrc", "lqr"])
+def test_the_fit_runs_after_the_command_and_the_caller_cannot_change_the_result(kind, monkeypatch):
+    # The evaluator (like the station) runs the fit once the command is out, with
+    # `complete_sample`; a caller that never calls it gets it at the next `update`. Both
+    # must command exactly the same: fly a closed loop at 80 ms (so the horizon moves)
+    # and replay its measurements into a fresh controller without the call.
+    import gcs.eval.runner as runner
+
+    make = runner.make_controller
+    flown = []
+
+    def recording(kind_: str, config: ControllerConfig):
+        ctrl = make(kind_, config)
+        update = ctrl.update
+
+        def record(meas, ref):
+            cmd = update(meas, ref)
+            flown.append((meas, ref, (*cmd.quat_wxyz, cmd.thrust_norm)))
+            return cmd
+
+        ctrl.update = record
+        recording.config = config
+        return ctrl
+
+    monkeypatch.setattr(runner, "make_controller", recording)
+    result = run_scenario("hover", kind, "80", 0)
+    assert result.metrics["balanced"] and len(flown) > 1000
+
+    replay = make(kind, recording.config)
+    horizons = []
+    for meas, ref, sent in flown:
+        cmd = replay.update(meas, ref)
+        assert (*cmd.quat_wxyz, cmd.thrust_norm) == sent
+        horizons.append(replay.estimates()["loop_delay_s"])
+    assert max(horizons) - min(horizons) > 0.02  # the estimate moved

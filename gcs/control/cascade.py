@@ -36,7 +36,7 @@ from gcs.control.attitude import (
     yaw_of,
 )
 from gcs.control.config import ControllerConfig
-from gcs.control.delay_estimator import LoopDelayEstimator
+from gcs.control.delay_estimator import DeferredDelayFit, LoopDelayEstimator
 from gcs.control.ladrc import LADRCLoop
 from gcs.control.types import AttitudeCommand, Measurement, RefSample
 from motion_capture import frames
@@ -153,7 +153,7 @@ class OuterAxis:
         return self.ref_m + self.ref_rate_m_s * dt, self.ref_rate_m_s, self.ref_acc_m_s2
 
 
-class CascadeADRC:
+class CascadeADRC(DeferredDelayFit):
     """Cascade LADRC: `update(meas, ref) -> AttitudeCommand` once per mocap sample."""
 
     def __init__(self, config: ControllerConfig | None = None) -> None:
@@ -209,6 +209,7 @@ class CascadeADRC:
     # --- the step ----------------------------------------------------------------------
 
     def update(self, meas: Measurement, ref: RefSample) -> AttitudeCommand:
+        self.complete_sample()
         t = float(meas.t_s)
         if self._last_cmd is not None and self._t_last_s is not None and t <= self._t_last_s:
             return self._last_cmd
@@ -262,7 +263,7 @@ class CascadeADRC:
 
         middle_due = self._middle_gate.due(t) if pendulum_ok else False
         if self._delay_estimator is not None and (middle_due or not pendulum_ok):
-            self._set_horizon(self._delay_estimator.observe(t, tilt_x, tilt_y))
+            self._delay_estimator.defer(t, tilt_x, tilt_y)
 
         if middle_due:
             measured = c.delay.method == "model" and c.delay.measured_tilt_input

@@ -31,7 +31,12 @@ MIN_CONTRAST = 0.8
 
 class LoopDelayEstimator:
     """`command(t, v)` for every tilt command applied, `observe(t, tilt)` for every mocap
-    sample; `horizon_s` is the current estimate (starts at the configured horizon)."""
+    sample; `horizon_s` is the current estimate (starts at the configured horizon).
+
+    A controller that wants the fit off its command path hands the sample over with
+    `defer` and runs it with `flush` once the command is out; the new horizon then
+    applies from the next sample on.
+    """
 
     def __init__(self, delay: DelayCompensationConfig) -> None:
         lo, hi = delay.horizon_range_s
@@ -50,15 +55,29 @@ class LoopDelayEstimator:
         self._horizon_s = self.initial_s
         self.best_s: float | None = None
         n = len(self.candidates_s)
-        self._mean = np.zeros((2, n))
-        self._square = np.zeros((2, n))
-        self._cmd_mean = np.zeros(2)
-        self._cmd_square = np.zeros(2)
+        # exponential-window moments per candidate: rows (mean x, mean y, square x, square y)
+        self._moments = np.zeros((4, n))
+        self._sample = np.empty((4, n))
+        # the same moments of the command itself: (mean x, mean y, square x, square y)
+        self._cmd_moments = (0.0, 0.0, 0.0, 0.0)
         self._seen_s = 0.0
         self._t_last_s: float | None = None
         self._t = np.zeros(HISTORY_ROWS)
         self._v = np.zeros((HISTORY_ROWS, 2))
         self._n = 0
+        self._deferred: tuple[float, float, float] | None = None
+
+    def defer(self, t_s: float, tilt_x: float, tilt_y: float) -> None:
+        """Keep a mocap sample's tilt for `flush` (a later `defer` replaces it)."""
+        self._deferred = (t_s, tilt_x, tilt_y)
+
+    def flush(self) -> float | None:
+        """`observe` the deferred sample; its `horizon_s`, or None if none was waiting."""
+        sample = self._deferred
+        if sample is None:
+            return None
+        self._deferred = None
+        return self.observe(*sample)
 
     def command(self, t_s: float, v_x: float, v_y: float) -> None:
         """Record the tilt command (virtual tilts) applied from `t_s` on."""
@@ -88,20 +107,26 @@ class LoopDelayEstimator:
         if t_s - self.candidates_s[-1] < self._t[0]:
             return self.horizon_s  # not yet a command history as long as the grid
         idx = np.searchsorted(self._t[:n], t_s - self.candidates_s, side="right") - 1
-        sent = self._v[idx]  # (candidates, 2); idx >= 0 by the check above
-        measured = np.array([tilt_x, tilt_y])
-        residual = measured[:, None] - sent.T  # (2, n)
+        sent = self._v[idx].T  # (2, candidates); idx >= 0 by the check above
+        sample = self._sample
+        residual = np.subtract([[tilt_x], [tilt_y]], sent, out=sample[:2])
+        np.multiply(residual, residual, out=sample[2:])
         a = min(dt / self.window_s, 1.0)
-        self._mean += a * (residual - self._mean)
-        self._square += a * (residual * residual - self._square)
-        now = sent[0]
-        self._cmd_mean += a * (now - self._cmd_mean)
-        self._cmd_square += a * (now * now - self._cmd_square)
+        moments = self._moments
+        moments += a * (sample - moments)
+        c_x, c_y = float(sent[0, 0]), float(sent[1, 0])
+        m_x, m_y, q_x, q_y = self._cmd_moments
+        m_x += a * (c_x - m_x)
+        m_y += a * (c_y - m_y)
+        q_x += a * (c_x * c_x - q_x)
+        q_y += a * (c_y * c_y - q_y)
+        self._cmd_moments = (m_x, m_y, q_x, q_y)
         self._seen_s += dt
         if self._seen_s < self.window_s:
             return self.horizon_s
-        spread = (self._square - self._mean**2).sum(axis=0)
-        command_var = float((self._cmd_square - self._cmd_mean**2).sum())
+        mean = moments[:2]
+        spread = (moments[2:] - mean * mean).sum(axis=0)
+        command_var = (q_x - m_x * m_x) + (q_y - m_y * m_y)
         k = int(np.argmin(spread))
         if command_var < MIN_COMMAND_VAR_RAD2 or spread[k] > MIN_CONTRAST * spread.max():
             return self.horizon_s
@@ -109,6 +134,28 @@ class LoopDelayEstimator:
         step = self.slew * dt
         self._horizon_s += min(max(self.best_s - self._horizon_s, -step), step)
         return self.horizon_s
+
+
+class DeferredDelayFit:
+    """For a controller that owns `_delay_estimator` (or None) and `_set_horizon`:
+    `complete_sample`, which runs the deferred fit off the command path."""
+
+    _delay_estimator: LoopDelayEstimator | None
+
+    def _set_horizon(self, horizon_s: float) -> None:
+        raise NotImplementedError
+
+    def complete_sample(self) -> None:
+        """The last sample's work that its command does not wait for: the loop-delay fit.
+
+        The new horizon applies from the next sample on. The station calls this once the
+        set-point is written; `update` calls it first if nobody did, so the results do
+        not depend on the caller.
+        """
+        if self._delay_estimator is not None:
+            horizon_s = self._delay_estimator.flush()
+            if horizon_s is not None:
+                self._set_horizon(horizon_s)
 
 
 def _parabolic_minimum(x: np.ndarray, y: np.ndarray, k: int) -> float:

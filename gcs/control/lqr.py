@@ -42,7 +42,7 @@ from gcs.control.attitude import (
     yaw_of,
 )
 from gcs.control.config import ControllerConfig, LQRConfig
-from gcs.control.delay_estimator import LoopDelayEstimator
+from gcs.control.delay_estimator import DeferredDelayFit, LoopDelayEstimator
 from gcs.control.ladrc import LADRCLoop
 from gcs.control.predictor import InputHistory
 from gcs.control.td import TrackingDifferentiator
@@ -128,7 +128,7 @@ class _AxisKalman:
         return xi
 
 
-class LQRController:
+class LQRController(DeferredDelayFit):
     """LQR baseline with the same `update(meas, ref) -> AttitudeCommand` API as the cascade."""
 
     def __init__(self, config: ControllerConfig | None = None) -> None:
@@ -182,6 +182,7 @@ class LQRController:
             self._balancing = False
 
     def update(self, meas: Measurement, ref: RefSample) -> AttitudeCommand:
+        self.complete_sample()
         t = float(meas.t_s)
         if self._last_cmd is not None and self._t_last_s is not None and t <= self._t_last_s:
             return self._last_cmd
@@ -206,7 +207,7 @@ class LQRController:
             r, s = r + 0.75 * c.pivot_offset_m * n_x, s + 0.75 * c.pivot_offset_m * n_y
         if self._delay_estimator is not None:
             tilt_x, tilt_y = measured_virtual_tilt(n_x, n_y, n_z)
-            self._set_horizon(self._delay_estimator.observe(t, tilt_x, tilt_y))
+            self._delay_estimator.defer(t, tilt_x, tilt_y)
         if pendulum_ok and self._t_filter_s is None:
             for kf, (p, q) in zip(self._kf, ((r, x), (s, y)), strict=True):
                 kf.state = np.array([p, 0.0, q, 0.0])

@@ -330,6 +330,7 @@ class Lockstep:
             ref = self.scenario.reference.sample(meas.t_s)
             cmd = self.ctrl.update(meas, ref)
             link.offer(step, cmd)
+            self.ctrl.complete_sample()
             if truth is None:
                 truth = sim.truth()
             self.log.append(
