@@ -82,14 +82,14 @@ class MocapObservation:
     vehicle_seen: bool = True
 
 
-def _pose_in_world(obj: ViconObject, M: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    """(position, rotation matrix) of a tracked object in W."""
+def _position_in_world(obj: ViconObject, M: np.ndarray | None) -> np.ndarray:
     p = obj.pos_m
-    R = frames.quat_to_matrix(obj.quat_wxyz)
-    if M is not None:
-        p = M @ p
-        R = M @ R @ M.T
-    return p, R
+    return p if M is None else M @ p
+
+
+def _rotation_in_world(q_wxyz: np.ndarray, M: np.ndarray | None) -> np.ndarray:
+    R = frames.quat_to_matrix(q_wxyz)
+    return R if M is None else M @ R @ M.T
 
 
 def observe(
@@ -100,17 +100,19 @@ def observe(
     if vehicle is None:
         return None
     M = None if config.axes == "z-up" else frames.mocap_axes_matrix(config.axes)
-    pos_m, R_b = _pose_in_world(vehicle, M)
-    quat = frames.matrix_to_quat(R_b) if M is not None else frames.quat_normalize(vehicle.quat_wxyz)
+    pos_m = _position_in_world(vehicle, M)
+    q_b = vehicle.quat_wxyz
+    R_b = _rotation_in_world(q_b, M)
+    quat = frames.matrix_to_quat(R_b) if M is not None else frames.quat_normalize(q_b)
     pivot_m = pos_m + R_b @ np.asarray(config.pivot_offset_b_m)
     pendulum = frame_objects.get(config.pendulum_object)
     if pendulum is None:
         return MocapObservation(pos_m, quat, pivot_m, math.nan, math.nan, pendulum_seen=False)
-    p_p, R_p = _pose_in_world(pendulum, M)
     if config.pendulum_method == "com":
-        offset = p_p - pivot_m
+        offset = _position_in_world(pendulum, M) - pivot_m
         r_m, s_m = float(offset[0]), float(offset[1])
     else:
+        R_p = _rotation_in_world(pendulum.quat_wxyz, M)
         r_m = config.com_length_m * float(R_p[0, 2])
         s_m = config.com_length_m * float(R_p[1, 2])
     return MocapObservation(pos_m, quat, pivot_m, r_m, s_m, pendulum_seen=True)
