@@ -105,7 +105,9 @@ class PositionLoopConfig(LoopBandwidths):
     omega_c_rad_s: float = 1.5
     omega_o_rad_s: float = 4.0
     rate_hz: float = 50.0
-    pendulum_ref_limit_m: float = 0.14
+    # 0.14 m let the braking after a knock ask for a 21° lean, which the pendulum loop
+    # overshot by 40-60 mm: past the station's 30° fall limit at 60-70 ms of latency.
+    pendulum_ref_limit_m: float = 0.10
     pendulum_ref_rate_limit_m_s: float | None = None
     velocity_feedforward: bool = True
     acceleration_feedforward: bool = True
