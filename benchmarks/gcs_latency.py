@@ -44,7 +44,7 @@ def measure(
 ) -> dict:
     from gcs.app import FlightPlan, SimRequest, fly, open_run
     from gcs.config import FlypendConfig, with_overrides
-    from gcs.flight_log import FRAME_COLUMNS
+    from gcs.flight_log import FRAME_COLUMNS, read_events
     from gcs.mission import load_mission
     from vehicle_sim.params import SimParams
 
@@ -77,6 +77,14 @@ def measure(
         result = fly(plan)
         wall_s = time.monotonic() - t0
         rrd_bytes = files.rrd.stat().st_size if files.rrd.exists() else 0
+        priority_event = next(
+            (
+                text
+                for _, _, _, text in read_events(files.events)
+                if text.startswith(("realtime_priority", "control thread on SCHED_FIFO"))
+            ),
+            None,
+        )
 
     a = result.frames.array()
     col = {name: a[:, i] for i, name in enumerate(FRAME_COLUMNS)}
@@ -105,14 +113,7 @@ def measure(
         "controller": controller,
         "spin_before_frame_s": config.station.spin_before_frame_s,
         "realtime_priority": config.station.realtime_priority,
-        "priority_event": next(
-            (
-                e.text
-                for e in result.events
-                if e.text.startswith(("realtime_priority", "control thread"))
-            ),
-            None,
-        ),
+        "priority_event": priority_event,
         "mission_s": duration_s,
         "flown_s": round(float(result.log.sim_seconds or 0.0), 2),
         "completed": bool(result.mission_completed),

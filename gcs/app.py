@@ -208,9 +208,9 @@ class GroundStation:
         fds = [fd for fd in (self._fileno(self.mocap), self._fileno(self.link)) if fd is not None]
         frame_s = self._nominal_frame_s
         gc.freeze()  # what exists now is never garbage: keep it out of the collector's scans
-        priority_event = take_realtime_priority(self.config.station.realtime_priority)
-        if priority_event is not None:
-            self._event(0.0, *priority_event)
+        priority = take_realtime_priority(self.config.station.realtime_priority)
+        if priority is not None:
+            self._event(0.0, priority.level, priority.text)
         out = sup.step(0.0, self._link_state(self.clock()))
         self._handle(out, 0.0)
         try:
@@ -249,6 +249,8 @@ class GroundStation:
                 self._handle(out, t_s)
             self._drain()
         finally:
+            if priority is not None:
+                priority.restore()  # the caller's thread (a benchmark, a test) goes on as before
             self._close()
         wall_s = time.monotonic() - wall_t0
         return self._result(wall_s)

@@ -92,7 +92,9 @@ def test_realtime_priority_is_taken_by_the_thread_only_or_refused_with_a_reason(
     seen = {}
 
     def control_thread():
-        seen["event"] = take_realtime_priority(10)
+        before = os.sched_getscheduler(0)
+        change = take_realtime_priority(10)
+        seen["event"] = (change.level, change.text)
         seen["policy"] = os.sched_getscheduler(0)
         child = subprocess.run(
             [sys.executable, "-c", "import os; print(os.sched_getscheduler(0))"],
@@ -101,6 +103,8 @@ def test_realtime_priority_is_taken_by_the_thread_only_or_refused_with_a_reason(
             timeout=30,
         )
         seen["child_policy"] = int(child.stdout)
+        change.restore()
+        seen["restored"] = os.sched_getscheduler(0) == before
 
     thread = threading.Thread(target=control_thread)
     thread.start()
@@ -114,4 +118,5 @@ def test_realtime_priority_is_taken_by_the_thread_only_or_refused_with_a_reason(
     else:
         assert level == "warn" and "refused" in text
         assert seen["policy"] == os.SCHED_OTHER
+    assert seen["restored"]
     assert os.sched_getscheduler(0) == os.SCHED_OTHER  # the test's own thread untouched
