@@ -1,7 +1,7 @@
 """Ground-station loop latency: per-frame compute time with telemetry on, over a real flight.
 
     python -m benchmarks.gcs_latency [--json] [--duration S] [--controller adrc|lqr]
-                                     [--spin-s S] [--realtime]
+                                     [--realtime]
 
 Flies `flypend-gcs`'s own loop (`gcs.app.fly`, the code path of `flypend-gcs --sim`)
 against `flypend-sim` in real time on loopback for a `hover` mission of `--duration`
@@ -13,7 +13,6 @@ running as in a real flight). Per mocap frame it reports:
 - frame age when a set-point is written (time since the newest datagram);
 - arrival jitter (|inter-arrival time - 10 ms|), which is the simulator's and the OS's.
 
-`--spin-s 0` measures the loop blocking in `select` until the frame (no spin before it);
 `--realtime` puts the control thread on SCHED_FIFO (`station.realtime_priority`).
 
 Targets (issue 6): median compute <= 0.3 ms, p99 <= 1 ms. Two cores are shared with the
@@ -39,7 +38,6 @@ def measure(
     duration_s: float,
     controller: str,
     *,
-    spin_before_frame_s: float | None = None,
     realtime_priority: int = 0,
 ) -> dict:
     from gcs.app import FlightPlan, SimRequest, fly, open_run
@@ -55,11 +53,6 @@ def measure(
                 "runs_dir": str(Path(tmp) / "runs"),
                 "hover_thrust_norm": SimParams().hover_thrust_norm,
                 "realtime_priority": realtime_priority,
-                **(
-                    {"spin_before_frame_s": spin_before_frame_s}
-                    if spin_before_frame_s is not None
-                    else {}
-                ),
             },
             control={"controller": controller},
         )
@@ -111,7 +104,6 @@ def measure(
     compute = stats(compute_ms)
     out = {
         "controller": controller,
-        "spin_before_frame_s": config.station.spin_before_frame_s,
         "realtime_priority": config.station.realtime_priority,
         "priority_event": priority_event,
         "mission_s": duration_s,
@@ -147,13 +139,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=60.0, metavar="S")
     parser.add_argument("--controller", choices=("adrc", "lqr"), default="adrc")
     parser.add_argument(
-        "--spin-s",
-        type=float,
-        default=None,
-        metavar="S",
-        help="station.spin_before_frame_s (default: the configuration's, 0.001; 0 = block)",
-    )
-    parser.add_argument(
         "--realtime",
         action="store_true",
         help="station.realtime_priority = 10: the control thread on SCHED_FIFO (needs privilege)",
@@ -161,20 +146,16 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if not args.duration > 0:
         parser.error("--duration must be positive")
-    if args.spin_s is not None and not 0.0 <= args.spin_s < 0.005:
-        parser.error("--spin-s must be in [0, 0.005)")
     data = measure(
         args.duration,
         args.controller,
-        spin_before_frame_s=args.spin_s,
         realtime_priority=10 if args.realtime else 0,
     )
     if args.json:
         print(json.dumps(data))
         return 0
     print(f"flypend-gcs loop latency, {args.controller}, hover {args.duration:g} s on loopback")
-    print(f"  spin_before_frame_s {data['spin_before_frame_s']:g}, "
-          f"realtime_priority {data['realtime_priority']}"
+    print(f"  realtime_priority {data['realtime_priority']}"
           + (f" ({data['priority_event']})" if data["priority_event"] else ""))  # fmt: skip
     print(f"  flown {data['flown_s']} s, completed {data['completed']}, {data['frames']} frames, "
           f"{data['setpoints']} set-points ({data['setpoint_rate_hz']} Hz)")  # fmt: skip

@@ -84,7 +84,6 @@ COMMENTS = {
     "station.disarm_delay_s": "zero thrust this long after touchdown, then disarm",
     "station.balance_wait_s": "land if balancing has not engaged by then",
     "station.post_mission_hover_s": "hold the last reference this long, then land",
-    "station.spin_before_frame_s": "poll without sleeping this long before a frame is due",
     "station.realtime_priority": "SCHED_FIFO priority of the control thread (0 = off)",
     "station.rerun": '"auto", "spawn", "connect[=URL]", "serve", "save[=PATH]" or "off"',
     "station.runs_dir": "run folders go here: runs_dir/<timestamp>/",

@@ -2,12 +2,12 @@
 
 One thread runs the loop; it sleeps in `select` on the mocap socket and the MAVLink link
 (with a timeout, so that the failsafes and the 50 Hz command stream run even when the
-mocap stalls), and polls without sleeping for the last `spin_before_frame_s` before a
-frame is due (`loop_scheduling.py`). Each mocap frame is turned into a `Measurement`
-stamped with its arrival time, fed to the controller (which schedules its middle and
-outer loops by those time stamps and compensates the latency), and at the link rate the
-newest command is written; the controller's bookkeeping that the command does not need
-(`complete_sample`) runs after that. Telemetry goes through `gcs.telemetry.Telemetry`'s
+mocap stalls); with `realtime_priority` set it runs on SCHED_FIFO (`loop_scheduling.py`).
+Each mocap frame is turned into a `Measurement` stamped with its arrival time, fed to
+the controller (which schedules its middle and outer loops by those time stamps and
+compensates the latency), and at the link rate the newest command is written; the
+controller's bookkeeping that the command does not need (`complete_sample`) runs after
+that. Telemetry goes through `gcs.telemetry.Telemetry`'s
 queue, off the control path.
 
 Per frame the loop records the compute time (datagram received -> command ready and, on
@@ -21,6 +21,7 @@ import contextlib
 import dataclasses
 import gc
 import math
+import select
 import sys
 import time
 from collections.abc import Callable
@@ -43,7 +44,7 @@ from gcs.flight_log import (
 )
 from gcs.frame_store import FrameStore
 from gcs.link import ARDUCOPTER_MODE_GUIDED_NOGPS, PX4_MAIN_MODE_OFFBOARD
-from gcs.loop_scheduling import take_realtime_priority, wait_for_input
+from gcs.loop_scheduling import take_realtime_priority
 from gcs.metrics import FlightLog, compute_metrics, pendulum_tilt_from_rs
 from gcs.mission import MAV_CMD_USER_1, KnockSchedule, knock_command_params, start_position
 from gcs.scenarios import Scenario
@@ -163,7 +164,6 @@ class GroundStation:
         self._hover_thrust = cfg.control.altitude.hover_thrust_norm
         self._period_s = cfg.station.link_period_s
         self._nominal_frame_s = 1.0 / cfg.station.mocap_rate_hz
-        self._spin_s = cfg.station.spin_before_frame_s
         self._t0_s = 0.0
         # Set-points go out on the first frame within half a frame of each deadline, and
         # deadlines advance by whole periods, so the average rate is the link rate.
@@ -206,7 +206,6 @@ class GroundStation:
         wall_t0 = time.monotonic()
         self._event(0.0, "info", f"mission {self.mission.name!r}, {self.mission.duration_s:g} s")
         fds = [fd for fd in (self._fileno(self.mocap), self._fileno(self.link)) if fd is not None]
-        frame_s = self._nominal_frame_s
         gc.freeze()  # what exists now is never garbage: keep it out of the collector's scans
         priority = take_realtime_priority(self.config.station.realtime_priority)
         if priority is not None:
@@ -222,8 +221,7 @@ class GroundStation:
                     wait_s = self._next_send_s + 0.25 * self._period_s - now
                     wait_s = min(max(wait_s, 0.0005), self._period_s)
                 if fds:
-                    due_s = None if self._last_recv_s is None else self._last_recv_s + frame_s
-                    wait_for_input(fds, now, wait_s, due_s, self._spin_s, self.clock)
+                    select.select(fds, [], [], wait_s)
                 received = self.mocap.poll()
                 if received is not None:
                     self._on_frame(received)

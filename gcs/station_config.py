@@ -103,9 +103,6 @@ class StationConfig:
     # Hold the last reference this long after the mission ends before landing.
     post_mission_hover_s: float = 1.0
 
-    # The loop's scheduling. Poll without sleeping from this long before the next mocap
-    # frame is due (0 = always block): an idle CPU is slow to run the frame's code.
-    spin_before_frame_s: float = 0.001
     # SCHED_FIFO priority of the control thread (1-99; 0 = the normal scheduler). Needs
     # CAP_SYS_NICE or an rtprio limit; refused, the station says so and flies on.
     realtime_priority: int = 0
@@ -144,13 +141,6 @@ class StationConfig:
         if not 0.0 < self.preflight_rate_fraction <= 1.0:
             raise ValueError(
                 f"preflight_rate_fraction must be in (0, 1], got {self.preflight_rate_fraction!r}"
-            )
-        frame_s = 1.0 / self.mocap_rate_hz
-        if not (math.isfinite(self.spin_before_frame_s) and self.spin_before_frame_s >= 0.0):
-            raise ValueError(f"spin_before_frame_s must be >= 0, got {self.spin_before_frame_s!r}")
-        if self.spin_before_frame_s >= 0.5 * frame_s:
-            raise ValueError(
-                f"spin_before_frame_s must be under half a mocap frame ({0.5 * frame_s:g} s)"
             )
         if (
             isinstance(self.realtime_priority, bool)

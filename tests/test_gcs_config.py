@@ -53,8 +53,6 @@ vehicle_object = "cf1"
         ('[mocap]\nvehicle_object = "a"\npendulum_object = "a"\n', "must differ"),
         ('[station]\nmocap_bind = "nohost"\n', "bad address"),
         ("[station\n", "not valid TOML"),
-        ("[station]\nspin_before_frame_s = 0.006\n", "under half a mocap frame"),
-        ("[station]\nspin_before_frame_s = -0.001\n", "spin_before_frame_s must be >= 0"),
         ("[station]\nrealtime_priority = 100\n", "realtime_priority must be an integer 0-99"),
         ("[station]\nrealtime_priority = 1.5\n", "station.realtime_priority"),
     ],
