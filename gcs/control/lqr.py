@@ -34,6 +34,7 @@ import scipy.linalg
 from gcs.control.attitude import (
     AltitudeLoop,
     RateGate,
+    altitude_first,
     hover_tilt,
     limit_tilt,
     limit_tilt_rate,
@@ -249,6 +250,7 @@ class LQRController(DeferredDelayFit):
                 self._v = v
             self._t_cmd_s = t
 
+        self._v, thrust_level = altitude_first(t, self._v, z, ref, self._alt, c)
         v_x, v_y = self._v
         if self._delay_estimator is not None:
             self._delay_estimator.command(t, v_x, v_y)
@@ -257,8 +259,7 @@ class LQRController(DeferredDelayFit):
         cmd = vehicle_command(
             t,
             self._v,
-            z,
-            ref,
+            thrust_level,
             hover=(self._xh, self._yh),
             altitude=self._alt,
             config=c,
