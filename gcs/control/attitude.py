@@ -97,38 +97,11 @@ def hover_tilt(
     return limit_tilt(*v, config.tilt_limit_rad)
 
 
-def altitude_first(
+def vehicle_command(
     t_s: float,
     v: tuple[float, float],
     z_m: float,
     ref: RefSample,
-    altitude: AltitudeLoop,
-    config: ControllerConfig,
-) -> tuple[tuple[float, float], float]:
-    """Run the altitude loop; return the tilts it leaves room for, and its level thrust.
-
-    The collective thrust needed at tilt θ is level / cos θ. When that exceeds
-    `thrust_max_norm` the vehicle sinks while the tilt is held, and the altitude loop
-    asks for ever more thrust it cannot get. With `altitude.priority_tilt_floor_deg`
-    set, the tilt is cut back to acos(level / thrust_max) instead, but never below the
-    floor (balancing still needs some tilt).
-    """
-    thrust_level = altitude.update(t_s, z_m, ref.pos_m[2], ref.vel_m_s[2], ref.acc_m_s2[2])
-    floor_deg = config.altitude.priority_tilt_floor_deg
-    if floor_deg is None:
-        return v, thrust_level
-    ratio = thrust_level / config.altitude.thrust_max_norm
-    room_rad = math.acos(ratio) if ratio < 1.0 else 0.0
-    limit_rad = max(room_rad, math.radians(floor_deg))
-    if limit_rad >= config.tilt_limit_rad:
-        return v, thrust_level
-    return limit_tilt(*v, limit_rad), thrust_level
-
-
-def vehicle_command(
-    t_s: float,
-    v: tuple[float, float],
-    thrust_level: float,
     *,
     hover: tuple[LADRCLoop, LADRCLoop],
     altitude: AltitudeLoop,
@@ -138,15 +111,15 @@ def vehicle_command(
 ) -> AttitudeCommand:
     """The command for the virtual tilts `v` that both controllers end every update with.
 
-    `thrust_level` comes from `altitude_first`. The hover observers are fed the tilt
-    actually commanded (so they stay ready for a bumpless switch), the tilts map through
-    the yaw chosen by `config.tilt_yaw_source`, and the altitude observer is fed the
-    thrust after limits.
+    The hover observers are fed the tilt actually commanded (so they stay ready for a
+    bumpless switch), the altitude loop runs, the tilts map through the yaw chosen by
+    `config.tilt_yaw_source`, and the altitude observer is fed the thrust after limits.
     """
     v_x, v_y = v
     g = config.gravity_m_s2
     hover[0].apply(t_s, g * v_x)
     hover[1].apply(t_s, g * v_y)
+    thrust_level = altitude.update(t_s, z_m, ref.pos_m[2], ref.vel_m_s[2], ref.acc_m_s2[2])
     mapping_yaw = yaw_measured_rad if config.tilt_yaw_source == "measured" else yaw_setpoint_rad
     cmd = make_command(
         t_s,

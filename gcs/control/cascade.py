@@ -28,7 +28,6 @@ import numpy as np
 from gcs.control.attitude import (
     AltitudeLoop,
     RateGate,
-    altitude_first,
     hover_tilt,
     limit_tilt,
     limit_tilt_rate,
@@ -287,7 +286,6 @@ class CascadeADRC(DeferredDelayFit):
                 self._x.loop.apply(t, gains.b_x * r_obs)
                 self._y.loop.apply(t, gains.b_x * s_obs)
 
-        self._v, thrust_level = altitude_first(t, self._v, z, ref, self._alt, c)
         v_x, v_y = self._v
         if self._delay_estimator is not None:
             self._delay_estimator.command(t, v_x, v_y)
@@ -297,7 +295,8 @@ class CascadeADRC(DeferredDelayFit):
         cmd = vehicle_command(
             t,
             self._v,
-            thrust_level,
+            z,
+            ref,
             hover=(self._xh, self._yh),
             altitude=self._alt,
             config=c,

@@ -148,20 +148,9 @@ class AltitudeLoopConfig(LoopBandwidths):
     hover_thrust_norm: float = 0.6
     thrust_min_norm: float = 0.05
     thrust_max_norm: float = 0.95
-    # None: the tilt is held and the thrust clipped at thrust_max_norm (the vehicle sinks);
-    # a number: the tilt is cut to what the altitude loop's thrust leaves room for, but
-    # not below this many degrees (`attitude.altitude_first`)
-    priority_tilt_floor_deg: float | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.priority_tilt_floor_deg is not None and not (
-            math.isfinite(self.priority_tilt_floor_deg)
-            and 0.0 <= self.priority_tilt_floor_deg < 80.0
-        ):
-            raise ValueError(
-                f"priority_tilt_floor_deg must be in [0, 80), got {self.priority_tilt_floor_deg!r}"
-            )
         for name in ("hover_thrust_norm", "thrust_min_norm", "thrust_max_norm"):
             value = getattr(self, name)
             if not (math.isfinite(value) and 0.0 < value <= 1.0):
