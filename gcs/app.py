@@ -705,7 +705,7 @@ def fly(plan: FlightPlan) -> FlightResult:
     import signal
 
     from gcs.link import LinkError, MavLink
-    from gcs.sim_launcher import sim_command, start_sim
+    from gcs.sim_launcher import private_key_argument, sim_command, start_sim
     from gcs.telemetry import Telemetry, TelemetryError
     from motion_capture.receiver import ViconReceiver
 
@@ -740,15 +740,16 @@ def fly(plan: FlightPlan) -> FlightResult:
         except TelemetryError as exc:
             raise StationError(str(exc)) from None
         if plan.sim is not None:
-            cmd = sim_command(
-                mavlink_port=link.local_address[1],
-                mocap_port=receiver.address[1],
-                latency=plan.sim.latency,
-                seed=plan.sim.seed,
-                signing_key=plan.signing_key_text,
-                extra=plan.sim.extra_args,
-            )
-            sim = start_sim(cmd, files.folder / "sim.log")
+            with private_key_argument(plan.signing_key_text) as key_argument:
+                cmd = sim_command(
+                    mavlink_port=link.local_address[1],
+                    mocap_port=receiver.address[1],
+                    latency=plan.sim.latency,
+                    seed=plan.sim.seed,
+                    signing_key=key_argument,
+                    extra=plan.sim.extra_args,
+                )
+                sim = start_sim(cmd, files.folder / "sim.log")
             _say(plan.echo, sim.ready_line)
         host, port = receiver.address[:2]
         _say(plan.echo, f"mocap on {host}:{port}, link {link_conn}")

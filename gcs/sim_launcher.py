@@ -14,8 +14,9 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
@@ -89,6 +90,27 @@ def sim_command(
     if signing_key is not None:
         cmd += ["--signing-key", signing_key]
     return cmd + list(extra)
+
+
+@contextlib.contextmanager
+def private_key_argument(signing_key: str | None) -> Iterator[str | None]:
+    """The `--signing-key` value to hand the simulator without putting the key itself on
+    its command line (which every user of the machine can read in `ps`).
+
+    `@FILE` passes through; a hex key is written to a file only this user can read, for
+    as long as the block runs (the simulator reads it before it says it is ready).
+    """
+    if signing_key is None or signing_key.strip().startswith("@"):
+        yield signing_key
+        return
+    fd, path = tempfile.mkstemp(prefix="flypend-sim-key-")  # mode 0600
+    try:
+        with os.fdopen(fd, "w", encoding="ascii") as f:
+            f.write(signing_key.strip())
+        yield f"@{path}"
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(path)
 
 
 def start_sim(cmd: Sequence[str], log_path: Path | None) -> SimProcess:
