@@ -34,12 +34,7 @@ TARGET_MEDIAN_MS = 0.3
 TARGET_P99_MS = 1.0
 
 
-def measure(
-    duration_s: float,
-    controller: str,
-    *,
-    realtime_priority: int = 0,
-) -> dict:
+def measure(duration_s: float, controller: str, *, realtime_priority: int = 0) -> dict:
     from gcs.app import FlightPlan, SimRequest, fly, open_run
     from gcs.config import FlypendConfig, with_overrides
     from gcs.flight_log import FRAME_COLUMNS, read_events
@@ -146,11 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if not args.duration > 0:
         parser.error("--duration must be positive")
-    data = measure(
-        args.duration,
-        args.controller,
-        realtime_priority=10 if args.realtime else 0,
-    )
+    data = measure(args.duration, args.controller, realtime_priority=10 if args.realtime else 0)
     if args.json:
         print(json.dumps(data))
         return 0

@@ -7,8 +7,7 @@ Each mocap frame is turned into a `Measurement` stamped with its arrival time, f
 the controller (which schedules its middle and outer loops by those time stamps and
 compensates the latency), and at the link rate the newest command is written; the
 controller's bookkeeping that the command does not need (`complete_sample`) runs after
-that. Telemetry goes through `gcs.telemetry.Telemetry`'s
-queue, off the control path.
+that. Telemetry goes through `gcs.telemetry.Telemetry`'s queue, off the control path.
 
 Per frame the loop records the compute time (datagram received -> command ready and, on
 frames that send one, written), the frame age (time since the newest datagram when a
