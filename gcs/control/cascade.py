@@ -310,7 +310,7 @@ class CascadeADRC(DeferredDelayFit):
         if horizon_s == self._r.horizon_s:
             return
         # the loops driven by the tilt command; the outer loops (fed the measured lean)
-        # and the altitude loop (thrust) keep the configured horizon
+        # keep no horizon and the altitude loop (thrust) the configured one
         for loop in (self._r, self._s, self._xh, self._yh):
             loop.set_horizon(horizon_s)
 
