@@ -50,6 +50,7 @@ from gcs.scenarios import Scenario
 from gcs.supervisor import Action, Event, LinkState, Output, Phase, Supervisor
 from gcs.telemetry import TelemetryFrame
 from motion_capture import frames
+from motion_capture.frame_clock import FrameClock
 from motion_capture.pendulum import observe
 
 # Landed states of MAVLink's EXTENDED_SYS_STATE -> on the ground?
@@ -163,6 +164,9 @@ class GroundStation:
         self._hover_thrust = cfg.control.altitude.hover_thrust_norm
         self._period_s = cfg.station.link_period_s
         self._nominal_frame_s = 1.0 / cfg.station.mocap_rate_hz
+        self._frame_clock = (
+            FrameClock(self._nominal_frame_s) if cfg.station.mocap_time_base == "frame" else None
+        )
         self._t0_s = 0.0
         # Set-points go out on the first frame within half a frame of each deadline, and
         # deadlines advance by whole periods, so the average rate is the link rate.
@@ -280,7 +284,9 @@ class GroundStation:
 
     def _on_frame(self, received: Any) -> None:
         t_recv = received.t_recv_s
-        t_s = t_recv - self._t0_s
+        clock = self._frame_clock
+        t_taken = t_recv if clock is None else clock.stamp(received.frame.frame_number, t_recv)
+        t_s = t_taken - self._t0_s
         objects = received.frame.objects
         self._frames_seen += 1
         if not self._objects_ok:
@@ -324,7 +330,9 @@ class GroundStation:
         age_s = now - t_recv if sent else math.nan
         self.controller.complete_sample()  # off the command path: after the send
         cmd = self._cmd
-        self._record(t_s, meas, obs, ref, cmd, out, compute_s, age_s, jitter, sent)
+        self._record(
+            t_s, t_recv - self._t0_s, meas, obs, ref, cmd, out, compute_s, age_s, jitter, sent
+        )
         self._forward_odometry(now, meas)
 
     def _check_objects(self, objects: dict, t_s: float) -> None:
@@ -392,7 +400,9 @@ class GroundStation:
             self._last_odometry_s = now
             self.link.send_odometry(meas.pos_m, meas.quat_wxyz)
 
-    def _record(self, t_s, meas, obs, ref, cmd, out, compute_s, age_s, jitter, sent) -> None:
+    def _record(
+        self, t_s, t_recv_s, meas, obs, ref, cmd, out, compute_s, age_s, jitter, sent
+    ) -> None:
         nan = math.nan
         if meas is not None:
             x, y, z = meas.pos_m
@@ -403,7 +413,20 @@ class GroundStation:
         pitch = cmd.pitch_rad if cmd is not None else nan
         thrust = cmd.thrust_norm if cmd is not None else nan
         self.frames.add(
-            t_s, compute_s, age_s, jitter, 1.0 if sent else 0.0, x, y, z, r, s, roll, pitch, thrust
+            t_s,
+            t_recv_s,
+            compute_s,
+            age_s,
+            jitter,
+            1.0 if sent else 0.0,
+            x,
+            y,
+            z,
+            r,
+            s,
+            roll,
+            pitch,
+            thrust,
         )
         if (
             out is not None

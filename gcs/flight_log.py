@@ -114,7 +114,8 @@ def read_events(path: str | Path) -> list[tuple[float, str, str, str]]:
 
 
 FRAME_COLUMNS = (
-    "t_s",  # station time of the frame (datagram received), s since start
+    "t_s",  # when the frame was taken (`[station] mocap_time_base`), s since start
+    "t_recv_s",  # when its datagram was received, s since start
     "compute_s",  # datagram received -> command ready (and written, when one was sent)
     "frame_age_s",  # time since the newest datagram, when the command was written
     "jitter_s",  # |inter-arrival time - nominal mocap period|

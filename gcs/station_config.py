@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from motion_capture.addresses import parse_host_port
 
 RERUN_MODES = ("auto", "spawn", "connect", "serve", "save", "off")
+MOCAP_TIME_BASES = ("frame", "arrival")
 
 
 def _positive(name: str, value: float) -> None:
@@ -67,8 +68,12 @@ class StationConfig:
     # None = the `[control]` value (the bundled simulator's vehicle by default).
     hover_thrust_norm: float | None = None
 
-    # Preflight.
+    # The tracker's frame rate, and what stamps a frame: "frame" (its frame number, on
+    # the tracker's clock: immune to network jitter and bursts) or "arrival".
     mocap_rate_hz: float = 100.0
+    mocap_time_base: str = "frame"
+
+    # Preflight.
     preflight_rate_fraction: float = 0.9
     preflight_window_s: float = 1.0
     preflight_max_lean_deg: float = 15.0
@@ -154,6 +159,11 @@ class StationConfig:
             raise ValueError("mocap_lost_land_s must be longer than estimate_timeout_s")
         if self.hover_thrust_norm is not None and not 0.0 < self.hover_thrust_norm < 1.0:
             raise ValueError(f"hover_thrust_norm must be in (0, 1), got {self.hover_thrust_norm!r}")
+        if self.mocap_time_base not in MOCAP_TIME_BASES:
+            raise ValueError(
+                f"mocap_time_base {self.mocap_time_base!r}: expected one of"
+                f" {', '.join(MOCAP_TIME_BASES)}"
+            )
         mode = self.rerun.split("=", 1)[0]
         if mode not in RERUN_MODES:
             raise ValueError(f"rerun {self.rerun!r}: expected one of {', '.join(RERUN_MODES)}")

@@ -42,7 +42,7 @@ def test_timing_summary_in_milliseconds(tmp_path):
     rec = FrameRecorder()
     for i in range(100):
         compute_s = 0.0002 if i < 99 else 0.005
-        rec.add(i * 0.01, compute_s, compute_s, 0.0001, float(i % 2), *([0.0] * 8))
+        rec.add(i * 0.01, i * 0.01, compute_s, compute_s, 0.0001, float(i % 2), *([0.0] * 8))
     summary = timing_summary(rec, [0.0003] * 50)
     assert summary["frames"] == 100 and summary["setpoints"] == 50
     assert summary["compute_median_ms"] == pytest.approx(0.2)

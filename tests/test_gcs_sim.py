@@ -24,6 +24,7 @@ from gcs.config import load_config, with_overrides
 from gcs.flight_log import read_events
 from gcs.mission import load_mission
 from gcs.supervisor import Phase
+from motion_capture.receiver import ReceivedFrame
 from vehicle_sim.params import SimParams
 
 pytestmark = pytest.mark.realtime
@@ -207,6 +208,52 @@ def test_no_pendulum_takes_off_from_the_ground_flies_and_lands(tmp_path):
     assert np.all(np.abs(z - 0.8) < 0.1)  # held the take-off height through the mission
     assert result.vehicle_landed_state == MAV_LANDED_STATE_ON_GROUND
     assert not result.vehicle_armed
+
+
+class _LateMocap:
+    """The real receiver, except that once a second one frame is handed over 100 ms late
+    (stamped when it is handed over) and the frames meanwhile are lost."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.held = None
+        self.t0_s = None
+
+    @property
+    def counters(self):
+        return self.inner.counters
+
+    def fileno(self):
+        return self.inner.fileno()
+
+    def poll(self):
+        got = self.inner.poll()
+        now = time.monotonic()
+        if got is None:
+            return None
+        self.t0_s = now if self.t0_s is None else self.t0_s
+        if (now - self.t0_s) % 1.0 < 0.1:
+            self.held = self.held or got
+            return None
+        if self.held is not None:
+            got, self.held = self.held, None
+        return ReceivedFrame(got.frame, now)
+
+    def close(self):
+        self.inner.close()
+
+
+def test_late_frames_keep_the_time_they_were_taken(tmp_path):
+    result, files = _fly(tmp_path, "hover", duration_s=4.0, wrap_mocap=_LateMocap, no_pendulum=True)
+    assert result.exit_code == 0, result.failsafes
+    frames = np.load(files.folder / "frames.npz")
+    t_s, t_recv_s = frames["t_s"], frames["t_recv_s"]
+    assert np.all(t_s <= t_recv_s)
+    late = t_recv_s - t_s > 0.05
+    assert late.sum() >= 3  # the held frames reached the station late...
+    steps = np.diff(t_s[t_s > t_s[0] + 1.0]) / 0.01  # after the clock's first second
+    assert np.all(np.abs(steps - np.round(steps)) < 0.1)  # ...but kept their 10 ms spacing
+    assert np.all(np.round(steps) >= 1)
 
 
 # ---------------------------------------------------------------------------- failsafes
