@@ -2,7 +2,7 @@
 
     flypend-eval [SCENARIO ...] [--controller adrc|lqr|both] [--latency paper|ideal|MS]
                  [--no-delay-comp] [--tau-hat MS|match] [--knock-impulse NS] [--seed N]
-                 [--noise paper|off|MM,DEG]
+                 [--noise paper|off|MM,DEG] [--host-pauses HZ]
                  [--config FILE] [--json] [--rrd PATH] [--find-max] [--find-max-latency]
                  [--workers N]
 
@@ -25,6 +25,7 @@ from typing import Any, NoReturn
 
 from gcs.config import ConfigError, load_config
 from gcs.eval.find_max import find_max_impulse, find_max_latency
+from gcs.eval.host_pauses import HostPauses
 from gcs.eval.runner import CONTROLLERS, RunSpec, run_many
 from gcs.scenarios import SCENARIO_NAMES, get_scenario
 from gcs.telemetry import TelemetryError
@@ -87,6 +88,13 @@ def parse_noise(text: str) -> NoiseProfile:
     if not (math.isfinite(mm) and math.isfinite(deg) and mm >= 0.0 and deg >= 0.0):
         raise argparse.ArgumentTypeError(f"bad noise {text!r}: sigmas must be >= 0")
     return NoiseProfile(mm / 1e3, math.radians(deg))
+
+
+def _host_pauses(text: str) -> float:
+    value = _non_negative(text)
+    if value > 50.0:
+        raise argparse.ArgumentTypeError(f"host pauses must be at most 50 per s, got {text!r}")
+    return value
 
 
 def _seed(text: str) -> int:
@@ -168,6 +176,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="paper|off|MM,DEG",
         help="mocap noise: paper = 0.5 mm and 0.2° per axis (default), off, or one sigma "
         "in mm and degrees",
+    )
+    p.add_argument(
+        "--host-pauses",
+        type=_host_pauses,
+        default=0.0,
+        metavar="HZ",
+        help="pause the station this often per second, 15 ms + an exponential of mean "
+        "25 ms each, as a busy virtual machine does (default 0: never)",
     )
     p.add_argument("--config", metavar="FILE", help="flypend TOML configuration")
     p.add_argument("--json", action="store_true", help="print one JSON document instead")
@@ -367,6 +383,7 @@ def _main(args: argparse.Namespace) -> int:
             "tau_hat_s": tau_hat_s,
             "knock_impulse_Ns": args.knock_impulse,
             "noise": parse_noise(args.noise),
+            "host_pauses": HostPauses(args.host_pauses) if args.host_pauses > 0 else None,
             "rrd_path": rrd,
         }
         jobs.append(_Job(kind, RunSpec(name, ctrl, args.latency, args.seed, options), args.tau_hat))
@@ -388,6 +405,7 @@ def _main(args: argparse.Namespace) -> int:
                 "delay_method": "none" if args.no_delay_comp else config.control.delay.method,
                 "knock_impulse_Ns": args.knock_impulse,
                 "noise": args.noise,
+                "host_pauses_hz": args.host_pauses,
                 "seed": args.seed,
                 "config": args.config,
             },
@@ -398,9 +416,10 @@ def _main(args: argparse.Namespace) -> int:
     else:
         print(format_table(rows))
         comp = "off" if args.no_delay_comp else "on"
+        pauses = f"host pauses {args.host_pauses:g}/s, " if args.host_pauses else ""
         print(
             f"\nlatency {args.latency}, compensation {comp}, noise {args.noise}, "
-            f"seed {args.seed}; "
+            f"{pauses}seed {args.seed}; "
             f"{len(rows)} rows in {wall:.1f} s wall"
         )
         for path in rrd_paths:

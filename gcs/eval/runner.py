@@ -39,6 +39,7 @@ import numpy as np
 from gcs.config import FlypendConfig
 from gcs.control.config import ControllerConfig
 from gcs.control.types import AttitudeCommand, Measurement
+from gcs.eval.host_pauses import HostPauses, PauseSchedule
 from gcs.eval.link_model import CommandLink
 from gcs.eval.mocap_model import MocapModel
 from gcs.metrics import FlightLog, Geofence, compute_metrics
@@ -133,6 +134,7 @@ def run_scenario(
     knock_impulse_Ns: float | None = None,
     noise: NoiseProfile = NOISE_PAPER,
     mocap_drop_prob: float = 0.0,
+    host_pauses: HostPauses | None = None,
     start: StartState = START_HOVER,
     rrd_path: str | Path | None = None,
     telemetry: Telemetry | FrameCollector | None = None,
@@ -162,6 +164,7 @@ def run_scenario(
         knock_impulse_Ns=knock_impulse_Ns,
         noise=noise,
         mocap_drop_prob=mocap_drop_prob,
+        host_pauses=host_pauses,
         start=start,
         stop_early=stop_early,
     )
@@ -207,6 +210,7 @@ class Lockstep:
         knock_impulse_Ns: float | None = None,
         noise: NoiseProfile = NOISE_PAPER,
         mocap_drop_prob: float = 0.0,
+        host_pauses: HostPauses | None = None,
         start: StartState = START_HOVER,
         stop_early: bool = True,
     ) -> None:
@@ -245,6 +249,8 @@ class Lockstep:
             max(1, _steps(1.0 / station.link_rate_hz, dt)), _steps(self.profile.link_s, dt)
         )
         self.knocks = [(_steps(k.t_s, dt), k) for k in scenario.knocks]
+        self.pauses = PauseSchedule(host_pauses, seed, dt) if host_pauses is not None else None
+        self._held: Any | None = None
         self.end_step = _steps(scenario.duration_s, dt)
         self.stop_early = stop_early
         self.fence = Geofence()
@@ -306,6 +312,7 @@ class Lockstep:
                 mocap.next_arrival_step(),
                 link.next_delivery_step(),
                 self.knocks[0][0] if self.knocks else None,
+                self.pauses.resume_step if self._held is not None else None,
                 self.end_step,
             )
             if s is not None
@@ -325,33 +332,50 @@ class Lockstep:
         if step >= mocap.next_capture_step:
             truth = sim.truth()
             mocap.capture(step, truth)
-        for arrival in mocap.arrivals(step):
-            meas = arrival.measurement
-            ref = self.scenario.reference.sample(meas.t_s)
-            cmd = self.ctrl.update(meas, ref)
-            link.offer(step, cmd)
-            self.ctrl.complete_sample()
-            if truth is None:
-                truth = sim.truth()
-            self.log.append(
-                meas.t_s,
-                truth.pos_m,
-                ref.pos_m,
-                truth.r_m,
-                truth.s_m,
-                frames.tilt_rad(truth.pendulum_quat_wxyz),
-                cmd.roll_rad,
-                cmd.pitch_rad,
-                frames.tilt_rad(truth.quat_wxyz),
-            )
-            if recorder is not None:
-                age_s = (step - arrival.captured_step) * dt
-                recorder.frame(meas, ref.pos_m, cmd, self.ctrl, truth, age_s)
-            if self.stop_early and (truth.fallen or not _inside(truth.pos_m, self.fence)):
-                self.stopped = True
+        arrivals = mocap.arrivals(step)
+        pauses = self.pauses
+        if pauses is not None:
+            if pauses.paused(step):
+                if arrivals:
+                    self._held = arrivals[-1]  # the receiver keeps only the newest frame
+                arrivals = []
+            elif self._held is not None:
+                if not arrivals:
+                    arrivals = [self._held]
+                self._held = None
+        for arrival in arrivals:
+            truth = self._serve(step, arrival, truth)
         # a zero-latency link delivers in the same step
         for cmd in link.deliveries(step):
             sim.set_attitude_target(cmd.quat_wxyz, cmd.thrust_norm)
+
+    def _serve(self, step: int, arrival: Any, truth: Any) -> Any:
+        """The controller's turn for one measurement; returns the truth at `step`."""
+        sim, link, dt, recorder = self.sim, self.link, self.dt, self.recorder
+        meas = arrival.measurement
+        ref = self.scenario.reference.sample(meas.t_s)
+        cmd = self.ctrl.update(meas, ref)
+        link.offer(step, cmd)
+        self.ctrl.complete_sample()
+        if truth is None:
+            truth = sim.truth()
+        self.log.append(
+            meas.t_s,
+            truth.pos_m,
+            ref.pos_m,
+            truth.r_m,
+            truth.s_m,
+            frames.tilt_rad(truth.pendulum_quat_wxyz),
+            cmd.roll_rad,
+            cmd.pitch_rad,
+            frames.tilt_rad(truth.quat_wxyz),
+        )
+        if recorder is not None:
+            age_s = (step - arrival.captured_step) * dt
+            recorder.frame(meas, ref.pos_m, cmd, self.ctrl, truth, age_s)
+        if self.stop_early and (truth.fallen or not _inside(truth.pos_m, self.fence)):
+            self.stopped = True
+        return truth
 
     def result(self) -> RunResult:
         log = self.log
@@ -369,6 +393,7 @@ class Lockstep:
             "delay_method": control.delay.method,
             "hover_thrust_norm": control.altitude.hover_thrust_norm,
             "seed": self.seed,
+            "host_pauses": self.pauses.count if self.pauses is not None else 0,
             "knock_impulse_Ns": scenario.knocks[0].impulse_Ns if scenario.knocks else None,
         }
         return RunResult(scenario.name, self.controller_name, metrics, log, settings)
