@@ -57,6 +57,8 @@ from motion_capture.pendulum import observe
 _LANDED = {1: True, 2: False, 3: False, 4: False}
 # How long the loop waits for the named objects to show up in a running stream.
 OBJECT_CHECK_S = 3.0
+# How far the mocap stream's measured frame period may be from 1 / mocap_rate_hz.
+RATE_TOLERANCE = 0.1
 # Seconds the link keeps being polled after the end, so the last ACKs reach the tlog.
 DRAIN_S = 0.3
 
@@ -168,6 +170,9 @@ class GroundStation:
             FrameClock(self._nominal_frame_s) if cfg.station.mocap_time_base == "frame" else None
         )
         self._t0_s = 0.0
+        self._lag_s = 0.0  # the newest frame's arrival minus the time it was taken
+        self._station_s = 0.0
+        self._rate_checked = False
         # Set-points go out on the first frame within half a frame of each deadline, and
         # deadlines advance by whole periods, so the average rate is the link rate.
         self._next_send_s = -math.inf
@@ -201,7 +206,18 @@ class GroundStation:
         self._stop_requests += 1
 
     def now_s(self) -> float:
-        return self.clock() - self._t0_s
+        """Station time: seconds since the start, on the mocap frames' time base."""
+        return self._station_time(self.clock())
+
+    def _station_time(self, now: float) -> float:
+        # Wall time less the newest frame's lag behind its arrival, never going back: a
+        # tracker's time runs with the wall clock and the lag is its jitter; a simulator
+        # that slipped a host pause lags by what it slipped, and station time (mission,
+        # timeouts, events) stays on the time of the world it measures.
+        t_s = now - self._t0_s - self._lag_s
+        if t_s > self._station_s:
+            self._station_s = t_s
+        return self._station_s
 
     def run(self) -> FlightResult:
         sup = self.supervisor
@@ -236,7 +252,7 @@ class GroundStation:
                 ):
                     self._send(now)
                 self.link.poll(now)
-                t_s = now - self._t0_s
+                t_s = self._station_time(now)
                 self._poll_engage(now)
                 if self._stop_requests == 1 and not sup.interrupted:
                     sup.interrupt()
@@ -285,7 +301,13 @@ class GroundStation:
     def _on_frame(self, received: Any) -> None:
         t_recv = received.t_recv_s
         clock = self._frame_clock
-        t_taken = t_recv if clock is None else clock.stamp(received.frame.frame_number, t_recv)
+        if clock is None:
+            t_taken = t_recv
+        else:
+            t_taken = clock.stamp(received.frame.frame_number, t_recv)
+            self._lag_s = clock.lag_s
+            if not self._rate_checked:
+                self._check_rate(clock)
         t_s = t_taken - self._t0_s
         objects = received.frame.objects
         self._frames_seen += 1
@@ -334,6 +356,18 @@ class GroundStation:
             t_s, t_recv - self._t0_s, meas, obs, ref, cmd, out, compute_s, age_s, jitter, sent
         )
         self._forward_odometry(now, meas)
+
+    def _check_rate(self, clock: FrameClock) -> None:
+        """The frame clock counts time in frames: the tracker must stream at mocap_rate_hz."""
+        measured = clock.measured_period_s
+        if measured is None:
+            return
+        self._rate_checked = True
+        if abs(measured / self._nominal_frame_s - 1.0) > RATE_TOLERANCE:
+            raise StationError(
+                f"mocap frames arrive at {1.0 / measured:.0f} Hz but [station] mocap_rate_hz"
+                f" is {1.0 / self._nominal_frame_s:g}: set it to the tracker's frame rate"
+            )
 
     def _check_objects(self, objects: dict, t_s: float) -> None:
         self._names_seen.update(objects)
@@ -520,21 +554,21 @@ class GroundStation:
             if pending.accepted:
                 self._armed_by_ack = (now, False)
             else:
-                self._event(now - self._t0_s, "warn", f"disarm: {pending.result_name}")
+                self._event(self._station_time(now), "warn", f"disarm: {pending.result_name}")
         if self._knock_commands and self._knock_commands[0][1].done:
             knock, pending = self._knock_commands.pop(0)
             if not pending.accepted:
                 self._event(
-                    now - self._t0_s,
+                    self._station_time(now),
                     "warn",
                     f"knock at {knock.t_s:g} s not delivered: {pending.result_name}",
                 )
         if engage is not None:
             history = engage.history
             while self._engage_history_seen < len(history):
-                t, state, note = history[self._engage_history_seen]
+                _, state, note = history[self._engage_history_seen]
                 self._engage_history_seen += 1
-                self._event(t - self._t0_s, "info", f"engage {state}: {note}")
+                self._event(self._station_time(now), "info", f"engage {state}: {note}")
 
     def _on_statustext(self, msg: Any) -> None:
         text = msg.text.decode("utf-8", "replace") if isinstance(msg.text, bytes) else msg.text

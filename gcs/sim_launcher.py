@@ -63,6 +63,11 @@ class SimProcess:
             self._log.close()
 
 
+# The simulator slips what a host pause costs it beyond this (wall ms): a pause stops
+# the simulated world with the station, which on one host is usually paused too.
+SIM_MAX_CATCHUP_MS = 5.0
+
+
 def sim_command(
     *,
     mavlink_port: int,
@@ -82,6 +87,8 @@ def sim_command(
         f"127.0.0.1:{mocap_port}",
         "--start",
         "hover",
+        "--max-catchup-ms",
+        f"{SIM_MAX_CATCHUP_MS:g}",
     ]
     if latency is not None:
         cmd += ["--latency", latency]

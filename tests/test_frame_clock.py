@@ -47,17 +47,39 @@ def test_a_burst_after_a_stall_keeps_the_frames_one_period_apart():
     assert np.max(np.abs(error)) < 1e-3
 
 
-@pytest.mark.parametrize("actual_hz", [120.0, 80.0, 100.05])
-def test_a_stream_at_another_rate_than_configured_is_measured(actual_hz):
-    rate_error = 100.0 / actual_hz - 1.0
-    numbers, taken, arrival = stream(int(6 * actual_hz), rate_error=rate_error)
+def test_a_sender_that_slips_keeps_its_own_time_and_the_lag_shows_it():
+    numbers, taken, arrival = stream(2000)
+    # The sender's clock stops for 80 ms at 8 s and 120 ms at 14 s (a simulator slipping
+    # the time its host paused it): every later frame arrives that much later.
+    slip = 0.08 * (taken > 8.0) + 0.12 * (taken > 14.0)
     clock = FrameClock(PERIOD_S)
-    stamps = stamp_all(clock, numbers, arrival)
-    assert clock.period_s == pytest.approx(1.0 / actual_hz, rel=2e-3)
-    settled = taken > taken[0] + 2.0
-    error = stamps[settled] - (taken[settled] + FLOOR_S)
-    assert np.max(np.abs(error)) < 1e-3
-    assert np.all(stamps <= arrival)
+    stamps, lags = [], []
+    for n, t in zip(numbers, arrival + slip, strict=True):
+        stamps.append(clock.stamp(int(n), float(t)))
+        lags.append(clock.lag_s)
+    stamps, lags = np.array(stamps), np.array(lags)
+    assert np.allclose(np.diff(stamps[100:]), PERIOD_S, atol=1e-3)  # no jump at the slips
+    assert np.max(np.abs(stamps[100:] - taken[100:] - FLOOR_S)) < 1e-3
+    after = taken > 14.5
+    assert np.median(lags[after]) == pytest.approx(0.2, abs=3e-3)
+
+
+@pytest.mark.parametrize("actual_hz", [200.0, 120.0, 100.0, 50.0])
+def test_the_arrival_period_is_measured_through_stalls(actual_hz):
+    rate_error = 100.0 / actual_hz - 1.0
+    numbers, taken, arrival = stream(int(3 * actual_hz), rate_error=rate_error)
+    stalled = (taken > 4.0) & (taken < 4.15)  # a 150 ms stall, then a burst
+    arrival[stalled] = np.maximum(arrival[stalled], 4.15 + 0.001 * np.arange(stalled.sum()))
+    arrival = np.maximum.accumulate(arrival)
+    clock = FrameClock(PERIOD_S)
+    stamp_all(clock, numbers[:30], arrival[:30])
+    assert clock.measured_period_s is None  # too early to tell
+    for k in range(30, len(numbers)):
+        clock.stamp(int(numbers[k]), float(arrival[k]))
+        assert clock.measured_period_s is None or clock.measured_period_s == pytest.approx(
+            1.0 / actual_hz, rel=0.15
+        )
+    assert clock.measured_period_s == pytest.approx(1.0 / actual_hz, rel=0.05)
 
 
 def test_lost_frames_advance_the_stamp_by_whole_periods():
@@ -86,11 +108,9 @@ def test_a_tracker_restart_starts_the_clock_over_at_the_arrival(jump):
     assert clock.stamp(next_number[jump], t) == t
     assert clock.restarts == 1
     assert clock.stamp(next_number[jump] + 1, t + PERIOD_S) <= t + PERIOD_S
-    assert clock.period_s == PERIOD_S
+    assert clock.lag_s >= 0.0
 
 
 def test_bad_settings_are_refused():
     with pytest.raises(ValueError, match="nominal_period_s"):
         FrameClock(0.0)
-    with pytest.raises(ValueError, match="fit_buckets"):
-        FrameClock(PERIOD_S, fit_buckets=2)

@@ -75,8 +75,9 @@ def test_missing_config_file(tmp_path):
     _one_line_usage_error(proc, r"cannot read config")
 
 
-def test_object_names_missing_from_the_stream_lists_what_is_there(tmp_path):
-    """A stream with other objects: exit 2 naming the objects that are in it."""
+def _stream_to_station(tmp_path, objects, period_s):
+    """Run the station on loopback, feed it Vicon frames every `period_s` until it exits
+    (at most 600 frames); its exit code and stderr."""
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -102,28 +103,46 @@ def test_object_names_missing_from_the_stream_lists_what_is_there(tmp_path):
             if m:
                 port = int(m.group(1))
         assert port is not None
-        frame = ViconFrame(
-            1,
-            {
-                "cf1": object_from_pose("cf1", (0, 0, 0.8), (1, 0, 0, 0)),
-                "rod": object_from_pose("rod", (0, 0, 1.2), (1, 0, 0, 0)),
-            },
-        )
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
             for i in range(600):
                 if proc.poll() is not None:
                     break
-                sock.sendto(encode(ViconFrame(i + 1, frame.objects)), ("127.0.0.1", port))
-                time.sleep(0.01)
+                sock.sendto(encode(ViconFrame(i + 1, objects)), ("127.0.0.1", port))
+                time.sleep(period_s)
         rest = proc.communicate(timeout=20)[1]
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert proc.returncode == 2
+    return proc.returncode, rest
+
+
+def test_object_names_missing_from_the_stream_lists_what_is_there(tmp_path):
+    """A stream with other objects: exit 2 naming the objects that are in it."""
+    objects = {
+        "cf1": object_from_pose("cf1", (0, 0, 0.8), (1, 0, 0, 0)),
+        "rod": object_from_pose("rod", (0, 0, 1.2), (1, 0, 0, 0)),
+    }
+    code, rest = _stream_to_station(tmp_path, objects, 0.01)
+    assert code == 2
     error = [ln for ln in rest.splitlines() if "error" in ln]
     assert len(error) == 1 and "Traceback" not in rest
     assert "'quad' and 'pendulum' not in the mocap stream (it has: cf1, rod)" in error[0]
+
+
+def test_a_stream_faster_than_mocap_rate_hz_is_refused(tmp_path):
+    """The frame clock counts time in frames: a 200 Hz stream against the default 100 Hz
+    would run the station's time twice too fast, so it is exit 2 with both rates."""
+    objects = {
+        "quad": object_from_pose("quad", (0, 0, 0.8), (1, 0, 0, 0)),
+        "pendulum": object_from_pose("pendulum", (0, 0, 1.2), (1, 0, 0, 0)),
+    }
+    code, rest = _stream_to_station(tmp_path, objects, 0.005)
+    assert code == 2
+    error = [ln for ln in rest.splitlines() if "error" in ln]
+    assert len(error) == 1 and "Traceback" not in rest
+    m = re.search(r"frames arrive at (\d+) Hz but \[station\] mocap_rate_hz is 100", error[0])
+    assert m and 150 <= int(m.group(1)) <= 210, error[0]
 
 
 def _config(tmp_path):

@@ -7,6 +7,7 @@ viewer is never spawned.
 
 from __future__ import annotations
 
+import collections
 import json
 import os
 import re
@@ -254,6 +255,63 @@ def test_late_frames_keep_the_time_they_were_taken(tmp_path):
     steps = np.diff(t_s[t_s > t_s[0] + 1.0]) / 0.01  # after the clock's first second
     assert np.all(np.abs(steps - np.round(steps)) < 0.1)  # ...but kept their 10 ms spacing
     assert np.all(np.round(steps) >= 1)
+
+
+class _SlippingMocap:
+    """The real receiver, with every frame from the first second on handed over 150 ms
+    after it arrived: a sender whose clock stopped for 150 ms (a simulator slipping a
+    host pause) and then ran on."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.queue = collections.deque()
+        self.t0_s = None
+
+    @property
+    def counters(self):
+        return self.inner.counters
+
+    def fileno(self):
+        return self.inner.fileno()
+
+    def poll(self):
+        got = self.inner.poll()
+        now = time.monotonic()
+        if got is not None:
+            self.t0_s = now if self.t0_s is None else self.t0_s
+            delay = 0.15 if now - self.t0_s > 1.0 else 0.0
+            self.queue.append((now + delay, got.frame))
+        if not self.queue or self.queue[0][0] > now:
+            return None
+        return ReceivedFrame(self.queue.popleft()[1], now)
+
+    def close(self):
+        self.inner.close()
+
+
+def test_a_sender_that_slips_sets_the_station_s_time(tmp_path):
+    result, files = _fly(
+        tmp_path,
+        "hover",
+        duration_s=4.0,
+        wrap_mocap=_SlippingMocap,
+        no_pendulum=True,
+        extra_args=["--max-catchup-ms", "1000"],  # the simulator itself catches up
+    )
+    assert result.exit_code == 0, result.failsafes
+    frames = np.load(files.folder / "frames.npz")
+    t_s, t_recv_s = frames["t_s"], frames["t_recv_s"]
+    lag_s = t_recv_s - t_s
+    assert 0.14 <= np.median(lag_s[t_s > t_s[0] + 2.0]) <= 0.3  # the sender's 150 ms, and queueing
+    steps = np.diff(t_s[t_s > t_s[0] + 1.0]) / 0.01
+    assert np.all(np.abs(steps - np.round(steps)) < 0.1) and np.all(np.round(steps) >= 1)
+    slipped = int(np.argmax(lag_s > 0.1))  # the first frame after the slip
+    assert t_recv_s[slipped] - t_recv_s[slipped - 1] > 0.1  # it arrived 150 ms late...
+    assert t_s[slipped] - t_s[slipped - 1] < 0.035  # ...but is stamped next to the last one
+    times = [t for t, *_ in read_events(files.events)]
+    assert times == sorted(times)  # station time never goes back
+    # The mission clock is the station's: at most the one slip (150 ms) off the world's.
+    assert 3.84 <= result.log.t_s[-1] - result.log.t_s[0] <= 4.0
 
 
 # ---------------------------------------------------------------------------- failsafes

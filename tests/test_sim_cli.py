@@ -28,6 +28,7 @@ def test_defaults_are_the_issue_s():
     )
     assert o.latency.mocap_s == pytest.approx(0.010) and o.latency.link_s == pytest.approx(0.030)
     assert o.signing_key is None and o.knocks == ()
+    assert o.max_catchup_ms == 1000.0
 
 
 def test_flags_are_parsed():
@@ -57,6 +58,8 @@ def test_flags_are_parsed():
             "ab" * 32,
             "--speed",
             "2",
+            "--max-catchup-ms",
+            "5",
         ]
     )
     assert o.mavlink == ("udpout:127.0.0.1:1", "tcp:127.0.0.1:2")
@@ -69,6 +72,7 @@ def test_flags_are_parsed():
     ]
     assert o.signing_key == bytes([0xAB]) * 32
     assert (o.start, o.autopilot, o.seed, o.speed) == ("ground", "ardupilot", 7, 2.0)
+    assert o.max_catchup_ms == 5.0
     assert options_from_args(["--mavlink", "off", "--mocap-out", "off"]).mavlink == ()
 
 
@@ -90,6 +94,8 @@ def test_config_file_sets_the_same_knobs_and_flags_win(tmp_path):
     [
         ["--speed", "abc"],
         ["--speed", "0"],
+        ["--max-catchup-ms", "0"],
+        ["--max-catchup-ms", "nan"],
         ["--latency", "fast"],
         ["--noise-mm", "-1"],
         ["--knock", "1"],

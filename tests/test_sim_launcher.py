@@ -1,4 +1,4 @@
-"""`--sim`'s launcher hands the simulator the signing key without a command-line copy."""
+"""`--sim`'s launcher: the simulator's command line, and the signing key kept off it."""
 
 from __future__ import annotations
 
@@ -6,7 +6,14 @@ import os
 import stat
 import sys
 
-from gcs.sim_launcher import SIM_READY_PREFIX, private_key_argument, start_sim
+from gcs.sim_launcher import (
+    SIM_MAX_CATCHUP_MS,
+    SIM_READY_PREFIX,
+    private_key_argument,
+    sim_command,
+    start_sim,
+)
+from vehicle_sim.cli import options_from_args
 
 KEY_HEX = "a1" * 32
 
@@ -45,3 +52,10 @@ def test_the_child_reads_the_key_but_its_command_line_does_not_hold_it(tmp_path)
         assert not os.path.exists(argument[1:])
     finally:
         sim.stop()
+
+
+def test_the_simulator_slips_host_pauses_and_a_flag_can_say_otherwise():
+    cmd = sim_command(mavlink_port=1, mocap_port=2)
+    assert cmd[cmd.index("--max-catchup-ms") + 1] == f"{SIM_MAX_CATCHUP_MS:g}"
+    extra = sim_command(mavlink_port=1, mocap_port=2, extra=["--max-catchup-ms", "1000"])
+    assert options_from_args(extra[3:]).max_catchup_ms == 1000.0  # the last one wins

@@ -3,7 +3,7 @@
     flypend-sim [--mavlink STR]... [--mocap-out HOST:PORT] [--start hover|ground]
                 [--autopilot px4|ardupilot] [--latency PROFILE|MS] [--noise-mm X]
                 [--seed N] [--knock T:J[:AXIS]]... [--signing-key KEY] [--speed X]
-                [--config FILE]
+                [--max-catchup-ms MS] [--config FILE]
 
 Prints one `flypend-sim ready: ...` line once its sockets are open, runs until SIGINT
 or SIGTERM, then prints one `flypend-sim stopped: ...` line of counters and exits 0.
@@ -38,6 +38,7 @@ CONFIG_KEYS = (
     "knock",
     "signing_key",
     "speed",
+    "max_catchup_ms",
 )
 
 
@@ -95,11 +96,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--speed", type=float, metavar="X", help="simulated/wall time (default 1)")
     p.add_argument(
+        "--max-catchup-ms",
+        type=float,
+        metavar="MS",
+        help="after a host pause, run at most this much missed physics and slip the rest: "
+        "the simulated world stops while its process is paused (default 1000)",
+    )
+    p.add_argument(
         "--config",
         metavar="FILE",
         help="TOML file with the same keys "
         "(mavlink, mocap_out, start, autopilot, latency, noise_mm, seed, knock, "
-        "signing_key, speed); flags override it",
+        "signing_key, speed, max_catchup_ms); flags override it",
     )
     return p
 
@@ -192,8 +200,13 @@ def options_from_args(argv: Sequence[str] | None):
         raise UsageError(str(exc)) from None
     noise_mm = pick("noise_mm", float, 0.5)
     speed = pick("speed", float, 1.0)
+    max_catchup_ms = pick("max_catchup_ms", float, 1000.0)
     seed = pick("seed", int, 0)
-    for name, value in (("--noise-mm", noise_mm), ("--speed", speed)):
+    for name, value in (
+        ("--noise-mm", noise_mm),
+        ("--speed", speed),
+        ("--max-catchup-ms", max_catchup_ms),
+    ):
         if not math.isfinite(value):
             raise UsageError(f"{name} must be a finite number")
     try:
@@ -208,6 +221,7 @@ def options_from_args(argv: Sequence[str] | None):
             knocks=knocks,
             signing_key=key,
             speed=speed,
+            max_catchup_ms=max_catchup_ms,
         )
     except ValueError as exc:
         raise UsageError(str(exc)) from None
@@ -225,7 +239,8 @@ def startup_line(options) -> str:
         f"mavlink={','.join(options.mavlink) or 'off'} mocap={mocap} "
         f"start={options.start} latency={lat.name}(mocap {lat.mocap_s * 1e3:g} ms, "
         f"link {lat.link_s * 1e3:g} ms) noise_mm={options.noise_mm:g} seed={options.seed} "
-        f"knocks={knocks} signing={signing} speed={options.speed:g} pid={os.getpid()}"
+        f"knocks={knocks} signing={signing} speed={options.speed:g} "
+        f"max_catchup_ms={options.max_catchup_ms:g} pid={os.getpid()}"
     )
 
 

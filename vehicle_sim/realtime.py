@@ -79,6 +79,8 @@ class SimOptions:
     knocks: tuple[Knock, ...] = ()
     signing_key: bytes | None = None
     speed: float = 1.0
+    # Missed physics run after a host pause, at most (wall ms); the rest is slipped.
+    max_catchup_ms: float = 1000.0
 
     def __post_init__(self) -> None:
         if self.start not in STARTS:
@@ -91,6 +93,8 @@ class SimOptions:
             raise ValueError(f"noise must be 0..100 mm, got {self.noise_mm!r}")
         if not (math.isfinite(self.speed) and 0.01 <= self.speed <= 100.0):
             raise ValueError(f"speed must be 0.01..100, got {self.speed!r}")
+        if not (math.isfinite(self.max_catchup_ms) and 1.0 <= self.max_catchup_ms <= 10_000.0):
+            raise ValueError(f"max_catchup_ms must be 1..10000, got {self.max_catchup_ms!r}")
 
     @property
     def noise(self) -> NoiseProfile:
@@ -116,7 +120,9 @@ class RealtimeSimulator:
         self.options = options
         self.sim = QuadPendulumSim(sim_params or SimParams(), seed=options.seed)
         self.dt_s = self.sim.params.dt_s
-        self.pacer = pacer or Pacer(self.dt_s, options.speed)
+        self.pacer = pacer or Pacer(
+            self.dt_s, options.speed, max_catchup_s=options.max_catchup_ms / 1e3
+        )
         hover = self.sim.params.hover_thrust_norm
         self.param_table = ParamTable(bytewise_ints=options.autopilot == "px4")
         self.stack: FlightStack
