@@ -3,11 +3,14 @@
 One thread runs the loop; it sleeps in `select` on the mocap socket and the MAVLink link
 (with a timeout, so that the failsafes and the 50 Hz command stream run even when the
 mocap stalls); with `realtime_priority` set it runs on SCHED_FIFO (`loop_scheduling.py`).
-Each mocap frame is turned into a `Measurement` stamped with its arrival time, fed to
-the controller (which schedules its middle and outer loops by those time stamps and
-compensates the latency), and at the link rate the newest command is written; the
-controller's bookkeeping that the command does not need (`complete_sample`) runs after
-that. Telemetry goes through `gcs.telemetry.Telemetry`'s queue, off the control path.
+Each mocap frame is turned into a `Measurement` stamped with the time it was taken
+(`motion_capture.frame_clock`, from its frame number; or its arrival time with
+`mocap_time_base = "arrival"`), fed to the controller (which schedules its middle and
+outer loops by those time stamps and compensates the latency), and at the link rate the
+newest command is written; the controller's bookkeeping that the command does not need
+(`complete_sample`) runs after that. The station's own time (mission, failsafes, events)
+follows the frames' (`_station_time`). Telemetry goes through
+`gcs.telemetry.Telemetry`'s queue, off the control path.
 
 Per frame the loop records the compute time (datagram received -> command ready and, on
 frames that send one, written), the frame age (time since the newest datagram when a

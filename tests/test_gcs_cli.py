@@ -75,6 +75,13 @@ def test_missing_config_file(tmp_path):
     _one_line_usage_error(proc, r"cannot read config")
 
 
+def _two_bodies(vehicle, pendulum):
+    return {
+        vehicle: object_from_pose(vehicle, (0, 0, 0.8), (1, 0, 0, 0)),
+        pendulum: object_from_pose(pendulum, (0, 0, 1.2), (1, 0, 0, 0)),
+    }
+
+
 def _stream_to_station(tmp_path, objects, period_s):
     """Run the station on loopback, feed it Vicon frames every `period_s` until it exits
     (at most 600 frames); its exit code and stderr."""
@@ -119,11 +126,7 @@ def _stream_to_station(tmp_path, objects, period_s):
 
 def test_object_names_missing_from_the_stream_lists_what_is_there(tmp_path):
     """A stream with other objects: exit 2 naming the objects that are in it."""
-    objects = {
-        "cf1": object_from_pose("cf1", (0, 0, 0.8), (1, 0, 0, 0)),
-        "rod": object_from_pose("rod", (0, 0, 1.2), (1, 0, 0, 0)),
-    }
-    code, rest = _stream_to_station(tmp_path, objects, 0.01)
+    code, rest = _stream_to_station(tmp_path, _two_bodies("cf1", "rod"), 0.01)
     assert code == 2
     error = [ln for ln in rest.splitlines() if "error" in ln]
     assert len(error) == 1 and "Traceback" not in rest
@@ -133,11 +136,7 @@ def test_object_names_missing_from_the_stream_lists_what_is_there(tmp_path):
 def test_a_stream_faster_than_mocap_rate_hz_is_refused(tmp_path):
     """The frame clock counts time in frames: a 200 Hz stream against the default 100 Hz
     would run the station's time twice too fast, so it is exit 2 with both rates."""
-    objects = {
-        "quad": object_from_pose("quad", (0, 0, 0.8), (1, 0, 0, 0)),
-        "pendulum": object_from_pose("pendulum", (0, 0, 1.2), (1, 0, 0, 0)),
-    }
-    code, rest = _stream_to_station(tmp_path, objects, 0.005)
+    code, rest = _stream_to_station(tmp_path, _two_bodies("quad", "pendulum"), 0.005)
     assert code == 2
     error = [ln for ln in rest.splitlines() if "error" in ln]
     assert len(error) == 1 and "Traceback" not in rest

@@ -211,14 +211,11 @@ def test_no_pendulum_takes_off_from_the_ground_flies_and_lands(tmp_path):
     assert not result.vehicle_armed
 
 
-class _LateMocap:
-    """The real receiver, except that once a second one frame is handed over 100 ms late
-    (stamped when it is handed over) and the frames meanwhile are lost."""
+class _WrappedMocap:
+    """The real receiver behind a test's `poll()`."""
 
     def __init__(self, inner):
         self.inner = inner
-        self.held = None
-        self.t0_s = None
 
     @property
     def counters(self):
@@ -226,6 +223,19 @@ class _LateMocap:
 
     def fileno(self):
         return self.inner.fileno()
+
+    def close(self):
+        self.inner.close()
+
+
+class _LateMocap(_WrappedMocap):
+    """The real receiver, except that once a second one frame is handed over 100 ms late
+    (stamped when it is handed over) and the frames meanwhile are lost."""
+
+    def __init__(self, inner):
+        super().__init__(inner)
+        self.held = None
+        self.t0_s = None
 
     def poll(self):
         got = self.inner.poll()
@@ -239,9 +249,6 @@ class _LateMocap:
         if self.held is not None:
             got, self.held = self.held, None
         return ReceivedFrame(got.frame, now)
-
-    def close(self):
-        self.inner.close()
 
 
 def test_late_frames_keep_the_time_they_were_taken(tmp_path):
@@ -257,22 +264,15 @@ def test_late_frames_keep_the_time_they_were_taken(tmp_path):
     assert np.all(np.round(steps) >= 1)
 
 
-class _SlippingMocap:
+class _SlippingMocap(_WrappedMocap):
     """The real receiver, with every frame from the first second on handed over 150 ms
     after it arrived: a sender whose clock stopped for 150 ms (a simulator slipping a
     host pause) and then ran on."""
 
     def __init__(self, inner):
-        self.inner = inner
+        super().__init__(inner)
         self.queue = collections.deque()
         self.t0_s = None
-
-    @property
-    def counters(self):
-        return self.inner.counters
-
-    def fileno(self):
-        return self.inner.fileno()
 
     def poll(self):
         got = self.inner.poll()
@@ -284,9 +284,6 @@ class _SlippingMocap:
         if not self.queue or self.queue[0][0] > now:
             return None
         return ReceivedFrame(self.queue.popleft()[1], now)
-
-    def close(self):
-        self.inner.close()
 
 
 def test_a_sender_that_slips_sets_the_station_s_time(tmp_path):
@@ -317,29 +314,19 @@ def test_a_sender_that_slips_sets_the_station_s_time(tmp_path):
 # ---------------------------------------------------------------------------- failsafes
 
 
-class _StoppableMocap:
+class _StoppableMocap(_WrappedMocap):
     """The real receiver, whose frames stop reaching the station once `stop_when()`."""
 
     def __init__(self, inner):
-        self.inner = inner
+        super().__init__(inner)
         self.stop_when = lambda: False
         self.stopped_at_s: float | None = None
-
-    @property
-    def counters(self):
-        return self.inner.counters
-
-    def fileno(self):
-        return self.inner.fileno()
 
     def poll(self):
         got = self.inner.poll()
         if self.stopped_at_s is None and self.stop_when():
             self.stopped_at_s = time.monotonic()
         return None if self.stopped_at_s is not None else got
-
-    def close(self):
-        self.inner.close()
 
 
 def test_mocap_stopped_mid_flight_lands_and_disarms(tmp_path):
