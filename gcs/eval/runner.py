@@ -10,7 +10,9 @@ runs in one `QuadPendulumSim.step(n)` call; the events are
   stamps; the scenario's reference is sampled at the same time;
 - the command link (`link_model.py`, `station.link_rate_hz`, 50 Hz) sending the newest
   command, which reaches the vehicle `latency.link_s` later;
-- the scenario's knocks (`apply_impulse` on the pendulum's centre of mass).
+- the scenario's knocks (`apply_impulse` on the pendulum's centre of mass);
+- with `host_pauses` (`host_pauses.py`), the station's pauses: no frame is read and no
+  command written until each ends, then the newest frame that arrived meanwhile.
 
 Latencies are rounded to whole physics steps. The metrics come from the simulator's
 ground truth, one `FlightLog` row per control frame. A run stops early when the
