@@ -144,6 +144,7 @@ class RealtimeSimulator:
         self._released_at_s: float | None = None
         self._stand_released_at_s: float | None = None
         self._fallen_reported = False
+        self._stopped_pacing: PacingStats | None = None
         self.counters: dict[str, int] = {"knocks": 0}
         self._active_knocks: dict[str, tuple[float, np.ndarray]] = {}
         try:
@@ -347,6 +348,9 @@ class RealtimeSimulator:
         deadline = time.monotonic() + STOP_CATCHUP_WALL_S
         while self.run_pass() and time.monotonic() < deadline:
             pass
+        # What the stop line reports: the pacing as it stopped, not after a host pause
+        # that lands while the process shuts down.
+        self._stopped_pacing = self.pacer.stats()
 
     def run_pass(self) -> int:
         """One loop pass: read links, run the due steps with their events, send telemetry."""
@@ -443,6 +447,9 @@ class RealtimeSimulator:
     # --- reporting ------------------------------------------------------------------
 
     def pacing(self) -> PacingStats:
+        """The pacer's figures: now, or as they were when `run` stopped."""
+        if self._stopped_pacing is not None:
+            return self._stopped_pacing
         return self.pacer.stats()
 
     def summary(self) -> str:
