@@ -12,6 +12,7 @@ place that does it, on both sides of the link.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -80,6 +81,12 @@ def matrix_to_quat(R: np.ndarray) -> np.ndarray:
 def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """v_W = R(q) v_B."""
     return quat_to_matrix(q) @ np.asarray(v, dtype=float)
+
+
+def thrust_axis(q: Sequence[float]) -> tuple[float, float, float]:
+    """R(q) e_z, the body Z axis in W, in plain floats (the third column of `quat_to_matrix`)."""
+    w, x, y, z = q
+    return 2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)
 
 
 def quat_from_axis_angle(axis: np.ndarray, angle_rad: float) -> np.ndarray:

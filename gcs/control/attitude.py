@@ -9,8 +9,7 @@ thrust axis of Rz(ψ)·Ry(θ)·Rx(φ) point along (v_x, v_y, 1) exactly.
 from __future__ import annotations
 
 import math
-
-import numpy as np
+from collections.abc import Sequence
 
 from gcs.control.config import (
     AltitudeLoopConfig,
@@ -90,10 +89,9 @@ def hover_tilt(
 ) -> tuple[float, float]:
     """Virtual tilts of the position-only (not balancing) loops, within the tilt limit."""
     g = config.gravity_m_s2
-    v = (
-        hover[0].control(ref.pos_m[0], ref.vel_m_s[0], g, ref.acc_m_s2[0]),
-        hover[1].control(ref.pos_m[1], ref.vel_m_s[1], g, ref.acc_m_s2[1]),
-    )
+    x, vx, ax = ref.axis(0)
+    y, vy, ay = ref.axis(1)
+    v = hover[0].control(x, vx, g, ax), hover[1].control(y, vy, g, ay)
     return limit_tilt(*v, config.tilt_limit_rad)
 
 
@@ -119,7 +117,7 @@ def vehicle_command(
     g = config.gravity_m_s2
     hover[0].apply(t_s, g * v_x)
     hover[1].apply(t_s, g * v_y)
-    thrust_level = altitude.update(t_s, z_m, ref.pos_m[2], ref.vel_m_s[2], ref.acc_m_s2[2])
+    thrust_level = altitude.update(t_s, z_m, *ref.axis(2))
     mapping_yaw = yaw_measured_rad if config.tilt_yaw_source == "measured" else yaw_setpoint_rad
     cmd = make_command(
         t_s,
@@ -208,5 +206,5 @@ class AltitudeLoop:
         return {"z_z1": z1, "z_z2": z2, "z_z3": z3}
 
 
-def yaw_of(quat_wxyz: np.ndarray) -> float:
+def yaw_of(quat_wxyz: Sequence[float]) -> float:
     return frames.quat_to_euler(quat_wxyz)[2]

@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from gcs.control.attitude import (
     AltitudeLoop,
     RateGate,
@@ -43,7 +41,6 @@ from motion_capture import frames
 
 # b_r, b_s, b_x are evaluated with ζ² no smaller than this fraction of L² (a 60° lean).
 _MIN_ZETA_SQ_FRACTION = 0.25
-_E_Z = np.array([0.0, 0.0, 1.0])
 
 
 class PendulumGains:
@@ -214,13 +211,14 @@ class CascadeADRC(DeferredDelayFit):
         if self._last_cmd is not None and self._t_last_s is not None and t <= self._t_last_s:
             return self._last_cmd
         c = self.config
-        x, y, z = (float(v) for v in meas.pos_m)
-        yaw_m = yaw_of(meas.quat_wxyz)
+        x, y, z = meas.pos_m.tolist()
+        quat = meas.quat_wxyz.tolist()
+        yaw_m = yaw_of(quat)
         r, s = float(meas.r_m), float(meas.s_m)
         pendulum_ok = (
             not c.no_pendulum and meas.pendulum_valid and math.isfinite(r) and math.isfinite(s)
         )
-        n_x, n_y, n_z = frames.rotate(meas.quat_wxyz, _E_Z)
+        n_x, n_y, n_z = frames.thrust_axis(quat)
         if pendulum_ok and c.pendulum.lever_compensation:
             lever = 0.75 * c.pivot_offset_m
             r_obs, s_obs = r + lever * n_x, s + lever * n_y
@@ -319,12 +317,8 @@ class CascadeADRC(DeferredDelayFit):
         gains = self._gains
         r_rate = self._r.state[1]
         s_rate = self._s.state[1]
-        r_d = self._x.step(
-            t, x, r, r_rate, ref.pos_m[0], ref.vel_m_s[0], ref.acc_m_s2[0], gains.b_x
-        )
-        s_d = self._y.step(
-            t, y, s, s_rate, ref.pos_m[1], ref.vel_m_s[1], ref.acc_m_s2[1], gains.b_x
-        )
+        r_d = self._x.step(t, x, r, r_rate, *ref.axis(0), gains.b_x)
+        s_d = self._y.step(t, y, s, s_rate, *ref.axis(1), gains.b_x)
         limit = c.position.pendulum_ref_limit_m
         rate_limit = c.position.pendulum_ref_rate_limit_m_s
         if rate_limit is not None:

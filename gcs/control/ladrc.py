@@ -13,11 +13,9 @@ so limits do not wind it up. `b` may change every sample (the adaptive b_r, b_s)
 
 from __future__ import annotations
 
-import math
-
 from gcs.control.config import DelayCompensationConfig, Discretisation, LoopBandwidths
 from gcs.control.eso import ExtendedStateObserver
-from gcs.control.predictor import InputHistory, propagate
+from gcs.control.predictor import InputHistory, predict
 from gcs.control.td import TrackingDifferentiator
 
 
@@ -120,10 +118,17 @@ class LADRCLoop:
         self._t_last_s = t_s
         z1, z2, z3 = self.eso.state
         if self.method == "model" and self.horizon_s > 0.0:
-            segments = self.history.segments(t_s - self.horizon_s, t_s)
-            if mismatch != 0.0:
-                segments = _with_decaying_offset(segments, mismatch, self.attitude_tau_s)
-            z1, z2 = propagate(z1, z2, z3, self.linear_gain_1_s2, segments)
+            z1, z2 = predict(
+                self.history,
+                t_s - self.horizon_s,
+                t_s,
+                z1,
+                z2,
+                z3,
+                self.linear_gain_1_s2,
+                mismatch,
+                self.attitude_tau_s,
+            )
         self.state = (z1, z2, z3)
         return self.state
 
@@ -143,20 +148,3 @@ class LADRCLoop:
     def apply(self, t_s: float, w_applied: float) -> None:
         """Record the input acceleration b·u actually applied from `t_s` on."""
         self.history.record(t_s, w_applied)
-
-
-def _with_decaying_offset(
-    segments: list[tuple[float, float]], offset: float, tau_s: float
-) -> list[tuple[float, float]]:
-    """Add offset·exp(-s/τ) (its mean over each segment) to piecewise-constant inputs."""
-    if tau_s <= 0.0:
-        return segments
-    out = []
-    s = 0.0
-    for dt, w in segments:
-        if dt <= 0.0:
-            continue
-        mean = offset * tau_s * (math.exp(-s / tau_s) - math.exp(-(s + dt) / tau_s)) / dt
-        out.append((dt, w + mean))
-        s += dt
-    return out

@@ -49,8 +49,6 @@ from gcs.control.td import TrackingDifferentiator
 from gcs.control.types import AttitudeCommand, Measurement, RefSample
 from motion_capture import frames
 
-_E_Z = np.array([0.0, 0.0, 1.0])
-
 
 def paper_model(length_m: float, gravity_m_s2: float) -> tuple[np.ndarray, np.ndarray]:
     """(A, B) of Eq. 27 over ξ = [r ṙ s ṡ x ẋ y ẏ], u = [tan θ, -tan φ]."""
@@ -188,9 +186,10 @@ class LQRController(DeferredDelayFit):
             return self._last_cmd
         c = self.config
         g, L = c.gravity_m_s2, c.pendulum_length_m
-        x, y, z = (float(v) for v in meas.pos_m)
+        x, y, z = meas.pos_m.tolist()
         r, s = float(meas.r_m), float(meas.s_m)
-        yaw_m = yaw_of(meas.quat_wxyz)
+        quat = meas.quat_wxyz.tolist()
+        yaw_m = yaw_of(quat)
         pendulum_ok = (
             not c.no_pendulum and meas.pendulum_valid and math.isfinite(r) and math.isfinite(s)
         )
@@ -201,7 +200,7 @@ class LQRController(DeferredDelayFit):
         if first:
             self._xh.reset(t, x)
             self._yh.reset(t, y)
-        n_x, n_y, n_z = frames.rotate(meas.quat_wxyz, _E_Z)
+        n_x, n_y, n_z = frames.thrust_axis(quat)
         if pendulum_ok and c.pendulum.lever_compensation:
             # the same lever-arm compensated pendulum output as the cascade (cascade.py)
             r, s = r + 0.75 * c.pivot_offset_m * n_x, s + 0.75 * c.pivot_offset_m * n_y
@@ -240,8 +239,9 @@ class LQRController(DeferredDelayFit):
                 u = []
                 pairs = zip(self._predicted, self.axis_gain, strict=True)
                 for k, (pred, kgain) in enumerate(pairs):
-                    u_ff = ref.acc_m_s2[k] / g
-                    target = np.array([L * u_ff, 0.0, ref.pos_m[k], ref.vel_m_s[k]])
+                    pos, vel, acc = ref.axis(k)
+                    u_ff = acc / g
+                    target = np.array([L * u_ff, 0.0, pos, vel])
                     u.append(u_ff - float(kgain @ (pred - target)))
                 v = limit_tilt(u[0], u[1], c.tilt_limit_rad)
                 if c.tilt_rate_limit_rad_s is not None and self._t_cmd_s is not None:

@@ -18,6 +18,7 @@ positions) about the estimate y₀, and the recorded input acceleration w.
 from __future__ import annotations
 
 import bisect
+import math
 
 from gcs.control.eso import advance
 
@@ -58,7 +59,18 @@ class InputHistory:
         """Time average of w over [t0, t1] (the value at t0 if the interval is empty)."""
         if t1_s <= t0_s:
             return self.value_at(t0_s)
-        return sum(dt * w for dt, w in self.segments(t0_s, t1_s)) / (t1_s - t0_s)
+        ts, ws = self._t, self._w
+        i = bisect.bisect_right(ts, t0_s)
+        w = ws[i - 1] if i > 0 else self._initial
+        t = t0_s
+        total = 0.0
+        n = len(ts)
+        while i < n and ts[i] < t1_s:  # the walk of `segments`, without the list
+            total += (ts[i] - t) * w
+            t, w = ts[i], ws[i]
+            i += 1
+        total += (t1_s - t) * w
+        return total / (t1_s - t0_s)
 
     def segments(self, t0_s: float, t1_s: float) -> list[tuple[float, float]]:
         """[(duration_s, w), ...] covering [t0, t1] in order."""
@@ -84,3 +96,62 @@ def propagate(
     for dt, w in segments:
         y, v = advance(y, v, f + w - a * y0, a, dt)
     return y, v
+
+
+def predict(
+    history: InputHistory,
+    t0_s: float,
+    t1_s: float,
+    y: float,
+    v: float,
+    f: float,
+    a: float,
+    offset: float = 0.0,
+    tau_s: float = 0.0,
+) -> tuple[float, float]:
+    """`propagate` over `history.segments(t0_s, t1_s)`, with `offset`·exp(-s/τ) added to
+    the inputs (its mean over each segment, s from t0_s) when both are non-zero.
+
+    The same arithmetic in the same order as building those lists and walking them, so
+    the result is bit for bit the same; this is the station's hot path (every loop,
+    every sample), where the lists and the calls per segment cost more than the model.
+    """
+    if t1_s <= t0_s:
+        return y, v
+    ts, ws = history._t, history._w
+    i = bisect.bisect_right(ts, t0_s)
+    w = ws[i - 1] if i > 0 else history._initial
+    n = len(ts)
+    t = t0_s
+    y0 = y
+    decay = offset != 0.0 and tau_s > 0.0
+    s = 0.0
+    exp_s = 1.0  # exp(-s / tau) at s = 0
+    if a != 0.0:
+        k = math.sqrt(a)
+    while True:
+        last = not (i < n and ts[i] < t1_s)
+        dt = (t1_s if last else ts[i]) - t
+        w_seg = w
+        if decay:
+            if dt <= 0.0:
+                w_seg = None
+            else:
+                exp_next = math.exp(-(s + dt) / tau_s)
+                w_seg = w + offset * tau_s * (exp_s - exp_next) / dt
+                s += dt
+                exp_s = exp_next
+        if w_seg is not None:
+            c = f + w_seg - a * y0
+            if a == 0.0:
+                y, v = y + v * dt + 0.5 * c * dt * dt, v + c * dt
+            else:
+                y_eq = -c / a
+                e = y - y_eq
+                kt = k * dt
+                ch, sh = math.cosh(kt), math.sinh(kt)
+                y, v = y_eq + e * ch + v * sh / k, e * k * sh + v * ch
+        if last:
+            return y, v
+        t, w = ts[i], ws[i]
+        i += 1

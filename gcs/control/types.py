@@ -71,3 +71,7 @@ class RefSample:
         object.__setattr__(self, "pos_m", _vec3(self.pos_m, "pos_m"))
         object.__setattr__(self, "vel_m_s", _vec3(self.vel_m_s, "vel_m_s"))
         object.__setattr__(self, "acc_m_s2", _vec3(self.acc_m_s2, "acc_m_s2"))
+
+    def axis(self, k: int) -> tuple[float, float, float]:
+        """(position, velocity, acceleration) along axis k (0 = X, 1 = Y, 2 = Z) as floats."""
+        return float(self.pos_m[k]), float(self.vel_m_s[k]), float(self.acc_m_s2[k])
