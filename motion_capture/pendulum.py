@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from motion_capture import frames
-from motion_capture.vicon_udp import ViconObject
+from motion_capture.vicon_udp import ViconObject, quat_from_vicon_xyz
 
 PENDULUM_METHODS = ("com", "axis")
 
@@ -82,14 +82,45 @@ class MocapObservation:
     vehicle_seen: bool = True
 
 
-def _position_in_world(obj: ViconObject, M: np.ndarray | None) -> np.ndarray:
-    p = obj.pos_m
-    return p if M is None else M @ p
+# Rotations of the mocap axes into W as quaternions (w, x, y, z): "y-up" is Rx(+90°).
+_AXES_QUAT = {"y-up": (math.sqrt(0.5), math.sqrt(0.5), 0.0, 0.0)}
 
 
-def _rotation_in_world(q_wxyz: np.ndarray, M: np.ndarray | None) -> np.ndarray:
-    R = frames.quat_to_matrix(q_wxyz)
-    return R if M is None else M @ R @ M.T
+def _quat_mul(
+    a: tuple[float, float, float, float], b: tuple[float, float, float, float]
+) -> tuple[float, float, float, float]:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
+def _pose_in_world(
+    obj: ViconObject, axes: str
+) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+    """Position (m) and unit quaternion (w >= 0) of a tracked object in W, in plain floats.
+
+    This runs for every frame on the station's command path, where numpy's per-call cost
+    on 3- and 4-vectors is most of the time (several times more with cold caches).
+    """
+    tx, ty, tz = obj.trans_mm
+    pos = (tx * 1e-3, ty * 1e-3, tz * 1e-3)
+    q = quat_from_vicon_xyz(*obj.rot_rad)
+    m = _AXES_QUAT.get(axes)
+    if m is not None:
+        # p_W = M p, R_W = M R M^T: as quaternions q_W = m q m*
+        x, y, z = pos
+        pos = (x, -z, y)
+        q = _quat_mul(_quat_mul(m, q), (m[0], -m[1], -m[2], -m[3]))
+    w, x, y, z = q
+    n = math.hypot(w, x, y, z)
+    if w < 0.0:
+        n = -n
+    return pos, (w / n, x / n, y / n, z / n)
 
 
 def observe(
@@ -99,20 +130,25 @@ def observe(
     vehicle = frame_objects.get(config.vehicle_object)
     if vehicle is None:
         return None
-    M = None if config.axes == "z-up" else frames.mocap_axes_matrix(config.axes)
-    pos_m = _position_in_world(vehicle, M)
-    q_b = vehicle.quat_wxyz
-    R_b = _rotation_in_world(q_b, M)
-    quat = frames.matrix_to_quat(R_b) if M is not None else frames.quat_normalize(q_b)
-    pivot_m = pos_m + R_b @ np.asarray(config.pivot_offset_b_m)
+    (px, py, pz), quat = _pose_in_world(vehicle, config.axes)
+    w, x, y, z = quat
+    ox, oy, oz = config.pivot_offset_b_m
+    # pivot = pos + R(q) offset, the rows of `frames.quat_to_matrix`
+    pivot = (
+        px + (1 - 2 * (y * y + z * z)) * ox + 2 * (x * y - w * z) * oy + 2 * (x * z + w * y) * oz,
+        py + 2 * (x * y + w * z) * ox + (1 - 2 * (x * x + z * z)) * oy + 2 * (y * z - w * x) * oz,
+        pz + 2 * (x * z - w * y) * ox + 2 * (y * z + w * x) * oy + (1 - 2 * (x * x + y * y)) * oz,
+    )
+    pos_m = np.array((px, py, pz))
+    quat_wxyz = np.array(quat)
+    pivot_m = np.array(pivot)
     pendulum = frame_objects.get(config.pendulum_object)
     if pendulum is None:
-        return MocapObservation(pos_m, quat, pivot_m, math.nan, math.nan, pendulum_seen=False)
+        return MocapObservation(pos_m, quat_wxyz, pivot_m, math.nan, math.nan, pendulum_seen=False)
+    (cx, cy, _), (w, x, y, z) = _pose_in_world(pendulum, config.axes)
     if config.pendulum_method == "com":
-        offset = _position_in_world(pendulum, M) - pivot_m
-        r_m, s_m = float(offset[0]), float(offset[1])
-    else:
-        R_p = _rotation_in_world(pendulum.quat_wxyz, M)
-        r_m = config.com_length_m * float(R_p[0, 2])
-        s_m = config.com_length_m * float(R_p[1, 2])
-    return MocapObservation(pos_m, quat, pivot_m, r_m, s_m, pendulum_seen=True)
+        r_m, s_m = cx - pivot[0], cy - pivot[1]
+    else:  # the rod axis Z_P: the third column of R(q_P)
+        r_m = config.com_length_m * (2 * (x * z + w * y))
+        s_m = config.com_length_m * (2 * (y * z - w * x))
+    return MocapObservation(pos_m, quat_wxyz, pivot_m, r_m, s_m, pendulum_seen=True)

@@ -69,6 +69,23 @@ def test_r_s_from_a_datagram_matches_the_geometry(method, axes):
     assert worst < TOL_M
 
 
+@pytest.mark.parametrize("axes", ["z-up", "y-up"])
+def test_any_pivot_offset_is_rotated_with_the_body_and_the_quaternion_is_unit(axes):
+    for _ in range(200):
+        offset = tuple(RNG.uniform(-0.2, 0.2, size=3))
+        cfg = MocapConfig(pivot_offset_b_m=offset, axes=axes)
+        pos, q_b, pivot, com, q_p = random_scene(cfg)
+        poses = {"quad": (pos, q_b), "pendulum": (com, q_p)}
+        if axes == "y-up":
+            poses = {n: to_y_up(*pq) for n, pq in poses.items()}
+        objects = {n: object_from_pose(n, *pq) for n, pq in poses.items()}
+        obs = observe(objects, cfg)
+        assert obs.pivot_m == pytest.approx(pos + frames.rotate(q_b, np.asarray(offset)), abs=1e-9)
+        assert float(obs.quat_wxyz @ obs.quat_wxyz) == pytest.approx(1.0, abs=1e-15)
+        assert obs.quat_wxyz[0] >= 0.0
+        assert (obs.r_m, obs.s_m) == pytest.approx(tuple((com - pivot)[:2]), abs=1e-9)
+
+
 def test_pivot_offset_follows_the_body_attitude():
     q_b = frames.euler_to_quat(0.0, math.pi / 2, 0.0)  # pitched 90 degrees: Z_B along +X_W
     objects = {"quad": object_from_pose("quad", (1.0, 2.0, 1.0), q_b)}
