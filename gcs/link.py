@@ -31,6 +31,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs import signing
+from gcs.attitude_target import pack_attitude_target
 from gcs.link_endpoint import (
     DEFAULT_SERIAL_BAUD,
     GCS_COMPONENT_ID,
@@ -397,25 +398,42 @@ class MavLink:
         dropped rather than sent.
         """
         thrust = float(getattr(cmd, self.thrust_field))
-        q = np.asarray(cmd.quat_wxyz, dtype=float)
-        norm2 = float(q @ q)
-        if not (math.isfinite(thrust) and math.isfinite(norm2) and norm2 > 0.0):
+        q = cmd.quat_wxyz
+        w, x, y, z = q.tolist() if isinstance(q, np.ndarray) else (float(v) for v in q)
+        norm = math.hypot(w, x, y, z)  # plain floats: this is the command path
+        if not (math.isfinite(thrust) and math.isfinite(norm) and norm > 0.0):
             self.counters.invalid_setpoints += 1
             return False
-        q_ned = frames.quat_w_to_ned(frames.quat_normalize(q))
+        if w < 0.0:
+            norm = -norm
         thrust = min(1.0, max(0.0, thrust))
         ts, tc = self._target()
-        self._mav.set_attitude_target_send(
-            self.time_boot_ms(),
-            ts,
-            tc,
-            ATTITUDE_THRUST_TYPE_MASK,
-            [float(q_ned[0]), float(q_ned[1]), float(q_ned[2]), float(q_ned[3])],
-            0.0,
-            0.0,
-            0.0,
-            thrust,
-        )
+        # W/B -> NED/FRD is (w, x, -y, -z) (`frames.quat_w_to_ned`)
+        q_ned = (w / norm, x / norm, -y / norm, -z / norm)
+        mav = self._mav
+        if self.signed:
+            mav.set_attitude_target_send(
+                self.time_boot_ms(), ts, tc, ATTITUDE_THRUST_TYPE_MASK, q_ned, 0.0, 0.0, 0.0, thrust
+            )
+        else:  # the same bytes without pymavlink's per-message objects (`attitude_target.py`)
+            frame = pack_attitude_target(
+                mav.seq,
+                mav.srcSystem,
+                mav.srcComponent,
+                self.time_boot_ms(),
+                ts,
+                tc,
+                ATTITUDE_THRUST_TYPE_MASK,
+                q_ned,
+                thrust,
+            )
+            self._conn.write(frame)
+            mav.seq = (mav.seq + 1) % 256
+            mav.total_packets_sent += 1
+            mav.total_bytes_sent += len(frame)
+            self.counters.sent += 1
+            if self._tlog is not None:
+                self._write_tlog(frame)
         self.counters.setpoints_sent += 1
         self._setpoints_since_poll += 1
         return True

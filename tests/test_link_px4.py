@@ -316,17 +316,32 @@ def test_positive_pitch_in_w_is_nose_down_in_ned(px4):
     assert Quaternion(list(r.msg.q)).euler[1] == pytest.approx(-0.2, abs=1e-6)
 
 
+def test_a_non_unit_quaternion_is_sent_normalised_with_w_positive(px4):
+    link, vehicle = px4
+    t = connect(link, vehicle)
+    q = frames.euler_to_quat(0.1, -0.2, 0.7)
+    cmd = dataclasses.replace(attitude_command(), quat_wxyz=-2.5 * q)  # the same rotation
+    assert link.send_attitude_target(cmd)
+    fly(link, vehicle, t, 0.05)
+    (r,) = vehicle.of_type("SET_ATTITUDE_TARGET")
+    assert np.allclose(r.msg.q, frames.quat_w_to_ned(q), atol=1e-7)
+
+
 def test_invalid_setpoints_dropped_and_thrust_clamped(px4):
     link, vehicle = px4
     t = connect(link, vehicle)
     assert not link.send_attitude_target(attitude_command(thrust=math.nan))
     bad_q = dataclasses.replace(attitude_command(), quat_wxyz=np.array([math.inf, 0, 0, 0]))
     assert not link.send_attitude_target(bad_q)
+    for bad in ([math.nan, 0, 0, 1], [0.0, 0.0, 0.0, 0.0]):
+        assert not link.send_attitude_target(
+            dataclasses.replace(attitude_command(), quat_wxyz=np.array(bad))
+        )
     assert link.send_attitude_target(attitude_command(thrust=1.7))
     fly(link, vehicle, t, 0.05)
     (r,) = vehicle.of_type("SET_ATTITUDE_TARGET")
     assert r.msg.thrust == 1.0
-    assert link.counters.invalid_setpoints == 2 and link.counters.setpoints_sent == 1
+    assert link.counters.invalid_setpoints == 4 and link.counters.setpoints_sent == 1
 
 
 def test_odometry_forwarded_pose_in_local_frd_velocity_in_body_frd(px4):
