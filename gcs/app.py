@@ -325,7 +325,7 @@ class GroundStation:
             pos = obs.pos_m
             sup.on_mocap(
                 t_s,
-                vehicle_pos_m=(pos[0], pos[1], pos[2]),
+                vehicle_pos_m=pos.tolist(),
                 r_m=obs.r_m if obs.pendulum_seen else None,
                 s_m=obs.s_m if obs.pendulum_seen else None,
             )

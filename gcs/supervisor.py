@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
 
@@ -193,14 +194,15 @@ class Supervisor:
         self,
         t_s: float,
         *,
-        vehicle_pos_m: tuple[float, float, float] | None,
+        vehicle_pos_m: Sequence[float] | None,
         r_m: float | None = None,
         s_m: float | None = None,
     ) -> None:
         """One mocap frame: the vehicle position (None: not in the frame) and (r, s)."""
         if vehicle_pos_m is not None:
             self._vehicle.seen(t_s)
-            self._pos_m = tuple(float(v) for v in vehicle_pos_m)
+            x, y, z = vehicle_pos_m
+            self._pos_m = (float(x), float(y), float(z))
         if r_m is not None and s_m is not None and math.isfinite(r_m) and math.isfinite(s_m):
             self._pendulum.seen(t_s)
             lean = math.hypot(r_m, s_m) / self.pendulum_length_m

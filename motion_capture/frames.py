@@ -104,16 +104,18 @@ def euler_to_quat(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarr
     cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
     cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
     cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
-    return quat_normalize(
-        np.array(
-            [
-                cr * cp * cy + sr * sp * sy,
-                sr * cp * cy - cr * sp * sy,
-                cr * sp * cy + sr * cp * sy,
-                cr * cp * sy - sr * sp * cy,
-            ]
+    w = cr * cp * cy + sr * sp * sy
+    x = sr * cp * cy - cr * sp * sy
+    y = cr * sp * cy + sr * cp * sy
+    z = cr * cp * sy - sr * sp * cy
+    n = math.hypot(w, x, y, z)  # in floats: the station builds one per command
+    if not n > 0.0 or not math.isfinite(n):
+        raise ValueError(
+            f"cannot make a quaternion of roll, pitch, yaw {roll_rad, pitch_rad, yaw_rad}"
         )
-    )
+    if w < 0.0:
+        n = -n
+    return np.array((w / n, x / n, y / n, z / n))
 
 
 def quat_to_euler(q: np.ndarray) -> tuple[float, float, float]:

@@ -11,6 +11,8 @@ import numpy as np
 
 
 def _vec3(value: object, name: str) -> np.ndarray:
+    if type(value) is np.ndarray and value.shape == (3,) and value.dtype == np.float64:
+        return value  # the usual case, once per frame and field: skip the conversions
     arr = np.asarray(value, dtype=float).reshape(-1)
     if arr.shape != (3,):
         raise ValueError(f"{name} must have 3 components, got shape {arr.shape}")
