@@ -1,9 +1,10 @@
 """The one Rerun layout of flypend, shared by `flypend-gcs` and `flypend-eval --rrd`.
 
-`Telemetry(sink)` takes one `TelemetryFrame` per control frame and events; a logging
-thread batches them into `send_columns` calls, so the control loop only pays for a queue
-put (about a microsecond). Everything is on the `flight_time` timeline (seconds since the
-start of the flight or run).
+`Telemetry(sink)` takes one `TelemetryFrame` per control frame and events and hands
+them to a worker process (`telemetry_worker.py`), which batches them into
+`send_columns` calls (`RerunWriter`); the control loop pays for a pickle and a
+non-blocking pipe write, and never waits for Rerun or for its GIL. Everything is on the
+`flight_time` timeline (seconds since the start of the flight or run).
 
 Entities (units in the last path component where it is not obvious):
 
@@ -32,11 +33,17 @@ gRPC on PORT, default 9876, and the web page on PORT + 1, default 9090), `off`.
 
 from __future__ import annotations
 
+import contextlib
+import json
 import math
-import queue
+import os
+import pickle
+import select
 import shutil
+import signal
+import struct
 import subprocess
-import threading
+import sys
 import time
 from collections import deque
 from collections.abc import Mapping
@@ -177,11 +184,61 @@ def blueprint() -> Any:
     )
 
 
-class Telemetry:
-    """Rerun telemetry off the control path: a queue, a logging thread, batched columns.
+_RECORD_HEADER = struct.Struct("<I")
+# A stalled viewer costs the station memory up to this, then frames (counted), never time.
+MAX_PENDING_BYTES = 32 << 20
+WORKER_START_TIMEOUT_S = 60.0
 
-    `log_frame` and `log_event` never block (frames beyond `queue_max` are dropped and
-    counted in `dropped`); `close` drains the queue, flushes the sink and stops the thread.
+
+def encode_record(obj: Any) -> bytes:
+    """One length-prefixed pickle, the unit on the pipe to the worker."""
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    return _RECORD_HEADER.pack(len(data)) + data
+
+
+class RecordReader:
+    """Length-prefixed pickles from a pipe; `eof` once the writer has closed it."""
+
+    def __init__(self, fd: int) -> None:
+        self._fd = fd
+        self._buf = bytearray()
+        self.eof = False
+
+    def read(self, timeout_s: float | None) -> list[Any]:
+        """The records complete after waiting up to `timeout_s` for more bytes."""
+        if not self.eof:
+            ready, _, _ = select.select([self._fd], [], [], timeout_s)
+            if ready:
+                chunk = os.read(self._fd, 1 << 20)
+                if chunk:
+                    self._buf += chunk
+                else:
+                    self.eof = True
+        out = []
+        buf = self._buf
+        at = 0
+        size = _RECORD_HEADER.size
+        while len(buf) - at >= size:
+            (n,) = _RECORD_HEADER.unpack_from(buf, at)
+            if len(buf) - at - size < n:
+                break
+            out.append(pickle.loads(buf[at + size : at + size + n]))
+            at += size + n
+        del buf[:at]
+        return out
+
+
+class Telemetry:
+    """Rerun telemetry in a worker process, off the control path and off its GIL.
+
+    The control loop pays for pickling a frame and one non-blocking pipe write (tens of
+    microseconds, after the set-point is out); the worker (`gcs.telemetry_worker`)
+    batches the frames into `send_columns` calls. In the same process, a logging thread
+    held the GIL for ~20 ms per batch, five times a second, and a frame arriving then
+    waited for it. With `realtime` (the station), a worker that falls behind costs frames
+    (counted in `dropped`) once `MAX_PENDING_BYTES` are waiting, never a blocked loop;
+    without (`flypend-eval`, lockstep), writes block and nothing is dropped. `close`
+    sends what is pending, lets the worker flush the sink, and collects its counts.
     """
 
     def __init__(
@@ -191,79 +248,167 @@ class Telemetry:
         *,
         recording_name: str | None = None,
         batch_s: float = 0.2,
-        queue_max: int = 200_000,
         trail_s: float = 5.0,
         pendulum_length_m: float = 0.39,
         pivot_offset_m: float = 0.07,
+        realtime: bool = True,
     ) -> None:
         self.sink = parse_sink(sink)
         self.dropped = 0
         self.frames_logged = 0
         self.url: str | None = None
+        self.last_error: str | None = None
         self._closed = False
-        self._server: subprocess.Popen[bytes] | None = None
-        self._thread: threading.Thread | None = None
-        self._batch_s = batch_s
-        self._queue: queue.Queue[Any] = queue.Queue(maxsize=queue_max)
-        self._trail: deque[tuple[float, float, float, float]] = deque()
-        self._trail_s = trail_s
-        self._L = pendulum_length_m
-        self._pivot_offset = np.array([0.0, 0.0, pivot_offset_m])
-        self._last_state: str | None = None
+        self._realtime = realtime
+        self._pending = bytearray()
+        self._proc: subprocess.Popen[bytes] | None = None
         if self.sink.kind == "off":
-            self._rec = None
             return
-        import rerun as rr
+        env = dict(os.environ)
+        root = str(Path(__file__).resolve().parent.parent)
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
+        # its own session: a Ctrl-C meant for the station must not cut the recording short
+        self._proc = subprocess.Popen(
+            [sys.executable, "-m", "gcs.telemetry_worker"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            env=env,
+            start_new_session=True,
+        )
+        self._fd = self._proc.stdin.fileno()  # type: ignore[union-attr]
+        self._out_fd = self._proc.stdout.fileno()  # type: ignore[union-attr]
+        self._out = bytearray()
+        config = {
+            "sink": sink,
+            "app_id": app_id,
+            "recording_name": recording_name,
+            "trail_s": trail_s,
+            "pendulum_length_m": pendulum_length_m,
+            "pivot_offset_m": pivot_offset_m,
+            "batch_s": batch_s,
+        }
+        deadline = time.monotonic() + WORKER_START_TIMEOUT_S
+        reply = None
+        if self._write_until(encode_record(config), deadline):
+            reply = self._read_reply(deadline)
+        if reply is None or "error" in reply:
+            self._stop_worker(time.monotonic() + 5.0)
+            detail = reply["error"] if reply else "the telemetry worker did not start"
+            raise TelemetryError(detail)
+        self.url = reply.get("url")
+        if realtime:
+            os.set_blocking(self._fd, False)
 
-        self._rr = rr
-        self._rec = rr.RecordingStream(app_id)
-        if recording_name:
-            self._rec.send_recording_name(recording_name)
-        self._open_sink()
-        self._log_static()
-        self._thread = threading.Thread(target=self._run, name="telemetry", daemon=True)
-        self._thread.start()
-
-    # --- the control path: enqueue only -------------------------------------------------
+    # --- the control path ----------------------------------------------------------------
 
     @property
     def enabled(self) -> bool:
-        return self._rec is not None
+        return self._proc is not None
 
     def log_frame(self, frame: TelemetryFrame) -> None:
-        if self._rec is None or self._closed:
+        if self._proc is None or self._closed:
             return
-        try:
-            self._queue.put_nowait(frame)
-        except queue.Full:
-            self.dropped += 1
+        self._queue(encode_record(("f", frame)), frames=1)
 
     def log_event(self, t_s: float, text: str, level: str = "INFO") -> None:
-        if self._rec is None or self._closed:
+        if self._proc is None or self._closed:
             return
+        self._queue(encode_record(("e", t_s, text, level)), frames=0)
+
+    def _queue(self, record: bytes, frames: int) -> None:
+        if not self._realtime:
+            if not self._write_until(record, None):
+                self.dropped += frames
+            return
+        if len(self._pending) + len(record) > MAX_PENDING_BYTES:
+            self.dropped += frames
+            return
+        self._pending += record
         try:
-            self._queue.put_nowait(("event", t_s, text, level))
-        except queue.Full:
-            self.dropped += 1
+            written = os.write(self._fd, self._pending)
+        except BlockingIOError:
+            return
+        except OSError:
+            self._lost_worker()
+            return
+        del self._pending[:written]
+
+    # --- the worker ------------------------------------------------------------------------
+
+    def _write_until(self, data: bytes | bytearray, deadline: float | None) -> bool:
+        """Write all of `data` (waiting for the pipe up to `deadline`); False if it could not."""
+        view = memoryview(data)
+        while view:
+            timeout = None if deadline is None else max(0.0, deadline - time.monotonic())
+            _, ready, _ = select.select([], [self._fd], [], timeout)
+            if not ready:
+                return False
+            try:
+                view = view[os.write(self._fd, view) :]
+            except BlockingIOError:
+                continue
+            except OSError:
+                self._lost_worker()
+                return False
+        return True
+
+    def _read_reply(self, deadline: float) -> dict | None:
+        """The worker's next JSON line on its stdout, or None if none came by `deadline`."""
+        while b"\n" not in self._out:
+            wait_s = max(0.0, deadline - time.monotonic())
+            ready, _, _ = select.select([self._out_fd], [], [], wait_s)
+            if not ready:
+                return None
+            chunk = os.read(self._out_fd, 65536)
+            if not chunk:
+                return None
+            self._out += chunk
+        line, _, rest = bytes(self._out).partition(b"\n")
+        self._out = bytearray(rest)
+        try:
+            return json.loads(line)
+        except ValueError:
+            return None
+
+    def _lost_worker(self) -> None:
+        if self.last_error is None:
+            self.last_error = "the telemetry worker exited"
+        self._closed = True
+
+    def _stop_worker(self, deadline: float) -> None:
+        proc = self._proc
+        if proc is None:
+            return
+        with contextlib.suppress(OSError):
+            proc.stdin.close()  # type: ignore[union-attr]
+        try:
+            proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        with contextlib.suppress(OSError):
+            proc.stdout.close()  # type: ignore[union-attr]
 
     def close(self, timeout_s: float = 10.0) -> None:
-        """Drain, flush and disconnect (idempotent)."""
-        if self._closed:
+        """Send what is pending, let the worker flush the sink, collect its counts (idempotent)."""
+        proc = self._proc
+        if proc is None or proc.returncode is not None:
+            self._closed = True
             return
+        lost = self._closed
         self._closed = True
-        if self._thread is not None:
-            self._queue.put(None)
-            self._thread.join(timeout_s)
-        if self._rec is not None:
-            self._rec.flush(timeout_sec=timeout_s)
-            self._rec.disconnect()
-        if self._server is not None:
-            self._server.terminate()
-            try:
-                self._server.wait(timeout=5.0)
-            except subprocess.TimeoutExpired:
-                self._server.kill()
-                self._server.wait()
+        deadline = time.monotonic() + timeout_s
+        reply = None
+        if not lost and self._write_until(self._pending + encode_record(("close",)), deadline):
+            self._pending.clear()
+            reply = self._read_reply(deadline)
+        self._stop_worker(deadline)
+        if reply is None:
+            self.last_error = self.last_error or "the telemetry worker did not finish in time"
+            return
+        self.frames_logged = int(reply.get("frames_logged", 0))
+        self.dropped += int(reply.get("dropped", 0))
+        self.last_error = reply.get("last_error") or self.last_error
 
     def __enter__(self) -> Telemetry:
         return self
@@ -271,7 +416,49 @@ class Telemetry:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    # --- sinks ------------------------------------------------------------------------
+
+class RerunWriter:
+    """The Rerun side, synchronous: opens the sink, logs the static scene, then takes
+    batches of frames (`send`) and events. `Telemetry` runs one in its worker process."""
+
+    def __init__(
+        self,
+        sink: str,
+        app_id: str = "flypend",
+        *,
+        recording_name: str | None = None,
+        trail_s: float = 5.0,
+        pendulum_length_m: float = 0.39,
+        pivot_offset_m: float = 0.07,
+    ) -> None:
+        import rerun as rr
+
+        self.sink = parse_sink(sink)
+        self.dropped = 0
+        self.frames_logged = 0
+        self.last_error: str | None = None
+        self.url: str | None = None
+        self._server: subprocess.Popen[bytes] | None = None
+        self._trail: deque[tuple[float, float, float, float]] = deque()
+        self._trail_s = trail_s
+        self._L = pendulum_length_m
+        self._pivot_offset = np.array([0.0, 0.0, pivot_offset_m])
+        self._last_state: str | None = None
+        self._rr = rr
+        self._rec = rr.RecordingStream(app_id)
+        if recording_name:
+            self._rec.send_recording_name(recording_name)
+        self._open_sink()
+        self._log_static()
+
+    def close(self, timeout_s: float = 10.0) -> None:
+        """Flush and disconnect; stop the web server of a `serve` sink."""
+        try:
+            self._rec.flush(timeout_sec=timeout_s)
+            self._rec.disconnect()
+        finally:
+            if self._server is not None:
+                _stop_web_server(self._server)
 
     def _open_sink(self) -> None:
         rec, kind, target = self._rec, self.sink.kind, self.sink.target
@@ -324,51 +511,27 @@ class Telemetry:
         for path, name in series.items():
             rec.log(path, rr.SeriesLines(names=name), static=True)
 
-    # --- the logging thread -------------------------------------------------------------
+    # --- batches and events -------------------------------------------------------------
 
-    def _run(self) -> None:
-        batch: list[TelemetryFrame] = []
-        deadline = time.monotonic() + self._batch_s
-        while True:
-            timeout = max(0.0, deadline - time.monotonic())
-            try:
-                item = self._queue.get(timeout=timeout)
-            except queue.Empty:
-                item = ()
-            if item is None:
-                self._send(batch)
-                return
-            if isinstance(item, TelemetryFrame):
-                batch.append(item)
-            elif item:
-                self._send(batch)
-                batch = []
-                self._event(*item[1:])
-            if len(batch) >= 2000 or time.monotonic() >= deadline:
-                self._send(batch)
-                batch = []
-                deadline = time.monotonic() + self._batch_s
-
-    def _event(self, t_s: float, text: str, level: str) -> None:
+    def event(self, t_s: float, text: str, level: str) -> None:
         rr, rec = self._rr, self._rec
         rec.set_time(TIMELINE, duration=t_s)
         rec.log("events", rr.TextLog(text, level=level))
 
-    def _send(self, batch: list[TelemetryFrame]) -> None:
+    def send(self, batch: list[TelemetryFrame]) -> None:
+        """Log a batch of frames as columns; a failure drops the batch (counted), never raises."""
         if not batch:
             return
         try:
             self._send_columns(batch)
         except Exception as exc:  # never let the viewer kill the flight
             self.dropped += len(batch)
-            self._last_error = repr(exc)
+            self.last_error = repr(exc)
         else:
             self.frames_logged += len(batch)
 
     def _columns(self, path: str, indexes: Any, columns: Any) -> None:
         self._rec.send_columns(path, indexes=indexes, columns=columns)
-        # let a waiting control thread have the GIL between entities
-        time.sleep(0)
 
     def _send_columns(self, batch: list[TelemetryFrame]) -> None:
         rr, rec = self._rr, self._rec
@@ -522,10 +685,26 @@ def _start_web_server(host: str, port: int, web_port: int) -> subprocess.Popen[b
         str(web_port),
     ]
     try:
-        server = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        # its own process group: the `rerun` on PATH is a Python wrapper that runs the
+        # real server as a child, which a signal to the wrapper alone leaves running
+        server = subprocess.Popen(
+            cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+        )
     except OSError as exc:
         raise TelemetryError(f"cannot start the Rerun web server: {exc}") from None
     time.sleep(0.5)
     if server.poll() is not None:
         raise TelemetryError(f"the Rerun web server on {host}:{port} exited at once (port in use?)")
     return server
+
+
+def _stop_web_server(server: subprocess.Popen[bytes]) -> None:
+    """SIGTERM to the server's whole process group, SIGKILL if it has not gone in 5 s."""
+    for sig, wait_s in ((signal.SIGTERM, 5.0), (signal.SIGKILL, None)):
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(server.pid, sig)
+        try:
+            server.wait(timeout=wait_s)
+            return
+        except subprocess.TimeoutExpired:
+            continue

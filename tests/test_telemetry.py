@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import os
+import signal
 import socket
 import time
 from collections import defaultdict
@@ -179,4 +181,73 @@ def test_serve_listens_on_loopback_and_stops_on_close(tmp_path, monkeypatch):
             tel.log_frame(_frame(k))
     finally:
         tel.close()
-    assert tel._server is not None and tel._server.poll() is not None
+    assert tel.frames_logged == 20 and tel.dropped == 0
+    deadline = time.monotonic() + 10.0
+    while True:  # the worker stopped the web server before it exited
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
+        except OSError:
+            break
+        assert time.monotonic() < deadline, "the web server still listens after close"
+        time.sleep(0.1)
+
+
+# --- the worker process -------------------------------------------------------------------
+
+
+def test_a_stopped_worker_costs_frames_not_time(tmp_path, monkeypatch):
+    """A viewer or worker that stalls: the control path never blocks; the overflow is
+    dropped and counted, and what was queued still reaches the recording."""
+    monkeypatch.setattr("gcs.telemetry.MAX_PENDING_BYTES", 200_000)
+    path = tmp_path / "stall.rrd"
+    tel = Telemetry(f"save={path}")
+    n = 2000
+    os.kill(tel._proc.pid, signal.SIGSTOP)
+    try:
+        t0 = time.perf_counter()
+        slowest = 0.0
+        for k in range(n):
+            t = time.perf_counter()
+            tel.log_frame(_frame(k))
+            slowest = max(slowest, time.perf_counter() - t)
+        elapsed = time.perf_counter() - t0
+    finally:
+        os.kill(tel._proc.pid, signal.SIGCONT)
+    tel.close()
+    assert tel.dropped > 0, "the pipe and the pending buffer cannot hold 2000 frames"
+    assert tel.frames_logged + tel.dropped == n
+    assert tel.frames_logged > 100
+    assert slowest < 0.05 and elapsed < 2.0  # no write waited for the stopped worker
+    entities = read_recording(path)
+    assert len(entities["/pendulum/r_mm/measured"][TIMELINE]) == tel.frames_logged
+
+
+def test_a_dead_worker_does_not_take_the_caller_down(tmp_path):
+    tel = Telemetry(f"save={tmp_path / 'dead.rrd'}")
+    tel._proc.kill()
+    tel._proc.wait()
+    for k in range(200):
+        tel.log_frame(_frame(k))
+    tel.log_event(1.0, "after the worker died")
+    tel.close()
+    assert tel.last_error is not None
+
+
+def test_a_sink_the_worker_cannot_open_is_a_telemetry_error(tmp_path):
+    blocker = tmp_path / "not-a-dir"
+    blocker.write_text("")
+    with pytest.raises(TelemetryError, match="not-a-dir"):
+        Telemetry(f"save={blocker / 'flight.rrd'}")
+
+
+def test_the_worker_ignores_ctrl_c_meant_for_the_station(tmp_path):
+    """Ctrl-C reaches the terminal's process group; the worker has its own session, and
+    ignores SIGINT as well, so the station decides when the recording ends."""
+    path = tmp_path / "sigint.rrd"
+    tel = Telemetry(f"save={path}")
+    assert os.getpgid(tel._proc.pid) != os.getpgid(0)
+    os.kill(tel._proc.pid, signal.SIGINT)
+    for k in range(50):
+        tel.log_frame(_frame(k))
+    tel.close()
+    assert tel.frames_logged == 50 and tel.last_error is None

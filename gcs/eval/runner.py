@@ -177,6 +177,7 @@ def run_scenario(
             recording_name=f"{run.scenario.name} {controller} {run.profile.name}",
             pendulum_length_m=run.params.pendulum.com_length_m,
             pivot_offset_m=run.params.vehicle.pivot_offset_m,
+            realtime=False,  # lockstep: wait for the worker rather than drop frames
         )
     try:
         if telemetry is not None and telemetry.enabled:
