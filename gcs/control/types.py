@@ -37,10 +37,12 @@ class Measurement:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "pos_m", _vec3(self.pos_m, "pos_m"))
-        q = np.asarray(self.quat_wxyz, dtype=float).reshape(-1)
-        if q.shape != (4,):
-            raise ValueError(f"quat_wxyz must have 4 components, got shape {q.shape}")
-        object.__setattr__(self, "quat_wxyz", q)
+        q = self.quat_wxyz
+        if not (type(q) is np.ndarray and q.shape == (4,) and q.dtype == np.float64):
+            q = np.asarray(q, dtype=float).reshape(-1)
+            if q.shape != (4,):
+                raise ValueError(f"quat_wxyz must have 4 components, got shape {q.shape}")
+            object.__setattr__(self, "quat_wxyz", q)
 
 
 @dataclass(frozen=True)
