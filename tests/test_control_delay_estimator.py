@@ -144,3 +144,31 @@ def test_the_fit_runs_after_the_command_and_the_caller_cannot_change_the_result(
         assert (*cmd.quat_wxyz, cmd.thrust_norm) == sent
         horizons.append(replay.estimates()["loop_delay_s"])
     assert max(horizons) - min(horizons) > 0.02  # the estimate moved
+
+
+def test_deferred_commands_and_samples_give_the_same_estimate_bit_for_bit():
+    """`defer_command` + `defer` + `flush` (the controllers, after the set-point is out)
+    is `command` + `observe` in the same order, including a second command deferred
+    before a flush (it is recorded first)."""
+    direct = LoopDelayEstimator(DelayCompensationConfig())
+    deferred = LoopDelayEstimator(DelayCompensationConfig())
+    rng = np.random.default_rng(5)
+    cmd = np.zeros(2)
+    history: list[np.ndarray] = []
+    for i in range(800):
+        t = i * PERIOD_S
+        cmd = 0.5 * cmd + 0.5 * rng.normal(0.0, 0.02, 2)
+        history.append(cmd.copy())
+        seen = history[max(0, i - 9)] + rng.normal(0.0, 0.003, 2)
+        direct.command(t, *cmd)
+        deferred.defer_command(t, *cmd)
+        if i % 50 == 7:  # two commands before one flush
+            t2 = t + 0.5 * PERIOD_S
+            direct.command(t2, *(cmd + 0.001))
+            deferred.defer_command(t2, *(cmd + 0.001))
+        expected = direct.observe(t, *seen)
+        deferred.defer(t, *seen)
+        assert deferred.flush() == expected
+        assert deferred.best_s == direct.best_s
+    assert direct.best_s is not None
+    assert deferred.flush() is None

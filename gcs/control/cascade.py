@@ -286,7 +286,7 @@ class CascadeADRC(DeferredDelayFit):
 
         v_x, v_y = self._v
         if self._delay_estimator is not None:
-            self._delay_estimator.command(t, v_x, v_y)
+            self._delay_estimator.defer_command(t, v_x, v_y)
         if pendulum_ok:
             self._r.apply(t, b_r * v_x)
             self._s.apply(t, b_s * v_y)

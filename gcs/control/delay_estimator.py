@@ -34,8 +34,8 @@ class LoopDelayEstimator:
     sample; `horizon_s` is the current estimate (starts at the configured horizon).
 
     A controller that wants the fit off its command path hands the sample over with
-    `defer` and runs it with `flush` once the command is out; the new horizon then
-    applies from the next sample on.
+    `defer` (and the command with `defer_command`) and runs it with `flush` once the
+    command is out; the new horizon then applies from the next sample on.
     """
 
     def __init__(self, delay: DelayCompensationConfig) -> None:
@@ -66,13 +66,25 @@ class LoopDelayEstimator:
         self._v = np.zeros((HISTORY_ROWS, 2))
         self._n = 0
         self._deferred: tuple[float, float, float] | None = None
+        self._deferred_command: tuple[float, float, float] | None = None
 
     def defer(self, t_s: float, tilt_x: float, tilt_y: float) -> None:
         """Keep a mocap sample's tilt for `flush` (a later `defer` replaces it)."""
         self._deferred = (t_s, tilt_x, tilt_y)
 
+    def defer_command(self, t_s: float, v_x: float, v_y: float) -> None:
+        """`command` at the next `flush`, before the deferred sample is observed."""
+        if self._deferred_command is not None:
+            self.command(*self._deferred_command)
+        self._deferred_command = (t_s, v_x, v_y)
+
     def flush(self) -> float | None:
-        """`observe` the deferred sample; its `horizon_s`, or None if none was waiting."""
+        """Record the deferred command, then `observe` the deferred sample; its
+        `horizon_s`, or None if no sample was waiting."""
+        command = self._deferred_command
+        if command is not None:
+            self._deferred_command = None
+            self.command(*command)
         sample = self._deferred
         if sample is None:
             return None

@@ -251,7 +251,7 @@ class LQRController(DeferredDelayFit):
 
         v_x, v_y = self._v
         if self._delay_estimator is not None:
-            self._delay_estimator.command(t, v_x, v_y)
+            self._delay_estimator.defer_command(t, v_x, v_y)
         self._history[0].record(t, v_x)
         self._history[1].record(t, v_y)
         cmd = vehicle_command(
