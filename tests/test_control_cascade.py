@@ -289,6 +289,36 @@ def test_same_measurements_twice_give_identical_commands():
     np.testing.assert_array_equal(first, run(CascadeADRC()))
 
 
+class _Switching(CascadeADRC):
+    """Drops balancing at 4 s and asks for it again at 4.3 s; with `eager`, runs
+    `complete_sample` right after each update, as the station does after the send."""
+
+    def __init__(self, eager: bool) -> None:
+        super().__init__()
+        self.eager = eager
+
+    def update(self, meas, ref):
+        if 4.0 <= meas.t_s < 4.3 and self.balancing:
+            self.set_balancing(False)
+        elif meas.t_s >= 4.3 and not self._requested:
+            self.set_balancing(True)
+        cmd = super().update(meas, ref)
+        if self.eager:
+            self.complete_sample()
+        return cmd
+
+
+def test_work_after_the_set_point_gives_the_same_flight_bit_for_bit():
+    """The hover loops' update while balancing and the loop-delay fit run in
+    `complete_sample`; whether the caller runs it after the send (the station) or the
+    next `update` does, the flight is the same, across a switch to hovering and back."""
+    eager = fly(_Switching(eager=True), 8.0)
+    lazy = fly(_Switching(eager=False), 8.0)
+    assert not eager.fallen
+    np.testing.assert_array_equal(eager.pos_m, lazy.pos_m)
+    np.testing.assert_array_equal(eager.r_m, lazy.r_m)
+
+
 def test_estimates_carry_every_observer_and_the_disturbances():
     ctrl = CascadeADRC()
     ctrl.set_balancing(False)  # hover: the pendulum falls freely, the observers watch

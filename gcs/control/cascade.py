@@ -189,6 +189,7 @@ class CascadeADRC(DeferredDelayFit):
         self._outer_t_s: float | None = None
         self._outer_fb_m = (0.0, 0.0)
         self._last_cmd: AttitudeCommand | None = None
+        self._hover_pending: tuple[float, float, float] | None = None
 
     @property
     def balancing(self) -> bool:
@@ -201,6 +202,7 @@ class CascadeADRC(DeferredDelayFit):
             enabled = False
         self._requested = bool(enabled)
         if not enabled and self._balancing:
+            self._run_pending_hover()
             self._disengage()
 
     # --- the step ----------------------------------------------------------------------
@@ -251,9 +253,12 @@ class CascadeADRC(DeferredDelayFit):
             self._engage(t, r_obs, s_obs)
 
         if self._hover_gate.due(t):
-            self._xh.update(t, x)
-            self._yh.update(t, y)
-            if not self._balancing:
+            if self._balancing:
+                # kept warm for a bumpless switch back, not needed for this command
+                self._hover_pending = (t, x, y)
+            else:
+                self._xh.update(t, x)
+                self._yh.update(t, y)
                 self._v = hover_tilt(ref, (self._xh, self._yh), c)
 
         if self._balancing and self._outer_gate.due(t):
@@ -303,6 +308,22 @@ class CascadeADRC(DeferredDelayFit):
         )
         self._last_cmd = cmd
         return cmd
+
+    def complete_sample(self) -> None:
+        """The sample's work the command does not wait for: the hover loops' observer
+        update while balancing, then the loop-delay fit (`DeferredDelayFit`)."""
+        self._run_pending_hover()
+        super().complete_sample()
+
+    def _run_pending_hover(self) -> None:
+        # Bit for bit what running it in `update` gave: the inputs applied since (at the
+        # same time stamp) are not inside the intervals the update reads.
+        pending = self._hover_pending
+        if pending is not None:
+            self._hover_pending = None
+            t, x, y = pending
+            self._xh.update(t, x)
+            self._yh.update(t, y)
 
     def _set_horizon(self, horizon_s: float) -> None:
         if horizon_s == self._r.horizon_s:
