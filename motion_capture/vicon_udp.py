@@ -164,6 +164,11 @@ def encode(frame: ViconFrame, block_size: int | None = None) -> bytes:
     return data
 
 
+# The same few names arrive in every frame: each raw 24-byte field is checked once.
+_NAMES: dict[bytes, str] = {}
+_MAX_CACHED_NAMES = 1024
+
+
 def _decode_name(raw: bytes) -> str:
     end = raw.find(b"\0")
     if end >= 0:
@@ -203,7 +208,12 @@ def decode(data: bytes | bytearray | memoryview) -> ViconFrame:
         # x * 0 is 0 for finite x and NaN for NaN or infinity.
         if tx * 0.0 + ty * 0.0 + tz * 0.0 + rx * 0.0 + ry * 0.0 + rz * 0.0 != 0.0:
             raise MalformedDatagram("object with a NaN or infinite coordinate")
-        name = _decode_name(raw_name)
+        name = _NAMES.get(raw_name)
+        if name is None:
+            name = _decode_name(raw_name)
+            if len(_NAMES) >= _MAX_CACHED_NAMES:
+                _NAMES.clear()
+            _NAMES[raw_name] = name
         if name in objects:
             raise MalformedDatagram(f"object name {name!r} twice in one datagram")
         objects[name] = ViconObject(name, (tx, ty, tz), (rx, ry, rz))

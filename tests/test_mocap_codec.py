@@ -259,3 +259,22 @@ def test_a_name_twice_is_malformed():
 
 def test_malformed_is_a_value_error():
     assert issubclass(MalformedDatagram, ValueError)
+
+
+def test_names_are_checked_once_and_a_bad_name_stays_malformed():
+    """Decoded names are cached by their raw 24 bytes (bounded); a cached valid name does
+    not let a different, invalid field through, and the cache does not grow without end."""
+    from motion_capture import vicon_udp
+
+    v = (1.0, 2.0, 3.0, 0.0, 0.0, 0.0)
+    for k in range(3 * vicon_udp._MAX_CACHED_NAMES):
+        name = f"body{k}".encode()
+        assert list(decode(bytes([1, 0, 0, 0, 1]) + hand_object_item(name, v)).objects) == [
+            name.decode()
+        ]
+        assert len(vicon_udp._NAMES) <= vicon_udp._MAX_CACHED_NAMES
+    decode(bytes([1, 0, 0, 0, 1]) + hand_object_item(b"quad", v))
+    with pytest.raises(MalformedDatagram):
+        decode(bytes([1, 0, 0, 0, 1]) + hand_object_item(b"qu\x01ad", v))
+    item = hand_object_item(b"quad\0garbage", v)  # another raw field, the same name
+    assert list(decode(bytes([1, 0, 0, 0, 1]) + item).objects) == ["quad"]
