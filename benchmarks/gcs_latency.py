@@ -34,7 +34,13 @@ TARGET_MEDIAN_MS = 0.3
 TARGET_P99_MS = 1.0
 
 
-def measure(duration_s: float, controller: str, *, realtime_priority: int = 0) -> dict:
+def measure(
+    duration_s: float,
+    controller: str,
+    *,
+    realtime_priority: int = 0,
+    busy_poll_ms: float | None = None,
+) -> dict:
     from gcs.app import FlightPlan, SimRequest, fly, open_run
     from gcs.config import FlypendConfig, with_overrides
     from gcs.flight_log import FRAME_COLUMNS, read_events
@@ -48,6 +54,7 @@ def measure(duration_s: float, controller: str, *, realtime_priority: int = 0) -
                 "runs_dir": str(Path(tmp) / "runs"),
                 "hover_thrust_norm": SimParams().hover_thrust_norm,
                 "realtime_priority": realtime_priority,
+                **({} if busy_poll_ms is None else {"busy_poll_ms": busy_poll_ms}),
             },
             control={"controller": controller},
         )
@@ -100,6 +107,7 @@ def measure(duration_s: float, controller: str, *, realtime_priority: int = 0) -
     out = {
         "controller": controller,
         "realtime_priority": config.station.realtime_priority,
+        "busy_poll_ms": config.station.busy_poll_ms,
         "priority_event": priority_event,
         "mission_s": duration_s,
         "flown_s": round(float(result.log.sim_seconds or 0.0), 2),
@@ -138,15 +146,28 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="station.realtime_priority = 10: the control thread on SCHED_FIFO (needs privilege)",
     )
+    parser.add_argument(
+        "--busy-poll",
+        type=float,
+        metavar="MS",
+        help="station.busy_poll_ms for this run (default: the configuration's default)",
+    )
     args = parser.parse_args(argv)
     if not args.duration > 0:
         parser.error("--duration must be positive")
-    data = measure(args.duration, args.controller, realtime_priority=10 if args.realtime else 0)
+    if args.busy_poll is not None and not 0.0 <= args.busy_poll < 10.0:
+        parser.error("--busy-poll must be >= 0 and shorter than the 10 ms frame period")
+    data = measure(
+        args.duration,
+        args.controller,
+        realtime_priority=10 if args.realtime else 0,
+        busy_poll_ms=args.busy_poll,
+    )
     if args.json:
         print(json.dumps(data))
         return 0
     print(f"flypend-gcs loop latency, {args.controller}, hover {args.duration:g} s on loopback")
-    print(f"  realtime_priority {data['realtime_priority']}"
+    print(f"  realtime_priority {data['realtime_priority']}, busy_poll_ms {data['busy_poll_ms']:g}"
           + (f" ({data['priority_event']})" if data["priority_event"] else ""))  # fmt: skip
     print(f"  flown {data['flown_s']} s, completed {data['completed']}, {data['frames']} frames, "
           f"{data['setpoints']} set-points ({data['setpoint_rate_hz']} Hz)")  # fmt: skip

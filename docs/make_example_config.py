@@ -86,6 +86,7 @@ COMMENTS = {
     "station.balance_wait_s": "land if balancing has not engaged by then",
     "station.post_mission_hover_s": "hold the last reference this long, then land",
     "station.realtime_priority": "SCHED_FIFO priority of the control thread (0 = off)",
+    "station.busy_poll_ms": "poll awake this long before each expected frame (0 = sleep)",
     "station.rerun": '"auto", "spawn", "connect[=URL]", "serve", "save[=PATH]" or "off"',
     "station.runs_dir": "run folders go here: runs_dir/<timestamp>/",
     "station.geofence": "Leaving this box (W, metres) while airborne lands the vehicle.",

@@ -2,15 +2,16 @@
 
 One thread runs the loop; it sleeps in `select` on the mocap socket and the MAVLink link
 (with a timeout, so that the failsafes and the 50 Hz command stream run even when the
-mocap stalls); with `realtime_priority` set it runs on SCHED_FIFO (`loop_scheduling.py`).
+mocap stalls), or with `busy_poll_ms` polls them awake just before each expected frame
+(`frame_wait.py`); with `realtime_priority` set it runs on SCHED_FIFO (`loop_scheduling.py`).
 Each mocap frame is turned into a `Measurement` stamped with the time it was taken
 (`motion_capture.frame_clock`, from its frame number; or its arrival time with
 `mocap_time_base = "arrival"`), fed to the controller (which schedules its middle and
 outer loops by those time stamps and compensates the latency), and at the link rate the
 newest command is written; the controller's bookkeeping that the command does not need
 (`complete_sample`) runs after that. The station's own time (mission, failsafes, events)
-follows the frames' (`_station_time`). Telemetry goes through
-`gcs.telemetry.Telemetry`'s queue, off the control path.
+follows the frames' (`_station_time`). Telemetry goes to
+`gcs.telemetry.Telemetry`'s worker process, off the control path.
 
 Per frame the loop records the compute time (datagram received -> command ready and, on
 frames that send one, written), the frame age (time since the newest datagram when a
@@ -23,7 +24,6 @@ import contextlib
 import dataclasses
 import gc
 import math
-import select
 import sys
 import time
 from collections.abc import Callable
@@ -45,6 +45,7 @@ from gcs.flight_log import (
     write_json,
 )
 from gcs.frame_store import FrameStore
+from gcs.frame_wait import FrameWait
 from gcs.link import ARDUCOPTER_MODE_GUIDED_NOGPS, PX4_MAIN_MODE_OFFBOARD
 from gcs.loop_scheduling import take_realtime_priority
 from gcs.metrics import FlightLog, compute_metrics, pendulum_tilt_from_rs
@@ -169,6 +170,9 @@ class GroundStation:
         self._hover_thrust = cfg.control.altitude.hover_thrust_norm
         self._period_s = cfg.station.link_period_s
         self._nominal_frame_s = 1.0 / cfg.station.mocap_rate_hz
+        self._frame_wait = FrameWait(
+            self._nominal_frame_s, cfg.station.busy_poll_ms * 1e-3, clock=clock
+        )
         self._frame_clock = (
             FrameClock(self._nominal_frame_s) if cfg.station.mocap_time_base == "frame" else None
         )
@@ -243,7 +247,7 @@ class GroundStation:
                     wait_s = self._next_send_s + 0.25 * self._period_s - now
                     wait_s = min(max(wait_s, 0.0005), self._period_s)
                 if fds:
-                    select.select(fds, [], [], wait_s)
+                    self._frame_wait.wait(fds, now, wait_s, self._last_recv_s)
                 received = self.mocap.poll()
                 if received is not None:
                     self._on_frame(received)

@@ -111,6 +111,9 @@ class StationConfig:
     # SCHED_FIFO priority of the control thread (1-99; 0 = the normal scheduler). Needs
     # CAP_SYS_NICE or an rtprio limit; refused, the station says so and flies on.
     realtime_priority: int = 0
+    # Poll the sockets without sleeping for this long before each expected mocap frame
+    # (and at most as long again after it), so the frame finds its core awake (0 = off).
+    busy_poll_ms: float = 0.0
 
     # Telemetry and logs.
     rerun: str = "auto"
@@ -154,6 +157,12 @@ class StationConfig:
         ):
             raise ValueError(
                 f"realtime_priority must be an integer 0-99, got {self.realtime_priority!r}"
+            )
+        frame_ms = 1000.0 / self.mocap_rate_hz
+        if not (math.isfinite(self.busy_poll_ms) and 0.0 <= self.busy_poll_ms < frame_ms):
+            raise ValueError(
+                f"busy_poll_ms must be >= 0 and shorter than the mocap frame period"
+                f" ({frame_ms:g} ms), got {self.busy_poll_ms!r}"
             )
         if self.mocap_lost_land_s <= self.estimate_timeout_s:
             raise ValueError("mocap_lost_land_s must be longer than estimate_timeout_s")
