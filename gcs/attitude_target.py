@@ -21,6 +21,8 @@ _CRC_EXTRA = bytes((_MESSAGE.crc_extra,))
 _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
 _MAGIC_V2 = 253
+# fastcrc's CRC-16/MCRF4XX, what pymavlink's x25crc wraps when fastcrc is installed
+_MCRF4XX = getattr(mavlink2, "mcrf4xx", None)
 
 
 def pack_attitude_target(
@@ -57,6 +59,8 @@ def pack_attitude_target(
         _MAGIC_V2, size, 0, 0, seq, src_system, src_component, msg_id & 0xFFFF, msg_id >> 16
     )
     body = header + payload[:size]
+    if _MCRF4XX is not None:
+        return body + _CRC.pack(_MCRF4XX(body[1:] + _CRC_EXTRA, 0xFFFF))
     crc = mavlink2.x25crc(body[1:])
     crc.accumulate(_CRC_EXTRA)
     return body + _CRC.pack(crc.crc)

@@ -157,6 +157,7 @@ class MavLink:
             )
 
         self._tlog: io.BufferedWriter | None = None
+        self._tlog_setpoints: list[tuple[float, bytes]] = []  # (wall time sent, frame)
         self.tlog_path = Path(tlog_path) if tlog_path is not None else None
         if self.tlog_path is not None:
             try:
@@ -252,6 +253,8 @@ class MavLink:
         """Read and dispatch everything pending; heartbeat; commands. Returns messages read."""
         if self._closed:
             return 0
+        if self._tlog_setpoints:
+            self._flush_setpoint_tlog()
         n_read = 0
         recv = self._conn.recv
         parse = self._mav.parse_buffer
@@ -383,8 +386,17 @@ class MavLink:
             self._write_tlog(msg.get_msgbuf())
 
     def _write_tlog(self, frame: bytes | bytearray) -> None:
+        if self._tlog_setpoints:
+            self._flush_setpoint_tlog()
         usec = int(time.time() * 1.0e6) & ~3
         self._tlog.write(struct.pack(">Q", usec) + bytes(frame))
+
+    def _flush_setpoint_tlog(self) -> None:
+        """Write the set-points sent since the last tlog write (stamped when sent)."""
+        pending, self._tlog_setpoints = self._tlog_setpoints, []
+        write = self._tlog.write  # type: ignore[union-attr]
+        for sent_s, frame in pending:
+            write(struct.pack(">Q", int(sent_s * 1.0e6) & ~3) + frame)
 
     def _target(self) -> tuple[int, int]:
         if self.vehicle is None:
@@ -432,8 +444,8 @@ class MavLink:
             mav.total_packets_sent += 1
             mav.total_bytes_sent += len(frame)
             self.counters.sent += 1
-            if self._tlog is not None:
-                self._write_tlog(frame)
+            if self._tlog is not None:  # written at the next poll, off the command path
+                self._tlog_setpoints.append((time.time(), frame))
         self.counters.setpoints_sent += 1
         self._setpoints_since_poll += 1
         return True
@@ -717,6 +729,8 @@ class MavLink:
             return
         self._closed = True
         if self._tlog is not None:
+            if self._tlog_setpoints:
+                self._flush_setpoint_tlog()
             self._tlog.close()
             self._tlog = None
         if self.signed:

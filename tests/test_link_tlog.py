@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import shutil
 import subprocess
 import sys
@@ -63,6 +64,35 @@ def test_tlog_holds_every_frame_and_pymavlink_reads_it(tmp_path, key):
     assert t_start - 1 <= stamps[0] and stamps[-1] <= time.time() + 1
     setpoint = next(m for m in ours if m.get_type() == "SET_ATTITUDE_TARGET")
     assert setpoint.type_mask == 7 and setpoint.thrust == pytest.approx(0.62, abs=1e-6)
+
+
+def test_set_points_reach_the_tlog_in_order_without_a_poll(tmp_path):
+    """Set-points are written to the tlog after the command path: before the next frame
+    of any other kind, at the next poll, or at close, stamped when they were sent."""
+    path = tmp_path / "flight.tlog"
+    vehicle = FakeVehicle("udpin:127.0.0.1:0")
+    link = MavLink(f"udpout:127.0.0.1:{vehicle.port}", tlog_path=path)
+    try:
+        fly(link, vehicle, 0.0, 1.0, until=lambda t: link.vehicle is not None)
+        t_first = time.time()
+        for i in range(30):
+            assert link.send_attitude_target(attitude_command(roll=0.01 * i))
+            if i in (9, 19):  # through pymavlink's own send, between two set-points
+                assert link.send_odometry((0.1, 0.2, 0.8), (1.0, 0.0, 0.0, 0.0))
+    finally:
+        link.close()  # no poll since the last set-point
+        vehicle.close()
+    msgs = read_tlog(path)
+    ours = [m for m in msgs if m.get_srcSystem() == 255 and m.get_type() != "HEARTBEAT"]
+    tail = ours[-32:]
+    kinds = [m.get_type() for m in tail]
+    ten = ["SET_ATTITUDE_TARGET"] * 10
+    assert kinds == [*ten, "ODOMETRY", *ten, "ODOMETRY", *ten]  # the last ten: at close
+    seqs = [m.get_seq() for m in tail]
+    assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(seqs))
+    stamps = [m._timestamp for m in msgs]
+    assert stamps == sorted(stamps) and tail[0]._timestamp >= t_first - 1e-3
+    assert len(msgs) == link.counters.sent + link.counters.received
 
 
 def test_mavlogdump_reads_the_tlog(tmp_path):
