@@ -1,19 +1,20 @@
 """Ground-station loop latency: per-frame compute time with telemetry on, over a real flight.
 
     python -m benchmarks.gcs_latency [--json] [--duration S] [--controller adrc|lqr]
-                                     [--realtime]
+                                     [--realtime] [--busy-poll MS]
 
 Flies `flypend-gcs`'s own loop (`gcs.app.fly`, the code path of `flypend-gcs --sim`)
 against `flypend-sim` in real time on loopback for a `hover` mission of `--duration`
-seconds (default 60), with Rerun telemetry saved to a temporary file (the logging thread
-running as in a real flight). Per mocap frame it reports:
+seconds (default 60), with Rerun telemetry saved to a temporary file (the telemetry
+worker process running as in a real flight). Per mocap frame it reports:
 
 - compute time: datagram received (the receiver's time stamp) -> command ready, and for
   the frames that send one, -> SET_ATTITUDE_TARGET written to the socket;
 - frame age when a set-point is written (time since the newest datagram);
 - arrival jitter (|inter-arrival time - 10 ms|), which is the simulator's and the OS's.
 
-`--realtime` puts the control thread on SCHED_FIFO (`station.realtime_priority`).
+`--realtime` puts the control thread on SCHED_FIFO (`station.realtime_priority`);
+`--busy-poll MS` sets `station.busy_poll_ms` (polling awake before each expected frame).
 
 Targets (issue 6): median compute <= 0.3 ms, p99 <= 1 ms. Two cores are shared with the
 simulator and whatever else runs, so the tail is noisy; run it on a quiet machine.

@@ -236,6 +236,9 @@ class GroundStation:
         priority = take_realtime_priority(self.config.station.realtime_priority)
         if priority is not None:
             self._event(0.0, priority.level, priority.text)
+        busy_ms = self.config.station.busy_poll_ms
+        if busy_ms > 0.0:
+            self._event(0.0, "info", f"busy_poll_ms {busy_ms:g}: polling awake before each frame")
         out = sup.step(0.0, self._link_state(self.clock()))
         self._handle(out, 0.0)
         try:

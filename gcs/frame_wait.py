@@ -13,7 +13,7 @@ from __future__ import annotations
 import select
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 
@@ -23,6 +23,7 @@ class FrameWait:
     busy_poll_s: float = 0.0
     clock: Callable[[], float] = time.monotonic
     select_fn: Callable[..., Any] = select.select
+    polls: int = field(default=0, init=False)  # how many times it polled without sleeping
 
     def wait(
         self, fds: Sequence[int], now_s: float, wait_s: float, last_frame_s: float | None
@@ -43,6 +44,7 @@ class FrameWait:
                 return True
             now = self.clock()
         while now < spin_until:
+            self.polls += 1
             if self.select_fn(fds, [], [], 0.0)[0]:
                 return True
             now = self.clock()

@@ -50,13 +50,15 @@ def test_before_the_first_frame_it_sleeps_once():
 def test_it_sleeps_until_the_window_then_polls_until_the_frame():
     fake = FakeSelect(ready_at=0.0101)
     fake.t = 0.0005
-    assert waiter(fake, 0.002).wait([3], 0.0005, 0.015, last_frame_s=0.0)
+    wait = waiter(fake, 0.002)
+    assert wait.wait([3], 0.0005, 0.015, last_frame_s=0.0)
     first, *polls = fake.calls
     assert first == (
         0.0005,
         pytest.approx(0.008 - 0.0005),
     )  # asleep until 2 ms before the frame is due
     assert polls and all(timeout == 0.0 for _, timeout in polls)
+    assert len(polls) == wait.polls
     assert polls[0][0] >= 0.008 and polls[-1][0] <= 0.0101 + 2e-5
     assert fake.t == pytest.approx(0.0101, abs=2e-5)
 

@@ -211,6 +211,30 @@ def test_no_pendulum_takes_off_from_the_ground_flies_and_lands(tmp_path):
     assert not result.vehicle_armed
 
 
+def test_busy_poll_flies_polling_awake_before_the_frames(tmp_path):
+    stations = []
+    config = with_overrides(
+        load_config(_config_file(tmp_path, "busy_poll_ms = 4\n")),
+        station={"hover_thrust_norm": SimParams().hover_thrust_norm},
+    )
+    plan = FlightPlan(
+        config=config,
+        mission=load_mission("hover", 3.0),
+        run_files=open_run(config.station.runs_dir),
+        sim=SimRequest(seed=3),
+        echo=None,
+        on_start=lambda station, _sim: stations.append(station),
+        no_pendulum=True,
+        max_wall_s=120.0,
+    )
+    result = fly(plan)
+    assert result.exit_code == 0 and result.mission_completed
+    logged = [text for _, _, _, text in read_events(plan.run_files.events)]
+    assert "busy_poll_ms 4: polling awake before each frame" in logged
+    frames = len(result.frames.array())
+    assert stations[0]._frame_wait.polls > 10 * frames  # it polled, many times per frame
+
+
 class _WrappedMocap:
     """The real receiver behind a test's `poll()`."""
 
