@@ -156,8 +156,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if not args.duration > 0:
         parser.error("--duration must be positive")
-    if args.busy_poll is not None and not 0.0 <= args.busy_poll < 10.0:
-        parser.error("--busy-poll must be >= 0 and shorter than the 10 ms frame period")
+    if args.busy_poll is not None:
+        from gcs.config import ConfigError, FlypendConfig, with_overrides
+
+        try:  # the configuration's own rule, not a copy of it
+            with_overrides(FlypendConfig(), station={"busy_poll_ms": args.busy_poll})
+        except ConfigError as exc:
+            parser.error(f"--busy-poll: {exc}")
     data = measure(
         args.duration,
         args.controller,
