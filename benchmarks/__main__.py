@@ -16,7 +16,7 @@ import subprocess
 import sys
 import time
 
-BENCHMARKS = ("sim_speed", "mocap_decode", "gcs_latency", "control_robustness")
+BENCHMARKS = ("sim_speed", "mocap_decode", "gcs_latency", "idle_penalty", "control_robustness")
 TIMEOUT_S = 300.0
 
 
