@@ -18,6 +18,8 @@ worker process running as in a real flight). Per mocap frame it reports:
 
 Targets (issue 6): median compute <= 0.3 ms, p99 <= 1 ms. Two cores are shared with the
 simulator and whatever else runs, so the tail is noisy; run it on a quiet machine.
+`benchmarks.idle_penalty` measures how much slower this machine runs the controller
+after the ~9 ms the station waits between two frames than back to back.
 """
 
 from __future__ import annotations
@@ -192,6 +194,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {label:<28} {' '.join(cells)}")
     verdict = "meets" if data["meets_target"] else "MISSES"
     print(f"  target median <= {TARGET_MEDIAN_MS} ms, p99 <= {TARGET_P99_MS} ms: {verdict}")
+    if not data["meets_target"]:
+        print("  (how much of it is this machine: python -m benchmarks.idle_penalty)")
     return 0
 
 
