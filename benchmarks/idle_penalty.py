@@ -124,13 +124,17 @@ def sleep(gap_s: float) -> Callable[[], None]:
     return before_each
 
 
-def _stats(times_s: np.ndarray, hot_median_s: float | None) -> dict[str, float]:
-    timed = times_s[len(times_s) // 5 :] * 1e6
-    median = float(np.median(timed))
-    out = {"median_us": median, "p90_us": float(np.percentile(timed, 90))}
-    if hot_median_s is not None:
-        out["ratio"] = median / hot_median_s
-    return out
+def _first_timed(samples: int) -> int:
+    """Index of the first timed update: the first fifth is left out (the observers settle)."""
+    return samples // 5
+
+
+def _stats(times_s: np.ndarray, hot_median_us: float | None = None) -> dict[str, float]:
+    """Median and p90 (µs) of the timed updates, and the median over `hot_median_us`."""
+    timed_us = times_s[_first_timed(len(times_s)) :] * 1e6
+    median = float(np.median(timed_us))
+    ratio = 1.0 if hot_median_us is None else median / hot_median_us
+    return {"median_us": median, "p90_us": float(np.percentile(timed_us, 90)), "ratio": ratio}
 
 
 def measure(
@@ -139,8 +143,7 @@ def measure(
     gaps_ms: Sequence[float] = DEFAULT_GAPS_MS,
 ) -> dict:
     recording = record_inputs(controller, samples)
-    hot = _stats(replay(recording), None)
-    hot["ratio"] = 1.0
+    hot = _stats(replay(recording))
     after: dict[str, dict[str, dict[str, float]]] = {}
     for gap_ms in gaps_ms:
         gap_s = gap_ms * 1e-3
@@ -151,7 +154,7 @@ def measure(
     return {
         "controller": controller,
         "samples": samples,
-        "timed_samples": samples - samples // 5,
+        "timed_samples": samples - _first_timed(samples),
         "hot": hot,
         "after_gap": after,
     }
