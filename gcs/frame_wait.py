@@ -1,11 +1,13 @@
 """Waiting for the next mocap frame, optionally awake (`[station] busy_poll_ms`).
 
 A core that slept through the 10 ms between two frames runs the next frame's code
-markedly slower (cold caches, and on a virtual machine a halted virtual CPU); one that
-was kept busy does not. `FrameWait` sleeps in `select` as usual, or, with a busy-poll
-window, sleeps until that long before the next expected frame and then polls without
-sleeping until a socket is readable, for at most twice the window: a frame that does
-not come (lost tracking, a stalled sender) costs one window of spinning, not more.
+markedly slower; on a virtual machine one kept spinning in between is almost as slow
+(`benchmarks.idle_penalty`). Polling awake for the last few milliseconds helps with part
+of that: the datagram is read as it lands, on a core that is not halted. `FrameWait`
+sleeps in `select` as usual, or, with a busy-poll window, sleeps until that long before
+the next expected frame and then polls without sleeping until a socket is readable, for
+at most twice the window: a frame that does not come (lost tracking, a stalled sender)
+costs one window of spinning, not more.
 """
 
 from __future__ import annotations
