@@ -1,3 +1,5 @@
+import re
+
 import pytest
 
 from gcs.config import ConfigError, FlypendConfig, load_config, with_overrides
@@ -56,14 +58,13 @@ vehicle_object = "cf1"
         ("[station]\nrealtime_priority = 100\n", "realtime_priority must be an integer 0-99"),
         ("[station]\nrealtime_priority = 1.5\n", "station.realtime_priority"),
         ("[station]\nbusy_poll_ms = -1\n", "busy_poll_ms must be >= 0"),
-        ("[station]\nbusy_poll_ms = 10\n", r"shorter than the mocap frame period \(10 ms\)"),
-        ("[station]\nmocap_rate_hz = 200\nbusy_poll_ms = 6\n", r"period \(5 ms\), got 6"),
+        ("[station]\nbusy_poll_ms = 10\n", "shorter than the mocap frame period (10 ms)"),
+        ("[station]\nmocap_rate_hz = 200\nbusy_poll_ms = 6\n", "period (5 ms), got 6"),
         ('[station]\nbusy_poll_ms = "5"\n', "station.busy_poll_ms"),
     ],
 )
 def test_bad_files_name_the_key(tmp_path, text, message):
-    pattern = message if "\\(" in message else message.replace("[", r"\[").replace("]", r"\]")
-    with pytest.raises(ConfigError, match=pattern):
+    with pytest.raises(ConfigError, match=re.escape(message)):
         load_config(_write(tmp_path, text))
 
 
