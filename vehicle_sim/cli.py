@@ -4,6 +4,10 @@
                 [--autopilot px4|ardupilot] [--latency PROFILE|MS] [--noise-mm X]
                 [--seed N] [--knock T:J[:AXIS]]... [--signing-key KEY] [--speed X]
                 [--max-catchup-ms MS] [--config FILE]
+    flypend-sim --hil ardupilot-json[:HOST:PORT] | px4-tcp[:PORT] | px4-serial:DEVICE[:BAUD]
+                [--frame plus|x] [--hil-timeout-s S] [--mocap-out HOST:PORT]
+                [--latency ...] [--noise-mm X] [--seed N] [--knock T:J[:AXIS]]...
+                [--mavlink STR]... (px4-serial: where the board's other traffic goes)
 
 Prints one `flypend-sim ready: ...` line once its sockets are open, runs until SIGINT
 or SIGTERM, then prints one `flypend-sim stopped: ...` line of counters and exits 0.
@@ -39,7 +43,12 @@ CONFIG_KEYS = (
     "signing_key",
     "speed",
     "max_catchup_ms",
+    "hil",
+    "frame",
+    "hil_timeout_s",
 )
+# What the bundled autopilot model needs and real firmware brings itself.
+NOT_WITH_HIL = ("autopilot", "signing_key", "speed", "max_catchup_ms")
 
 
 class UsageError(Exception):
@@ -103,6 +112,25 @@ def build_parser() -> argparse.ArgumentParser:
         "the simulated world stops while its process is paused (default 1000)",
     )
     p.add_argument(
+        "--hil",
+        metavar="MODE",
+        help="firmware in the loop: ardupilot-json[:HOST:PORT] (ArduPilot SITL's JSON "
+        "backend, default 127.0.0.1:9002), px4-tcp[:PORT] (PX4 SITL, default 4560) or "
+        "px4-serial:DEVICE[:BAUD] (a PX4 board in HITL); the firmware flies the physics",
+    )
+    p.add_argument(
+        "--frame",
+        choices=("plus", "x"),
+        help="--hil: the firmware's quad frame (ArduPilot FRAME_TYPE 0 = plus, 1 = x; "
+        "default plus for ardupilot-json, x for PX4)",
+    )
+    p.add_argument(
+        "--hil-timeout-s",
+        type=float,
+        metavar="S",
+        help="--hil: stop when the firmware has been silent this long (default 5)",
+    )
+    p.add_argument(
         "--config",
         metavar="FILE",
         help="TOML file with the same keys "
@@ -152,6 +180,11 @@ def options_from_args(argv: Sequence[str] | None):
 
     args = build_parser().parse_args(argv)
     cfg = _read_config(args.config) if args.config else {}
+    if args.hil is not None or "hil" in cfg:
+        return _hil_options(args, cfg)
+    for name in ("frame", "hil_timeout_s"):
+        if getattr(args, name) is not None or name in cfg:
+            raise UsageError(f"--{name.replace('_', '-')} needs --hil")
 
     def pick(name: str, kind: type, default: Any) -> Any:
         flag = getattr(args, name)
@@ -227,6 +260,76 @@ def options_from_args(argv: Sequence[str] | None):
         raise UsageError(str(exc)) from None
 
 
+def _hil_options(args: argparse.Namespace, cfg: dict[str, Any]):
+    from vehicle_sim.hil.options import HilOptions, parse_hil_mode
+    from vehicle_sim.realtime import DEFAULT_MOCAP_OUT, PAPER_NOISE, PAPER_NOISE_MM
+
+    for name in NOT_WITH_HIL:
+        if getattr(args, name) is not None or name in cfg:
+            flag = "--" + name.replace("_", "-")
+            raise UsageError(f"{flag} is for the bundled autopilot model, not for --hil")
+    start = args.start if args.start is not None else cfg.get("start", "ground")
+    if start != "ground":
+        raise UsageError("--hil starts on the ground (the firmware arms and takes off)")
+
+    def pick(name: str, kind: type, default: Any) -> Any:
+        flag = getattr(args, name)
+        if flag is not None:
+            return flag
+        if name in cfg:
+            return _typed(cfg[name], name, kind)
+        return default
+
+    try:
+        mode = parse_hil_mode(pick("hil", str, ""))
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    mavlink = args.mavlink or (_as_list(cfg["mavlink"], "mavlink") if "mavlink" in cfg else [])
+    if mavlink == ["off"]:
+        mavlink = []
+    mocap_out = pick("mocap_out", str, DEFAULT_MOCAP_OUT)
+    if mocap_out == "off":
+        mocap_out = None
+    else:
+        from motion_capture.addresses import parse_host_port
+
+        try:
+            parse_host_port(mocap_out)
+        except ValueError as exc:
+            raise UsageError(f"--mocap-out: {exc}") from None
+    latency_value = args.latency if args.latency is not None else cfg.get("latency", "paper")
+    try:
+        latency = parse_latency(str(latency_value))
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    knock_texts = args.knock or (_as_list(cfg["knock"], "knock") if "knock" in cfg else [])
+    try:
+        knocks = tuple(parse_knock(k) for k in knock_texts)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    noise_mm = pick("noise_mm", float, PAPER_NOISE_MM)
+    if not (math.isfinite(noise_mm) and 0.0 <= noise_mm <= 100.0):
+        raise UsageError(f"--noise-mm must be 0..100, got {noise_mm!r}")
+    scale = noise_mm / PAPER_NOISE_MM
+    from vehicle_sim.profiles import NoiseProfile
+
+    default_frame = "plus" if mode.name == "ardupilot-json" else "x"
+    try:
+        return HilOptions(
+            mode=mode,
+            frame=pick("frame", str, default_frame),
+            mocap_out=mocap_out,
+            mocap_latency_s=latency.mocap_s,
+            noise=NoiseProfile(PAPER_NOISE.pos_sigma_m * scale, PAPER_NOISE.rot_sigma_rad * scale),
+            seed=pick("seed", int, 0),
+            knocks=knocks,
+            mavlink=tuple(mavlink),
+            silence_timeout_s=pick("hil_timeout_s", float, 5.0),
+        )
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
 def startup_line(options) -> str:
     lat = options.latency
     mocap = "off" if options.mocap_out is None else options.mocap_out
@@ -250,6 +353,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UsageError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
+
+    from vehicle_sim.hil.options import HilOptions
+
+    if isinstance(options, HilOptions):
+        from vehicle_sim.hil.runner import run_hil
+
+        return run_hil(options, PROG)
 
     from vehicle_sim.realtime import RealtimeSimulator
 

@@ -91,6 +91,13 @@ def _active_fraction(t0, t1, a, b):
 @njit(inline="always", **_JIT)
 def _step(x, P, a, d, s, aux):
     """One physics + autopilot step: (new state, new status, new aux) tuples."""
+    c1, c2, c3, c4 = attitude_control(x, P, a, (aux[0], aux[1], aux[2]))
+    return _step_commanded(x, P, d, s, aux, c1, c2, c3, c4)
+
+
+@njit(inline="always", **_JIT)
+def _step_commanded(x, P, d, s, aux, c1, c2, c3, c4):
+    """One physics step with the rotor speed commands c1..c4 (rpm) given."""
     dt = P[P_DT]
     landed, fallen, hold, armed, frozen, step = s
     t0 = step * dt
@@ -98,7 +105,6 @@ def _step(x, P, a, d, s, aux):
     fr_p = _active_fraction(t0, t1, d[D_TP0], d[D_TP1])
     fr_v = _active_fraction(t0, t1, d[D_TV0], d[D_TV1])
 
-    c1, c2, c3, c4 = attitude_control(x, P, a, (aux[0], aux[1], aux[2]))
     c1 *= armed
     c2 *= armed
     c3 *= armed
@@ -230,6 +236,24 @@ def run_single(X, P, A, D, S, AUX, n_steps):
         _advance(X, P, A, D, S, AUX, i, n_steps)
 
 
+@njit(**_JIT)
+def run_single_commanded(X, P, C, D, S, AUX, n_steps):
+    """Advance every vehicle (column) by n_steps with its rotor speed commands C (4, N) in
+    rpm held: the motors are driven from outside (firmware in the loop), no onboard loop."""
+    p = _load_params(P)
+    for i in range(X.shape[1]):
+        x = _load23(X, i)
+        d = _load19(D, i)
+        s = _load6(S, i)
+        aux = _load10(AUX, i)
+        c1, c2, c3, c4 = C[0, i], C[1, i], C[2, i], C[3, i]
+        for _ in range(n_steps):
+            x, s, aux = _step_commanded(x, p, d, s, aux, c1, c2, c3, c4)
+        _store23(X, i, x)
+        _store6(S, i, s)
+        _store10(AUX, i, aux)
+
+
 @njit(nogil=True, **_JIT)
 def run_batch(X, P, A, D, S, AUX, n_steps, lo, hi):
     """Advance vehicles (columns) lo..hi-1 by n_steps, all of them one step at a time.
@@ -267,4 +291,4 @@ def compile_batch_kernel() -> None:
             llvm.set_option("flypend", opt)
 
 
-__all__ = ["NA", "NX", "compile_batch_kernel", "run_batch", "run_single"]
+__all__ = ["NA", "NX", "compile_batch_kernel", "run_batch", "run_single", "run_single_commanded"]

@@ -54,6 +54,7 @@ from vehicle_sim.stepper import (
     S_LANDED,
     S_STEP,
     run_single,
+    run_single_commanded,
 )
 
 TARGETS = ("pendulum", "vehicle")
@@ -154,6 +155,9 @@ class QuadPendulumSim:
         self._D = np.zeros((ND, 1))
         self._S = np.zeros((NS, 1))
         self._AUX = np.zeros((NAUX, 1))
+        # rotor speed commands (rpm) while the motors are driven from outside
+        self._C = np.zeros((4, 1))
+        self._commanded = False
         self._x = self._X[:, 0]
         self._a = self._A[:, 0]
         self._d = self._D[:, 0]
@@ -249,12 +253,29 @@ class QuadPendulumSim:
         """Disarmed: rotor speed commands are zero (the rotors spin down with their lag)."""
         self._s[S_ARMED] = float(bool(armed))
 
+    def set_motor_commands(self, rpm) -> None:
+        """Drive the four rotors directly (rpm, in the order of `vehicle_sim.motors`): the
+        onboard attitude loop is bypassed from now on, as when real firmware flies the
+        vehicle. The rotors still follow with their lag, and only while armed."""
+        c = np.asarray(rpm, dtype=float).reshape(-1)
+        if c.shape != (4,) or not np.all(np.isfinite(c)):
+            raise ValueError(f"rpm must be a finite 4-vector, got {rpm!r}")
+        self._C[:, 0] = np.clip(c, 0.0, self.params.max_rpm)
+        self._commanded = True
+
+    @property
+    def motors_commanded(self) -> bool:
+        """True once `set_motor_commands` took the rotors over from the onboard loop."""
+        return self._commanded
+
     # --- running ---------------------------------------------------------------------
 
     def step(self, n: int = 1) -> None:
         if n < 0:
             raise ValueError(f"n must be non-negative, got {n!r}")
-        if n:
+        if n and self._commanded:
+            run_single_commanded(self._X, self._P, self._C, self._D, self._S, self._AUX, int(n))
+        elif n:
             run_single(self._X, self._P, self._A, self._D, self._S, self._AUX, int(n))
 
     @property
@@ -270,14 +291,19 @@ class QuadPendulumSim:
         return bool(self._s[S_FROZEN])
 
     @property
+    def fallen(self) -> bool:
+        return bool(self._s[S_FALLEN])
+
+    @property
     def holding_pendulum(self) -> bool:
         return bool(self._s[S_HOLD])
 
     def copy(self) -> QuadPendulumSim:
         """An independent simulator in exactly the same state (set-points, loads, modes)."""
         clone = QuadPendulumSim(self.params, seed=self.seed)
-        for name in ("_X", "_A", "_D", "_S", "_AUX"):
+        for name in ("_X", "_A", "_D", "_S", "_AUX", "_C"):
             np.copyto(getattr(clone, name), getattr(self, name))
+        clone._commanded = self._commanded
         return clone
 
     def __deepcopy__(self, memo) -> QuadPendulumSim:
