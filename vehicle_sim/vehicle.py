@@ -6,6 +6,7 @@ a clock or touches a socket. Deterministic: the same calls give the same traject
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -252,6 +253,13 @@ class QuadPendulumSim:
     def set_armed(self, armed: bool) -> None:
         """Disarmed: rotor speed commands are zero (the rotors spin down with their lag)."""
         self._s[S_ARMED] = float(bool(armed))
+
+    def set_step(self, dt_s: float) -> None:
+        """Change the physics step from now on (simulated time carries on unchanged)."""
+        t = self.t_s
+        self.params = dataclasses.replace(self.params, dt_s=dt_s)
+        self._P = pack_params(self.params)
+        self._s[S_STEP] = t / self.params.dt_s
 
     def set_motor_commands(self, rpm) -> None:
         """Drive the four rotors directly (rpm, in the order of `vehicle_sim.motors`): the

@@ -128,7 +128,9 @@ class ArduPilotJsonPhysics:
         knocks: tuple[Knock, ...] = (),
         silence_timeout_s: float = 5.0,
         log: Callable[[str], None] = print,
+        physics_options: dict | None = None,
     ) -> None:
+        self.physics_options = physics_options or {}
         self.base_params = base_params or SimParams()
         self.layout = layout or MotorLayout()
         self.curve = curve
@@ -156,7 +158,7 @@ class ArduPilotJsonPhysics:
             "repeats": 0,
             "restarts": 0,
             "skipped_frames": 0,
-            "rate_mismatch": 0,
+            "rate_changes": 0,
             "send_errors": 0,
         }
         warm_up(self.base_params)
@@ -181,6 +183,7 @@ class ArduPilotJsonPhysics:
                 mocap=self.mocap,
                 knocks=self.knocks,
                 log=self._log,
+                **self.physics_options,
             )
         elif packet.frame_count < self._last_count:
             # SITL restarted: its clock starts again, the world (and the mocap's clock)
@@ -190,13 +193,13 @@ class ArduPilotJsonPhysics:
         elif packet.frame_count > self._last_count + 1:
             self.counters["skipped_frames"] += packet.frame_count - self._last_count - 1
         physics = self.physics
-        steps = 1
         frame_dt_s = 1.0 / packet.frame_rate_hz
-        if not math.isclose(frame_dt_s, physics.dt_s, rel_tol=1e-6):
-            self.counters["rate_mismatch"] += 1
-            steps = max(1, round(frame_dt_s / physics.dt_s))
+        if not math.isclose(frame_dt_s, physics.dt_s, rel_tol=1e-9):
+            # SITL walks its frame rate towards SIM_RATE_HZ 1 Hz per frame
+            self.counters["rate_changes"] += 1
+            physics.set_step(frame_dt_s)
         physics.command(packet.pwm_us[:4])
-        physics.advance(steps)
+        physics.advance(1)
         self.counters["frames"] += 1
         self._last_count = packet.frame_count
         self._last_reply = encode_state(physics.firmware_state())

@@ -52,8 +52,11 @@ class HilPhysics:
         mocap: MocapOut | None = None,
         knocks: tuple[Knock, ...] = (),
         log: Callable[[str], None] = print,
+        stand_release_height_m: float | None = STAND_RELEASE_HEIGHT_M,
     ) -> None:
         self.params = params
+        # None: the stand holds the pendulum for the whole run (attitude benchmarks)
+        self.stand_release_height_m = stand_release_height_m
         self.layout = layout
         self.curve = curve
         self.mocap = mocap
@@ -71,6 +74,8 @@ class HilPhysics:
         self.stand_released_at_s: float | None = None
         self.fell_at_s: float | None = None
         self.knocks_delivered = 0
+        # called after every step with this object (benchmarks record the truth)
+        self.observers: list[Callable[[HilPhysics], None]] = []
 
     @property
     def dt_s(self) -> float:
@@ -79,6 +84,10 @@ class HilPhysics:
     @property
     def t_s(self) -> float:
         return self.sim.t_s
+
+    def set_step(self, dt_s: float) -> None:
+        self.sim.set_step(physics_params(self.params, dt_s).dt_s)
+        self.params = self.sim.params
 
     def command(self, outputs) -> None:
         """The firmware's first four motor outputs (its own units and order)."""
@@ -118,9 +127,10 @@ class HilPhysics:
     def _after_step(self) -> None:
         t = self.sim.t_s
         sim = self.sim
-        if sim.holding_pendulum:
+        release = self.stand_release_height_m
+        if release is not None and sim.holding_pendulum:
             z = float(sim.state_vector()[2])
-            if z >= STAND_RELEASE_HEIGHT_M:
+            if z >= release:
                 sim.hold_pendulum(False)
                 self.stand_released_at_s = t
                 self.knocks.start(t)
@@ -131,6 +141,8 @@ class HilPhysics:
             nxt = self.mocap.next_event_s()
             if nxt is None or t >= nxt - 1e-9:
                 self.mocap.tick(t, self.truth)
+        for observer in self.observers:
+            observer(self)
         if self.fell_at_s is None and sim.fallen:
             self.fell_at_s = t
             self._log(f"sim: pendulum fell at t={t:.3f} s")

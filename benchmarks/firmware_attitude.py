@@ -1,0 +1,302 @@
+"""The attitude step response through real firmware on flypend's physics, next to the
+bundled model's: `python -m benchmarks.firmware_attitude [--firmware ardupilot]`.
+
+ArduCopter SITL (`FLYPEND_ARDUPILOT_SITL`, `FLYPEND_ARDUPILOT_DEFAULTS`) with the
+project's parameter file flies `flypend-sim --hil ardupilot-json`'s physics, in-process
+on loopback. The vehicle takes off in GUIDED_NOGPS on SET_ATTITUDE_TARGET (thrust 0..1,
+GUID_OPTIONS 8), hovers with the pendulum on its stand (as `benchmarks.attitude_loop`
+does), then takes 10° roll, pitch and yaw steps. The response is the physics' true
+attitude at every 1 ms step, timed from when the set-point left this process: time to
+90 % and overshoot, as `benchmarks.attitude_loop` reports them for the bundled model.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import socket
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink import mavutil
+
+from benchmarks.attitude_loop import step_response as model_step_response
+from motion_capture import frames
+from vehicle_sim.hil.ardupilot_json import ArduPilotJsonPhysics
+from vehicle_sim.hil.firmware import (
+    ARDUPILOT_PARAMS,
+    FirmwareProcess,
+    ardupilot_json_port,
+    start_arducopter,
+)
+from vehicle_sim.params import SimParams
+
+AXES = ("roll", "pitch", "yaw")
+MAV_SYS_STATUS_PREARM_CHECK = 1 << 28
+COPTER_GUIDED_NOGPS = 20
+ATTITUDE_ONLY_MASK = 0b111  # ignore body rates
+
+
+class FirmwareMissing(RuntimeError):  # noqa: N818
+    """The environment does not point at a firmware build."""
+
+
+def ardupilot_paths() -> tuple[str, str]:
+    binary = os.environ.get("FLYPEND_ARDUPILOT_SITL")
+    defaults = os.environ.get("FLYPEND_ARDUPILOT_DEFAULTS")
+    if not binary or not defaults:
+        raise FirmwareMissing(
+            "set FLYPEND_ARDUPILOT_SITL (the arducopter SITL binary) and "
+            "FLYPEND_ARDUPILOT_DEFAULTS (its copter.parm defaults file)"
+        )
+    return binary, defaults
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _tcp_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind(("0.0.0.0", port))
+        except OSError:
+            return False
+    return True
+
+
+@dataclass
+class Recorder:
+    """The physics' true attitude (W/B Euler, rad) and time at every step."""
+
+    t_s: list[float] = field(default_factory=list)
+    euler_rad: list[tuple[float, float, float]] = field(default_factory=list)
+    z_m: list[float] = field(default_factory=list)
+
+    def __call__(self, physics) -> None:
+        truth = physics.truth()
+        self.t_s.append(truth.t_s)
+        self.euler_rad.append(frames.quat_to_euler(truth.quat_wxyz))
+        self.z_m.append(float(truth.pos_m[2]))
+
+
+class ArduPilotInTheLoop:
+    """ArduCopter SITL flying the HIL physics in a thread, and a pymavlink link to it."""
+
+    def __init__(
+        self,
+        binary: str,
+        defaults: str,
+        *,
+        speedup: float = 1.0,
+        keep_stand: bool = False,
+        log=lambda line: None,
+    ) -> None:
+        self.physics_server: ArduPilotJsonPhysics | None = None
+        self.firmware: FirmwareProcess | None = None
+        self._stop = threading.Event()
+        options = {"stand_release_height_m": None} if keep_stand else {}
+        for instance in range(20, 90):
+            if not all(_tcp_free(5760 + 10 * instance + k) for k in range(4)):
+                continue
+            try:
+                self.physics_server = ArduPilotJsonPhysics(
+                    "127.0.0.1",
+                    ardupilot_json_port(instance),
+                    mocap=None,
+                    silence_timeout_s=30.0,
+                    log=log,
+                    physics_options=options,
+                )
+            except OSError:
+                continue
+            self.instance = instance
+            break
+        if self.physics_server is None:
+            raise RuntimeError("no free ArduPilot SITL instance ports")
+        self.gcs_port = _free_udp_port()
+        self.mav = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{self.gcs_port}", source_system=245, dialect="ardupilotmega"
+        )
+        self._thread = threading.Thread(
+            target=self.physics_server.run, args=(self._stop.is_set,), daemon=True
+        )
+        self._thread.start()
+        self.firmware = start_arducopter(
+            binary,
+            [defaults, ARDUPILOT_PARAMS],
+            instance=self.instance,
+            gcs_port=self.gcs_port,
+            speedup=speedup,
+        )
+
+    @property
+    def physics(self):
+        return self.physics_server.physics if self.physics_server else None
+
+    def sim_time_s(self) -> float:
+        p = self.physics
+        return p.t_s if p is not None else 0.0
+
+    def wait_heartbeat(self, timeout_s: float) -> None:
+        if self.mav.wait_heartbeat(timeout=timeout_s) is None:
+            raise TimeoutError(f"no HEARTBEAT in {timeout_s:g} s: {self.firmware.log_tail()}")
+        for msg_id, interval_us in ((1, 100_000), (30, 20_000)):  # SYS_STATUS, ATTITUDE
+            self.mav.mav.command_long_send(1, 1, 511, 0, msg_id, interval_us, 0, 0, 0, 0, 0)
+
+    def wait_prearm_ok(self, timeout_s: float) -> float:
+        """Wall seconds until SYS_STATUS says the pre-arm checks pass."""
+        t0 = time.monotonic()
+        texts = []
+        while time.monotonic() - t0 < timeout_s:
+            msg = self.mav.recv_match(type=["SYS_STATUS", "STATUSTEXT"], blocking=True, timeout=1)
+            if msg is None:
+                continue
+            if msg.get_type() == "STATUSTEXT":
+                texts.append(msg.text)
+            elif msg.onboard_control_sensors_health & MAV_SYS_STATUS_PREARM_CHECK:
+                return time.monotonic() - t0
+        raise TimeoutError(f"pre-arm checks did not pass in {timeout_s:g} s: {texts[-5:]}")
+
+    def command(self, command: int, *params: float, timeout_s: float = 5.0) -> int:
+        p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
+        self.mav.mav.command_long_send(1, 1, command, 0, *p)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            ack = self.mav.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
+            if ack is not None and ack.command == command:
+                return ack.result
+        raise TimeoutError(f"no COMMAND_ACK for command {command}")
+
+    def set_mode(self, custom_mode: int) -> int:
+        return self.command(176, 1, custom_mode)  # MAV_CMD_DO_SET_MODE, custom mode enabled
+
+    def arm(self) -> int:
+        return self.command(400, 1)  # MAV_CMD_COMPONENT_ARM_DISARM
+
+    def attitude_target(self, euler_w_rad, thrust: float) -> None:
+        q = frames.quat_w_to_ned(frames.euler_to_quat(*euler_w_rad))
+        self.mav.mav.set_attitude_target_send(
+            0, 1, 1, ATTITUDE_ONLY_MASK, [float(v) for v in q], 0.0, 0.0, 0.0, thrust
+        )
+
+    def hold(self, euler_w_rad, thrust: float, sim_s: float, rate_hz: float = 50.0) -> None:
+        """Stream one set-point for sim_s of simulated time."""
+        t_end = self.sim_time_s() + sim_s
+        wall_end = time.monotonic() + 20.0 * sim_s + 5.0
+        while self.sim_time_s() < t_end and time.monotonic() < wall_end:
+            self.attitude_target(euler_w_rad, thrust)
+            self.mav.recv_match(blocking=False)
+            time.sleep(1.0 / rate_hz)
+
+    def close(self) -> None:
+        self._stop.set()
+        if self.firmware is not None:
+            self.firmware.stop()
+        self._thread.join(5.0)
+        if self.physics_server is not None:
+            self.physics_server.close()
+        self.mav.close()
+
+
+def take_off(hil: ArduPilotInTheLoop, height_m: float, hover: float, timeout_s: float) -> None:
+    """GUIDED_NOGPS, arm, climb on thrust until height_m, then hover thrust."""
+    result = hil.set_mode(COPTER_GUIDED_NOGPS)
+    if result != 0:
+        raise RuntimeError(f"GUIDED_NOGPS refused: result {result}")
+    result = hil.arm()
+    if result != 0:
+        raise RuntimeError(f"arming refused: result {result}")
+    deadline = time.monotonic() + timeout_s
+    while hil.physics.truth().pos_m[2] < height_m:
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"did not reach {height_m} m: z = {hil.physics.truth().pos_m[2]}")
+        hil.attitude_target((0.0, 0.0, 0.0), min(1.0, hover + 0.12))
+        time.sleep(0.02)
+
+
+def analyse_step(rec: Recorder, axis: int, t0_s: float, step_rad: float, window_s: float):
+    t = np.asarray(rec.t_s)
+    y = np.asarray(rec.euler_rad)[:, axis]
+    sel = (t >= t0_s) & (t <= t0_s + window_s)
+    tt = t[sel] - t0_s
+    base = float(y[np.searchsorted(t, t0_s) - 1]) if np.any(t < t0_s) else 0.0
+    yy = (y[sel] - base) / step_rad
+    reached = np.nonzero(yy >= 0.9)[0]
+    return {
+        "t90_s": float(tt[reached[0]]) if len(reached) else None,
+        "overshoot": float(max(0.0, yy.max() - 1.0)) if len(yy) else None,
+        "final": float(yy[-50:].mean()) if len(yy) else None,
+    }
+
+
+def ardupilot_steps(speedup: float = 1.0, step_deg: float = 10.0) -> dict:
+    binary, defaults = ardupilot_paths()
+    hil = ArduPilotInTheLoop(binary, defaults, speedup=speedup, keep_stand=True)
+    rec = Recorder()
+    try:
+        hil.wait_heartbeat(30.0)
+        prearm_s = hil.wait_prearm_ok(120.0)
+        hil.physics.observers.append(rec)
+        hover = SimParams().hover_thrust_norm
+        take_off(hil, 1.0, hover, 30.0)
+        level = [0.0, 0.0, 0.0]
+        hil.hold(level, hover, 2.0)
+        result: dict = {"prearm_wall_s": prearm_s}
+        step = math.radians(step_deg)
+        for axis, name in enumerate(AXES):
+            target = [0.0, 0.0, 0.0]
+            target[axis] = step
+            t0 = hil.sim_time_s()
+            hil.hold(target, hover, 1.5)
+            result[f"{name}_step"] = analyse_step(rec, axis, t0, step, 1.0)
+            hil.hold(level, hover, 1.5)
+        return result
+    finally:
+        hil.physics.observers.clear() if hil.physics else None
+        hil.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks.firmware_attitude", description=__doc__.splitlines()[0]
+    )
+    parser.add_argument("--firmware", choices=("ardupilot",), default="ardupilot")
+    parser.add_argument("--speedup", type=float, default=1.0, help="SITL speed-up (default 1)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object only")
+    args = parser.parse_args(argv)
+    p = SimParams()
+    try:
+        fw = ardupilot_steps(args.speedup)
+    except FirmwareMissing as exc:
+        print(f"firmware_attitude: {exc}", file=sys.stderr)
+        return 2
+    result = {
+        "bundled": {f"{n}_step": model_step_response(p, a) for a, n in enumerate(AXES)},
+        args.firmware: fw,
+    }
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    print("10° attitude steps, pendulum on its stand: time to 90 %, overshoot")
+    for name in AXES:
+        row = [f"  {name:<5}"]
+        for who in ("bundled", args.firmware):
+            s = result[who][f"{name}_step"]
+            t90 = f"{1000 * s['t90_s']:.0f} ms" if s["t90_s"] is not None else "never"
+            row.append(f"{who}: {t90}, {100 * s['overshoot']:.1f} %")
+        print("  |  ".join(row))
+    return 0
+
+
+if __name__ == "__main__":
+    with contextlib.suppress(KeyboardInterrupt):
+        sys.exit(main())
