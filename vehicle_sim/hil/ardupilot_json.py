@@ -96,23 +96,6 @@ def encode_state(state: FirmwareState) -> bytes:
     return ("\n" + json.dumps(body, separators=(",", ":")) + "\n").encode()
 
 
-def parse_endpoint(text: str) -> tuple[str, int]:
-    """`HOST:PORT` (or empty: the default) of the UDP port flypend-sim listens on."""
-    if not text:
-        return DEFAULT_HOST, DEFAULT_PORT
-    host, sep, port = text.rpartition(":")
-    if not sep or not host:
-        raise ValueError(f"ardupilot-json wants HOST:PORT, got {text!r}")
-    host = host.strip("[]")
-    try:
-        port_n = int(port)
-    except ValueError:
-        raise ValueError(f"ardupilot-json: port {port!r} is not a number") from None
-    if not 0 < port_n < 65536:
-        raise ValueError(f"ardupilot-json: port {port_n} is out of range")
-    return host, port_n
-
-
 class ArduPilotJsonPhysics:
     """The UDP end of SITL's JSON backend around a `HilPhysics`."""
 
