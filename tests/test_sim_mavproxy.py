@@ -16,7 +16,7 @@ from vehicle_sim.px4 import px4_custom_mode
 
 pytestmark = pytest.mark.skipif(
     importlib.util.find_spec("MAVProxy") is None,
-    reason="needs `pip install --no-deps MAVProxy pyserial`",
+    reason="needs MAVProxy: `pip install --no-deps MAVProxy==1.8.75`",
 )
 
 
