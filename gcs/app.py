@@ -205,6 +205,8 @@ class GroundStation:
         self._engaged_at_s: float | None = None
         self._mission_time_s = 0.0
         self._disarm_command: Any | None = None
+        self._hover_thrust_noted = cfg.station.hover_thrust_norm is not None
+        self._handed_to_land = False
 
     # ----------------------------------------------------------------- control
 
@@ -231,6 +233,8 @@ class GroundStation:
         self._t0_s = self.clock()
         wall_t0 = time.monotonic()
         self._event(0.0, "info", f"mission {self.mission.name!r}, {self.mission.duration_s:g} s")
+        if self._hover_thrust_noted:
+            self._event(0.0, "info", f"hover thrust {self._hover_thrust:g} from the configuration")
         fds = [fd for fd in (self._fileno(self.mocap), self._fileno(self.link)) if fd is not None]
         gc.freeze()  # what exists now is never garbage: keep it out of the collector's scans
         priority = take_realtime_priority(self.config.station.realtime_priority)
@@ -555,15 +559,16 @@ class GroundStation:
         engage = self.engage
         if engage is not None and not engage.done:
             engage.step(now)
+            if engage.hover_thrust_note and not self._hover_thrust_noted:
+                self._take_hover_thrust(engage.hover_thrust_norm, engage.hover_thrust_note)
             if engage.engaged:
                 self._armed_by_ack = (now, True)
                 self._engaged_at_s = now
         pending = self._disarm_command
         if pending is not None and pending.done:
+            # Disarmed only when the vehicle's heartbeat says so: an accepted ACK is not enough.
             self._disarm_command = None
-            if pending.accepted:
-                self._armed_by_ack = (now, False)
-            else:
+            if not pending.accepted:
                 self._event(self._station_time(now), "warn", f"disarm: {pending.result_name}")
         if self._knock_commands and self._knock_commands[0][1].done:
             knock, pending = self._knock_commands.pop(0)
@@ -579,6 +584,29 @@ class GroundStation:
                 _, state, note = history[self._engage_history_seen]
                 self._engage_history_seen += 1
                 self._event(self._station_time(now), "info", f"engage {state}: {note}")
+
+    def _take_hover_thrust(self, value: float | None, note: str) -> None:
+        """The vehicle's hover thrust, read while engaging, replaces the controller's default.
+
+        The controller is made anew: it has not flown yet (it starts at arming).
+        """
+        self._hover_thrust_noted = True
+        t_s = self._station_time(self.clock())
+        if value is None:
+            self._event(t_s, "warn", f"hover thrust {self._hover_thrust:g}: the default ({note})")
+            return
+        cfg = self.config
+        try:
+            altitude = dataclasses.replace(cfg.control.altitude, hover_thrust_norm=value)
+            control = dataclasses.replace(cfg.control, altitude=altitude)
+        except ValueError as exc:
+            self._event(t_s, "warn", f"hover thrust {value:g} {note} not usable: {exc}")
+            return
+        self.config = dataclasses.replace(cfg, control=control)
+        self.controller = make_controller(self.config)
+        self._balancing_allowed = None
+        self._hover_thrust = value
+        self._event(t_s, "info", f"hover thrust {value:g} {note}")
 
     def _on_statustext(self, msg: Any) -> None:
         text = msg.text.decode("utf-8", "replace") if isinstance(msg.text, bytes) else msg.text
@@ -608,12 +636,31 @@ class GroundStation:
     def _act(self, action: Action, t_s: float) -> None:
         link = self.link
         if action is Action.ENGAGE:
-            self.engage = EngageSequence(link)
+            self.engage = EngageSequence(
+                link,
+                arm_timeout_s=self.config.station.arm_timeout_s,
+                read_hover_thrust=self.config.station.hover_thrust_norm is None,
+            )
             self.engage.step(self.clock())
         elif action is Action.RESET_CONTROLLER:
             self.controller.reset()
         elif action is Action.DISARM:
-            self._disarm_command = link.disarm()
+            vehicle = link.vehicle
+            if (
+                vehicle is not None
+                and vehicle.autopilot == "ardupilot"
+                and not self._handed_to_land
+            ):
+                # ArduCopter's land detector never confirms a touch-down in GUIDED_NOGPS
+                # (its throttle mix stays at maximum without a descent demand), and it
+                # refuses a GCS disarm until it does; LAND mode confirms it and disarms.
+                self._handed_to_land = True
+                link.land()
+                self._event(
+                    t_s, "info", "ArduPilot: LAND mode on the ground, to confirm the touch-down"
+                )
+            if self._disarm_command is None:  # one in flight at a time
+                self._disarm_command = link.disarm()
         elif action is Action.AUTOPILOT_LAND:
             self._cmd = None
             link.land()
@@ -668,7 +715,11 @@ class GroundStation:
         self.log.finished = sup.mission_completed and not sup.failsafes
         self.log.sim_seconds = float(self.log.t_s[-1]) if len(self.log) else 0.0
         self.log.wall_seconds = wall_s
-        metrics = compute_metrics(self.log, self.mission) if len(self.log) else None
+        metrics = (
+            compute_metrics(self.log, self.mission, pendulum=self.require_pendulum)
+            if len(self.log)
+            else None
+        )
         setpoint_ages_s = self.setpoint_ages.column("age_s")
         timing = timing_summary(self.frames, setpoint_ages_s)
         timing["mocap"] = _as_dict(getattr(self.mocap, "counters", None))
@@ -677,6 +728,11 @@ class GroundStation:
         balanced = metrics is not None and bool(metrics.get("balanced"))
         if exit_code == 0 and self.require_pendulum and not balanced:
             exit_code = 1
+        still_armed = self._link_state(self.clock()).armed
+        if still_armed:
+            self._event(self.now_s(), "error", "THE VEHICLE IS STILL ARMED: disarm it by hand")
+            if exit_code in (0, 130):
+                exit_code = 1
         files = self.settings.run_files
         if files is not None:
             self.frames.save(files.frames)
@@ -703,7 +759,7 @@ class GroundStation:
             mission_completed=sup.mission_completed,
             frames=self.frames,
             setpoint_ages_s=setpoint_ages_s,
-            vehicle_armed=self._link_state(self.clock()).armed,
+            vehicle_armed=still_armed,
             vehicle_landed_state=int(self.link.status.landed_state),
         )
 

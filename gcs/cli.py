@@ -210,6 +210,8 @@ def _remove_if_empty(folder: Path) -> None:
 
 
 def _print_summary(result: Any, mission: Any, run_files: Any) -> None:
+    if result.vehicle_armed:
+        print(f"{PROG}: WARNING: THE VEHICLE IS STILL ARMED; disarm it by hand", file=sys.stderr)
     reasons = "; ".join(result.failsafes) if result.failsafes else "none"
     print(f"{PROG}: finished in {result.phase} (failsafes: {reasons}); exit {result.exit_code}")
     print(f"run folder: {run_files.folder}")

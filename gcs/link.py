@@ -192,6 +192,7 @@ class MavLink:
             "PARAM_VALUE": self._on_param_value,
             "EXTENDED_SYS_STATE": self._on_extended_sys_state,
             "STATUSTEXT": self._on_statustext,
+            "SYS_STATUS": self._on_sys_status,
         }
 
     # -- properties -----------------------------------------------------------------------
@@ -368,6 +369,11 @@ class MavLink:
         st.system_status = msg.system_status
         st.armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
         st.mode = mavutil.mode_string_v10(msg)
+
+    def _on_sys_status(self, msg: Any, now_s: float) -> None:
+        bit = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
+        if msg.onboard_control_sensors_present & bit:
+            self.status.prearm_ok = bool(msg.onboard_control_sensors_health & bit)
 
     def _on_extended_sys_state(self, msg: Any, now_s: float) -> None:
         self.status.landed_state = msg.landed_state

@@ -32,6 +32,9 @@ class VehicleStatus:
     base_mode: int = 0
     system_status: int = 0
     landed_state: int = 0  # MAV_LANDED_STATE (EXTENDED_SYS_STATE); 0 = undefined
+    # SYS_STATUS's MAV_SYS_STATUS_PREARM_CHECK bit: None until a SYS_STATUS reports it
+    # (present), then whether the autopilot's own pre-arm checks pass (healthy).
+    prearm_ok: bool | None = None
     last_heartbeat_s: float | None = None
     link_lost: bool = False  # a heartbeat was seen, then none for LINK_LOST_AFTER_S
 
@@ -39,6 +42,11 @@ class VehicleStatus:
         if self.last_heartbeat_s is None:
             return math.inf
         return now_s - self.last_heartbeat_s
+
+    @property
+    def booted(self) -> bool:
+        """HEARTBEAT says STANDBY or later: boot (and its INITIAL_MODE) has finished."""
+        return self.system_status >= mavlink2.MAV_STATE_STANDBY
 
     @property
     def landed_state_name(self) -> str:

@@ -30,6 +30,15 @@ from gcs.frame_store import FrameStore
 if TYPE_CHECKING:
     from gcs.scenarios import Scenario
 
+# What only a flight with a pendulum has.
+PENDULUM_METRIC_KEYS = (
+    "balanced",
+    "r_mae_mm",
+    "s_mae_mm",
+    "r_rms_mm",
+    "s_rms_mm",
+    "knock_peak_r_mm",
+)
 METRIC_KEYS: tuple[str, ...] = (
     "balanced",
     "settling_time_s",
@@ -207,16 +216,24 @@ def compute_metrics(
     *,
     geofence: Geofence = Geofence(),
     bands: SettlingBands = SettlingBands(),
+    pendulum: bool = True,
 ) -> dict[str, Any]:
-    """The metrics of `specs/scenarios.md` for one run, keys in `METRIC_KEYS` order."""
+    """The metrics of `specs/scenarios.md` for one run, keys in `METRIC_KEYS` order.
+
+    `pendulum=False` (a flight without one): every pendulum metric, `balanced` included, is
+    None, and settling needs only the position band.
+    """
     a = log.array
     out: dict[str, Any] = dict.fromkeys(METRIC_KEYS)
     sim_seconds = log.sim_seconds if log.sim_seconds is not None else _last(a[:, _T])
     out["sim_seconds"] = sim_seconds
     out["wall_seconds"] = log.wall_seconds
     if len(a) == 0:
-        out["balanced"] = False
+        out["balanced"] = False if pendulum else None
         return out
+    if not pendulum:
+        a = a.copy()
+        a[:, _R] = a[:, _S] = a[:, _PTILT] = 0.0  # no pendulum: nothing of it can fail
 
     t = a[:, _T]
     ex = a[:, _X] - a[:, _XR]
@@ -269,6 +286,9 @@ def compute_metrics(
             out["knock_peak_x_mm"] = 1e3 * max(peaks_x)
             out["knock_recovery_s"] = None if None in recoveries else max(recoveries)
 
+    if not pendulum:
+        for key in PENDULUM_METRIC_KEYS:
+            out[key] = None
     cmd_tilt = np.arccos(np.clip(np.cos(a[:, _ROLL]) * np.cos(a[:, _PITCH]), -1.0, 1.0))
     if _any_finite(cmd_tilt):
         out["max_tilt_deg"] = math.degrees(float(np.nanmax(cmd_tilt)))

@@ -79,8 +79,9 @@ class StationConfig:
     preflight_max_lean_deg: float = 15.0
     # How long preflight may wait for the link, the bodies and the pendulum.
     preflight_timeout_s: float = 30.0
-    # How long the engage sequence (mode + arm) may take.
-    arm_timeout_s: float = 10.0
+    # How long the engage sequence may take, from the preflight checks to armed: real
+    # firmware refuses to arm until its estimators have converged (ArduPilot: ~25 s).
+    arm_timeout_s: float = 60.0
 
     # Failsafes.
     estimate_timeout_s: float = 0.1
@@ -103,6 +104,10 @@ class StationConfig:
     land_descent_rate_m_s: float = 0.3
     # After touching down, thrust stays at minimum this long before disarming.
     disarm_delay_s: float = 0.5
+    # A refused disarm (the land detector has not confirmed yet) is asked again this often,
+    # for at most disarm_timeout_s; then the station fails loudly with the vehicle armed.
+    disarm_retry_s: float = 1.0
+    disarm_timeout_s: float = 15.0
     # How long to wait for the 3 cm switch-on rule before giving up and landing.
     balance_wait_s: float = 10.0
     # Hold the last reference this long after the mission ends before landing.
@@ -140,6 +145,8 @@ class StationConfig:
             "land_descent_rate_m_s",
             "balance_wait_s",
             "autopilot_land_timeout_s",
+            "disarm_retry_s",
+            "disarm_timeout_s",
         ):
             _positive(name, getattr(self, name))
         for name in ("odometry_rate_hz", "disarm_delay_s", "post_mission_hover_s", "fall_hover_s"):

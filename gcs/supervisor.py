@@ -45,6 +45,8 @@ class Phase(StrEnum):
 
 
 TERMINAL = frozenset({Phase.DONE, Phase.ABORTED})
+# The supervisor's arming deadline trails the engage sequence's, which names the reasons.
+ENGAGE_REPORT_MARGIN_S = 2.0
 # Phases in which the vehicle is (or may be) in the air under our control.
 AIRBORNE = frozenset({Phase.TAKEOFF, Phase.WAIT_BALANCE, Phase.MISSION, Phase.HOVER, Phase.LAND})
 
@@ -185,7 +187,8 @@ class Supervisor:
         self._hold: tuple[float, float, float] = self.start_pos_m
         self._takeoff_legs: list[tuple[float, float, float]] = []
         self._mission_t0_s = 0.0
-        self._disarm_requested = False
+        self._disarm_at_s: float | None = None
+        self._landed_contradiction = False
         self._link = LinkState()
 
     # ------------------------------------------------------------------ inputs
@@ -291,7 +294,7 @@ class Supervisor:
         elif phase is Phase.AUTOPILOT_LAND:
             self._actions.append(Action.AUTOPILOT_LAND)
         elif phase is Phase.DISARM:
-            self._disarm_requested = False
+            self._disarm_at_s = None
 
     def _failsafe(self, t_s: float, phase: Phase, reason: str) -> None:
         self.failsafes.append(reason)
@@ -465,7 +468,8 @@ class Supervisor:
                     self._go(t_s, Phase.WAIT_BALANCE, "armed in the air")
                 else:
                     self._go(t_s, Phase.MISSION, "armed in the air (no pendulum)")
-            elif in_phase_s > cfg.arm_timeout_s:
+            elif in_phase_s > cfg.arm_timeout_s + ENGAGE_REPORT_MARGIN_S:
+                # The engage sequence reports its own timeout, with the vehicle's reasons.
                 self._failsafe(t_s, Phase.ABORTED, f"not armed within {cfg.arm_timeout_s:g} s")
         elif self.phase is Phase.TAKEOFF:
             _, done = self._ramp(t_s)
@@ -496,27 +500,57 @@ class Supervisor:
         elif self.phase is Phase.LAND:
             self._advance_land(t_s, link)
         elif self.phase is Phase.DISARM:
-            if not link.armed:
-                self._go(t_s, Phase.DONE, "disarmed")
-            elif in_phase_s >= cfg.disarm_delay_s and not self._disarm_requested:
-                self._disarm_requested = True
-                self._actions.append(Action.DISARM)
-                self._event(t_s, "disarming")
-            elif in_phase_s > cfg.disarm_delay_s + cfg.arm_timeout_s:
-                self._failsafe(t_s, Phase.ABORTED, "vehicle did not disarm")
+            self._advance_disarm(t_s, link, in_phase_s)
         elif self.phase is Phase.AUTOPILOT_LAND:
             if not link.armed:
                 self._go(t_s, Phase.DONE, "autopilot landed and disarmed")
             elif in_phase_s > cfg.autopilot_land_timeout_s:
                 self._failsafe(t_s, Phase.ABORTED, "autopilot did not land and disarm")
 
+    def _advance_disarm(self, t_s: float, link: LinkState, in_phase_s: float) -> None:
+        """Disarm, again every disarm_retry_s while refused: a land detector takes a while.
+
+        Done only once the vehicle's own heartbeat says disarmed; an autopilot that disarms
+        itself after touch-down (PX4) ends the phase the same way.
+        """
+        cfg = self.config
+        if not link.armed:
+            self._go(t_s, Phase.DONE, "disarmed")
+        elif in_phase_s > cfg.disarm_delay_s + cfg.disarm_timeout_s:
+            self._failsafe(
+                t_s,
+                Phase.ABORTED,
+                f"VEHICLE STILL ARMED: it refused to disarm for {cfg.disarm_timeout_s:g} s; "
+                "disarm it by hand (RC kill switch or the autopilot's own ground station)",
+            )
+        elif in_phase_s >= cfg.disarm_delay_s and (
+            self._disarm_at_s is None or t_s >= self._disarm_at_s
+        ):
+            first = self._disarm_at_s is None
+            self._disarm_at_s = t_s + cfg.disarm_retry_s
+            self._actions.append(Action.DISARM)
+            self._event(t_s, "disarming" if first else "still armed: disarming again")
+
     def _advance_land(self, t_s: float, link: LinkState) -> None:
+        """Touch-down needs the mocap height at the floor, and the autopilot's land state or
+        the end of the descent ramp: a land detector that says "landed" in the air is not
+        believed (the contradiction is logged once, and the descent goes on)."""
         _, ramp_done = self._ramp(t_s)
-        touched = link.landed is True or (ramp_done and self._near_floor())
+        near_floor = self._near_floor()
         if not link.armed:
             self._go(t_s, Phase.DONE, "vehicle disarmed while landing")
-        elif touched:
-            self._go(t_s, Phase.DISARM, "touched down")
+        elif near_floor and (link.landed is True or ramp_done):
+            how = "the autopilot agrees" if link.landed is True else "at the end of the descent"
+            self._go(t_s, Phase.DISARM, f"touched down ({how})")
+        elif link.landed is True and not self._landed_contradiction:
+            self._landed_contradiction = True
+            z = "unknown" if self._pos_m is None else f"{self._pos_m[2]:.2f} m"
+            self._event(
+                t_s,
+                f"the autopilot reports landed but the mocap height is {z}: "
+                "not believed, still descending",
+                "warn",
+            )
 
     def _output(self, t_s: float) -> SupervisorOutput:
         phase = self.phase

@@ -92,17 +92,18 @@ class SitlTruthSource:
         self.pose: TruthPose | None = None
         self.truth_messages = 0
         self.autopilot: int | None = None
+        self._target: tuple[int, int] | None = None
 
     def _request(self, now_s: float, stale: bool) -> None:
         self._requested_at_s = now_s
         mav = self._mav.mav
         mav.heartbeat_send(6, 8, 0, 0, 4)  # a GCS: udpout links learn our address from it
-        if not stale:
-            return
+        if not stale or self._target is None:
+            return  # PX4 SITL's system id is 1 + its instance: ask only once it is known
         msg_id = MSG_HIL_STATE_QUATERNION if self.autopilot == 12 else MSG_SIM_STATE
         interval_us = 1e6 / self._rate_hz
         mav.command_long_send(
-            1, 1, MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, interval_us, 0, 0, 0, 0, 0
+            *self._target, MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, interval_us, 0, 0, 0, 0, 0
         )
 
     def poll(self, now_s: float) -> TruthPose | None:
@@ -115,6 +116,7 @@ class SitlTruthSource:
                 break
             if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1:
                 self.autopilot = msg.autopilot
+                self._target = (msg.get_srcSystem(), 1)
             pose = pose_from_message(msg, self._plane, now_s)
             if pose is not None:
                 self.pose = pose
