@@ -56,6 +56,7 @@ def test_ardupilot_engage_sets_guid_options_bit_3_then_guided_nogps_then_arms(co
         EngageState.WAIT_VEHICLE,
         EngageState.READ_GUID_OPTIONS,
         EngageState.SET_GUID_OPTIONS,
+        EngageState.WAIT_READY,
         EngageState.SET_MODE,
         EngageState.ARMING,
         EngageState.ENGAGED,

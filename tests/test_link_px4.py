@@ -401,6 +401,7 @@ def test_px4_engage_streams_first_then_offboard_then_arm(px4):
     order = [s for i, s in enumerate(states) if i == 0 or states[i - 1] != s]
     assert order == [
         EngageState.WAIT_VEHICLE,
+        EngageState.WAIT_READY,
         EngageState.STREAMING,
         EngageState.SET_MODE,
         EngageState.ARMING,
@@ -436,9 +437,11 @@ def test_px4_engage_fails_when_offboard_stays_rejected(px4):
 def test_px4_engage_fails_when_arming_denied(px4):
     link, vehicle = px4
     vehicle.answer = lambda cmd, params, conf: 0 if cmd == SET_MODE else mavlink2.MAV_RESULT_DENIED
-    seq = EngageSequence(link)
+    seq = EngageSequence(link, arm_timeout_s=3.0, arm_retry_s=0.5)
     engage(link, vehicle, 0.0, seq)
-    assert seq.failed and seq.reason.startswith("arm refused: DENIED")
+    assert seq.failed
+    assert seq.reason.startswith("not armed within 3 s: arming refused: DENIED"), seq.reason
+    assert 4 <= len(vehicle.commands(ARM)) <= 6  # retried every 0.5 s until the timeout
     assert not vehicle.armed
 
 

@@ -78,6 +78,7 @@ def test_px4_sim_detected_engaged_and_hovering(sim_link):
     assert seq.engaged, seq.reason
     assert [s for _, s, _ in seq.history] == [
         EngageState.WAIT_VEHICLE,
+        EngageState.WAIT_READY,
         EngageState.STREAMING,
         EngageState.SET_MODE,
         EngageState.ARMING,

@@ -8,7 +8,7 @@ from dataclasses import replace
 import pytest
 
 from gcs.station_config import StationConfig
-from gcs.supervisor import Action, LinkState, Output, Phase, Supervisor
+from gcs.supervisor import ENGAGE_REPORT_MARGIN_S, Action, LinkState, Output, Phase, Supervisor
 
 DT_S = 0.01  # 100 Hz mocap
 START = (0.0, 0.0, 0.8)
@@ -201,9 +201,11 @@ def test_engage_error_and_arm_timeout_abort():
     f.run(0.1)
     assert f.sup.phase is Phase.ABORTED and "OFFBOARD rejected" in f.texts()[-1]
 
+    # The engage sequence normally reports its own timeout; the supervisor's backstop
+    # follows it by ENGAGE_REPORT_MARGIN_S.
     g = Flight(StationConfig(arm_timeout_s=1.0))
     g.react = lambda out: None
-    g.run(4.0)
+    g.run(3.0 + ENGAGE_REPORT_MARGIN_S)
     assert g.sup.phase is Phase.ABORTED and "not armed within 1 s" in g.texts()[-1]
 
 
