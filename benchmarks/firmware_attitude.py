@@ -16,61 +16,28 @@ import argparse
 import contextlib
 import json
 import math
-import os
-import socket
+import shutil
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from pymavlink import mavutil
 
 from benchmarks.attitude_loop import step_response as model_step_response
 from motion_capture import frames
+from vehicle_sim import sitl
 from vehicle_sim.hil.ardupilot_json import ArduPilotJsonPhysics
-from vehicle_sim.hil.firmware import (
-    ARDUPILOT_PARAMS,
-    FirmwareProcess,
-    ardupilot_json_port,
-    start_arducopter,
-)
+from vehicle_sim.hil.firmware import start_ardupilot_json
 from vehicle_sim.params import SimParams
 
 AXES = ("roll", "pitch", "yaw")
 MAV_SYS_STATUS_PREARM_CHECK = 1 << 28
 COPTER_GUIDED_NOGPS = 20
 ATTITUDE_ONLY_MASK = 0b111  # ignore body rates
-
-
-class FirmwareMissing(RuntimeError):  # noqa: N818
-    """The environment does not point at a firmware build."""
-
-
-def ardupilot_paths() -> tuple[str, str]:
-    binary = os.environ.get("FLYPEND_ARDUPILOT_SITL")
-    defaults = os.environ.get("FLYPEND_ARDUPILOT_DEFAULTS")
-    if not binary or not defaults:
-        raise FirmwareMissing(
-            "set FLYPEND_ARDUPILOT_SITL (the arducopter SITL binary) and "
-            "FLYPEND_ARDUPILOT_DEFAULTS (its copter.parm defaults file)"
-        )
-    return binary, defaults
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _tcp_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        try:
-            s.bind(("0.0.0.0", port))
-        except OSError:
-            return False
-    return True
 
 
 @dataclass
@@ -91,52 +58,33 @@ class Recorder:
 class ArduPilotInTheLoop:
     """ArduCopter SITL flying the HIL physics in a thread, and a pymavlink link to it."""
 
-    def __init__(
-        self,
-        binary: str,
-        defaults: str,
-        *,
-        speedup: float = 1.0,
-        keep_stand: bool = False,
-        log=lambda line: None,
-    ) -> None:
+    def __init__(self, build: sitl.ArduPilotBuild, *, keep_stand: bool = False, log=None):
         self.physics_server: ArduPilotJsonPhysics | None = None
-        self.firmware: FirmwareProcess | None = None
+        self.firmware: sitl.FirmwareProcess | None = None
         self._stop = threading.Event()
-        options = {"stand_release_height_m": None} if keep_stand else {}
-        for instance in range(20, 90):
-            if not all(_tcp_free(5760 + 10 * instance + k) for k in range(4)):
-                continue
-            try:
-                self.physics_server = ArduPilotJsonPhysics(
-                    "127.0.0.1",
-                    ardupilot_json_port(instance),
-                    mocap=None,
-                    silence_timeout_s=30.0,
-                    log=log,
-                    physics_options=options,
-                )
-            except OSError:
-                continue
-            self.instance = instance
-            break
-        if self.physics_server is None:
-            raise RuntimeError("no free ArduPilot SITL instance ports")
-        self.gcs_port = _free_udp_port()
+        self._thread: threading.Thread | None = None
+        self.workdir = Path(tempfile.mkdtemp(prefix="flypend-hil-ardupilot-"))
+        self.gcs_port = sitl.free_udp_port()
         self.mav = mavutil.mavlink_connection(
             f"udpin:127.0.0.1:{self.gcs_port}", source_system=245, dialect="ardupilotmega"
         )
+        try:
+            self.firmware = start_ardupilot_json(build, self.workdir, gcs_port=self.gcs_port)
+            self.physics_server = ArduPilotJsonPhysics(
+                "127.0.0.1",
+                self.firmware.ports["json"],
+                mocap=None,
+                silence_timeout_s=30.0,
+                log=log or (lambda line: None),
+                physics_options={"stand_release_height_m": None} if keep_stand else {},
+            )
+        except BaseException:
+            self.close()
+            raise
         self._thread = threading.Thread(
             target=self.physics_server.run, args=(self._stop.is_set,), daemon=True
         )
         self._thread.start()
-        self.firmware = start_arducopter(
-            binary,
-            [defaults, ARDUPILOT_PARAMS],
-            instance=self.instance,
-            gcs_port=self.gcs_port,
-            speedup=speedup,
-        )
 
     @property
     def physics(self):
@@ -201,10 +149,12 @@ class ArduPilotInTheLoop:
         self._stop.set()
         if self.firmware is not None:
             self.firmware.stop()
-        self._thread.join(5.0)
+        if self._thread is not None:
+            self._thread.join(5.0)
         if self.physics_server is not None:
             self.physics_server.close()
         self.mav.close()
+        shutil.rmtree(self.workdir, ignore_errors=True)
 
 
 def take_off(hil: ArduPilotInTheLoop, height_m: float, hover: float, timeout_s: float) -> None:
@@ -238,9 +188,8 @@ def analyse_step(rec: Recorder, axis: int, t0_s: float, step_rad: float, window_
     }
 
 
-def ardupilot_steps(speedup: float = 1.0, step_deg: float = 10.0) -> dict:
-    binary, defaults = ardupilot_paths()
-    hil = ArduPilotInTheLoop(binary, defaults, speedup=speedup, keep_stand=True)
+def ardupilot_steps(step_deg: float = 10.0) -> dict:
+    hil = ArduPilotInTheLoop(sitl.ArduPilotBuild.from_env(), keep_stand=True)
     rec = Recorder()
     try:
         hil.wait_heartbeat(30.0)
@@ -270,13 +219,12 @@ def main(argv: list[str] | None = None) -> int:
         prog="python -m benchmarks.firmware_attitude", description=__doc__.splitlines()[0]
     )
     parser.add_argument("--firmware", choices=("ardupilot",), default="ardupilot")
-    parser.add_argument("--speedup", type=float, default=1.0, help="SITL speed-up (default 1)")
     parser.add_argument("--json", action="store_true", help="print one JSON object only")
     args = parser.parse_args(argv)
     p = SimParams()
     try:
-        fw = ardupilot_steps(args.speedup)
-    except FirmwareMissing as exc:
+        fw = ardupilot_steps()
+    except sitl.FirmwareNotFoundError as exc:
         print(f"firmware_attitude: {exc}", file=sys.stderr)
         return 2
     result = {

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
 import signal
 import socket
@@ -337,15 +336,13 @@ def test_a_port_in_use_is_one_line_and_exit_2():
 # --- real firmware -----------------------------------------------------------------------
 
 
-def _ardupilot_or_skip() -> tuple[str, str]:
-    binary = os.environ.get("FLYPEND_ARDUPILOT_SITL")
-    defaults = os.environ.get("FLYPEND_ARDUPILOT_DEFAULTS")
-    if not binary or not defaults:
-        pytest.skip(
-            "ArduPilot SITL not given: set FLYPEND_ARDUPILOT_SITL (arducopter binary) and "
-            "FLYPEND_ARDUPILOT_DEFAULTS (its copter.parm)"
-        )
-    return binary, defaults
+def _ardupilot_or_skip():
+    from vehicle_sim import sitl
+
+    try:
+        return sitl.ArduPilotBuild.from_env()
+    except sitl.FirmwareNotFoundError as exc:
+        pytest.skip(f"real ArduPilot SITL needed: {exc}")
 
 
 @pytest.mark.firmware
@@ -353,8 +350,7 @@ def _ardupilot_or_skip() -> tuple[str, str]:
 def test_arducopter_boots_arms_and_takes_off_on_the_pendulum_physics():
     from benchmarks.firmware_attitude import ArduPilotInTheLoop, take_off
 
-    binary, defaults = _ardupilot_or_skip()
-    hil = ArduPilotInTheLoop(binary, defaults)
+    hil = ArduPilotInTheLoop(_ardupilot_or_skip())
     try:
         hil.wait_heartbeat(30.0)
         # its EKF converged on our IMU, GPS synthesised from our positions: pre-arm passes
