@@ -31,12 +31,15 @@ from benchmarks.attitude_loop import step_response as model_step_response
 from motion_capture import frames
 from vehicle_sim import sitl
 from vehicle_sim.hil.ardupilot_json import ArduPilotJsonPhysics
-from vehicle_sim.hil.firmware import start_ardupilot_json
+from vehicle_sim.hil.firmware import start_ardupilot_json, start_px4_mavlink_sim
+from vehicle_sim.hil.options import HilMode, HilOptions
+from vehicle_sim.hil.px4_mavlink import Px4HilPhysics
 from vehicle_sim.params import SimParams
 
 AXES = ("roll", "pitch", "yaw")
 MAV_SYS_STATUS_PREARM_CHECK = 1 << 28
 COPTER_GUIDED_NOGPS = 20
+PX4_OFFBOARD = 6  # main mode
 ATTITUDE_ONLY_MASK = 0b111  # ignore body rates
 
 
@@ -63,6 +66,8 @@ class ArduPilotInTheLoop:
         self.firmware: sitl.FirmwareProcess | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._last_target = ((0.0, 0.0, 0.0), 0.0)
+        self.yaw0_rad = 0.0
         self.workdir = Path(tempfile.mkdtemp(prefix="flypend-hil-ardupilot-"))
         self.gcs_port = sitl.free_udp_port()
         self.mav = mavutil.mavlink_connection(
@@ -131,10 +136,18 @@ class ArduPilotInTheLoop:
         return self.command(400, 1)  # MAV_CMD_COMPONENT_ARM_DISARM
 
     def attitude_target(self, euler_w_rad, thrust: float) -> None:
-        q = frames.quat_w_to_ned(frames.euler_to_quat(*euler_w_rad))
+        """Roll, pitch and yaw (W/B) with yaw relative to the heading at `hold_heading`."""
+        self._last_target = (tuple(euler_w_rad), thrust)
+        roll, pitch, yaw = euler_w_rad
+        q = frames.quat_w_to_ned(frames.euler_to_quat(roll, pitch, yaw + self.yaw0_rad))
         self.mav.mav.set_attitude_target_send(
             0, 1, 1, ATTITUDE_ONLY_MASK, [float(v) for v in q], 0.0, 0.0, 0.0, thrust
         )
+
+    def hold_heading(self) -> None:
+        """Make yaw set-points relative to the vehicle's heading now (an X-frame firmware
+        sits 45° from the physics' arms, and no yaw step should ride on the take-off)."""
+        self.yaw0_rad = frames.quat_to_euler(self.physics.truth().quat_wxyz)[2]
 
     def hold(self, euler_w_rad, thrust: float, sim_s: float, rate_hz: float = 50.0) -> None:
         """Stream one set-point for sim_s of simulated time."""
@@ -153,12 +166,101 @@ class ArduPilotInTheLoop:
             self._thread.join(5.0)
         if self.physics_server is not None:
             self.physics_server.close()
-        self.mav.close()
+        if self.mav is not None:
+            self.mav.close()
         shutil.rmtree(self.workdir, ignore_errors=True)
+
+
+class Px4InTheLoop(ArduPilotInTheLoop):
+    """PX4 SITL (simulator_mavlink) flying the HIL physics in a thread, offboard link."""
+
+    def __init__(self, build: sitl.PX4Build, *, keep_stand: bool = False, log=None):
+        self.physics_server = None
+        self.firmware = None
+        self._stop = threading.Event()
+        self._thread = None
+        self._last_target = ((0.0, 0.0, 0.0), 0.0)
+        self.yaw0_rad = 0.0
+        self.workdir = Path(tempfile.mkdtemp(prefix="flypend-hil-px4-"))
+        self.mav = None
+        try:
+            self.firmware = start_px4_mavlink_sim(build, self.workdir)
+            self.mav = mavutil.mavlink_connection(
+                f"udpin:127.0.0.1:{self.firmware.ports['offboard']}", source_system=245
+            )
+            mode = HilMode("px4-tcp", host="127.0.0.1", port=self.firmware.ports["simulator_tcp"])
+            self.physics_server = Px4HilPhysics(
+                HilOptions(mode=mode, frame="x", mocap_out=None, silence_timeout_s=30.0),
+                log=log or (lambda line: None),
+                physics_options={"stand_release_height_m": None} if keep_stand else {},
+            )
+        except BaseException:
+            self.close()
+            raise
+        self._thread = threading.Thread(
+            target=self.physics_server.run, args=(self._stop.is_set,), daemon=True
+        )
+        self._thread.start()
+
+    @property
+    def physics(self):
+        return self.physics_server.physics if self.physics_server else None
+
+    def wait_heartbeat(self, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            hb = self.mav.recv_match(type="HEARTBEAT", blocking=True, timeout=1)
+            if hb is not None and hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1:
+                return
+        raise TimeoutError(f"no HEARTBEAT in {timeout_s:g} s: {self.firmware.log_tail()}")
+
+    def _until_heartbeat(self, command: int, params, check, timeout_s: float = 5.0) -> int:
+        """Send a command and wait for the HEARTBEAT that shows its effect (the COMMAND_ACK
+        can be lost among PX4's telemetry on a busy host): 0 when it shows, else 1."""
+        p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
+        self.mav.mav.command_long_send(1, 1, command, 0, *p)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            hb = self.mav.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+            if hb is not None and hb.get_srcSystem() == 1 and check(hb):
+                return 0
+            self.attitude_target(*self._last_target)
+        return 1
+
+    def set_mode(self, custom_mode: int) -> int:
+        # main mode in param2 and in bits 16..23 of HEARTBEAT.custom_mode
+        return self._until_heartbeat(
+            176, (1, custom_mode), lambda hb: (hb.custom_mode >> 16) & 0xFF == custom_mode
+        )
+
+    def arm(self) -> int:
+        return self._until_heartbeat(400, (1,), lambda hb: bool(hb.base_mode & 128))
+
+
+def take_off_px4(hil: Px4InTheLoop, height_m: float, hover: float, timeout_s: float) -> None:
+    """Offboard: stream set-points, switch to OFFBOARD, arm, climb, then hover thrust."""
+    climb = min(1.0, hover + 0.12)
+    hil.hold_heading()
+    hil.hold((0.0, 0.0, 0.0), 0.0, 1.0)
+    result = hil.set_mode(PX4_OFFBOARD)
+    if result != 0:
+        raise RuntimeError(f"OFFBOARD refused: result {result}")
+    hil.attitude_target((0.0, 0.0, 0.0), 0.0)
+    result = hil.arm()
+    if result != 0:
+        raise RuntimeError(f"arming refused: result {result}")
+    deadline = time.monotonic() + timeout_s
+    while hil.physics.truth().pos_m[2] < height_m:
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"did not reach {height_m} m: z = {hil.physics.truth().pos_m[2]}")
+        hil.attitude_target((0.0, 0.0, 0.0), climb)
+        hil.mav.recv_match(blocking=False)
+        time.sleep(0.02)
 
 
 def take_off(hil: ArduPilotInTheLoop, height_m: float, hover: float, timeout_s: float) -> None:
     """GUIDED_NOGPS, arm, climb on thrust until height_m, then hover thrust."""
+    hil.hold_heading()
     result = hil.set_mode(COPTER_GUIDED_NOGPS)
     if result != 0:
         raise RuntimeError(f"GUIDED_NOGPS refused: result {result}")
@@ -174,8 +276,9 @@ def take_off(hil: ArduPilotInTheLoop, height_m: float, hover: float, timeout_s: 
 
 
 def analyse_step(rec: Recorder, axis: int, t0_s: float, step_rad: float, window_s: float):
-    t = np.asarray(rec.t_s)
-    y = np.asarray(rec.euler_rad)[:, axis]
+    n = min(len(rec.t_s), len(rec.euler_rad))  # the physics thread keeps appending
+    t = np.asarray(rec.t_s[:n])
+    y = np.unwrap(np.asarray(rec.euler_rad[:n])[:, axis])
     sel = (t >= t0_s) & (t <= t0_s + window_s)
     tt = t[sel] - t0_s
     base = float(y[np.searchsorted(t, t0_s) - 1]) if np.any(t < t0_s) else 0.0
@@ -188,18 +291,24 @@ def analyse_step(rec: Recorder, axis: int, t0_s: float, step_rad: float, window_
     }
 
 
-def ardupilot_steps(step_deg: float = 10.0) -> dict:
-    hil = ArduPilotInTheLoop(sitl.ArduPilotBuild.from_env(), keep_stand=True)
+def firmware_steps(firmware: str, step_deg: float = 10.0) -> dict:
+    if firmware == "ardupilot":
+        hil = ArduPilotInTheLoop(sitl.ArduPilotBuild.from_env(), keep_stand=True)
+    else:
+        hil = Px4InTheLoop(sitl.PX4Build.from_env(), keep_stand=True)
     rec = Recorder()
     try:
         hil.wait_heartbeat(30.0)
-        prearm_s = hil.wait_prearm_ok(120.0)
+        ready_s = hil.wait_prearm_ok(120.0)
         hil.physics.observers.append(rec)
         hover = SimParams().hover_thrust_norm
-        take_off(hil, 1.0, hover, 30.0)
+        if firmware == "ardupilot":
+            take_off(hil, 1.0, hover, 30.0)
+        else:
+            take_off_px4(hil, 1.0, hover, 30.0)
         level = [0.0, 0.0, 0.0]
         hil.hold(level, hover, 2.0)
-        result: dict = {"prearm_wall_s": prearm_s}
+        result: dict = {"prearm_wall_s": ready_s}
         step = math.radians(step_deg)
         for axis, name in enumerate(AXES):
             target = [0.0, 0.0, 0.0]
@@ -210,7 +319,8 @@ def ardupilot_steps(step_deg: float = 10.0) -> dict:
             hil.hold(level, hover, 1.5)
         return result
     finally:
-        hil.physics.observers.clear() if hil.physics else None
+        if hil.physics is not None:
+            hil.physics.observers.clear()
         hil.close()
 
 
@@ -218,12 +328,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m benchmarks.firmware_attitude", description=__doc__.splitlines()[0]
     )
-    parser.add_argument("--firmware", choices=("ardupilot",), default="ardupilot")
+    parser.add_argument("--firmware", choices=("ardupilot", "px4"), default="ardupilot")
     parser.add_argument("--json", action="store_true", help="print one JSON object only")
     args = parser.parse_args(argv)
     p = SimParams()
     try:
-        fw = ardupilot_steps()
+        fw = firmware_steps(args.firmware)
     except sitl.FirmwareNotFoundError as exc:
         print(f"firmware_attitude: {exc}", file=sys.stderr)
         return 2

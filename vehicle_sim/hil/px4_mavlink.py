@@ -8,13 +8,17 @@
   ground station talks to the board through flypend-sim.
 
 Every `SENSOR_PERIOD_STEPS` physics steps (4 ms, PX4's IMU_INTEG_RATE 250 Hz) the
-simulator sends HIL_SENSOR (IMU; magnetometer and barometer every `SLOW_EVERY` of them),
+simulator sends HIL_SENSOR (IMU; the magnetometer in every `MAG_EVERY`-th, the barometer
+in every `SLOW_EVERY`-th),
 HIL_GPS every `GPS_EVERY` and HIL_STATE_QUATERNION every `SLOW_EVERY`. PX4 answers with
 HIL_ACTUATOR_CONTROLS: controls[0..3] are the motor outputs 0..1 (zero while disarmed),
 `flags` bit 0 says PX4 runs in lockstep. In lockstep (SITL) the simulator waits after
 each HIL_SENSOR for the controls stamped with that sensor time before stepping on, so
-PX4's clock is the physics' clock. Without it (a real board runs on its own clock) the
-simulator runs in real time and applies the latest controls.
+PX4's clock is the physics' clock. PX4 publishes no outputs in some states (OFFBOARD
+before its first set-point): after `LOCKSTEP_WAIT_S` without an answer the simulator
+runs in real time, applying the latest controls, until PX4 answers again. Without
+lockstep (a real board runs on its own clock) the simulator runs in real time and applies
+the latest controls.
 """
 
 from __future__ import annotations
@@ -36,11 +40,14 @@ from vehicle_sim.mocap_out import MocapOut
 from vehicle_sim.params import SimParams
 
 SENSOR_PERIOD_STEPS = 4
-SLOW_EVERY = 5  # magnetometer, barometer, ground truth: 50 Hz
+MAG_EVERY = 2  # 125 Hz
+SLOW_EVERY = 5  # barometer, ground truth: 50 Hz
 GPS_EVERY = 25  # 10 Hz
 HIL_ACTUATOR_CONTROLS = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
 MODE_FLAG_ARMED = 128
 LOCKSTEP_FLAG = 1
+# wall time to wait for PX4's answer to one HIL_SENSOR before running on in real time
+LOCKSTEP_WAIT_S = 0.05
 
 
 class TcpServerLink:
@@ -187,6 +194,7 @@ class Px4HilPhysics:
             "to_gcs": 0,
             "to_board": 0,
             "write_errors": 0,
+            "lockstep_stalls": 0,
         }
 
     # --- incoming ----------------------------------------------------------------------
@@ -262,7 +270,9 @@ class Px4HilPhysics:
     def _send_sensors(self, time_usec: int) -> None:
         state = self.physics.firmware_state()
         n = self.counters["sensors"]
-        out = self.encoder.hil_sensor(time_usec, state, with_slow=n % SLOW_EVERY == 0)
+        out = self.encoder.hil_sensor(
+            time_usec, state, with_mag=n % MAG_EVERY == 0, with_baro=n % SLOW_EVERY == 0
+        )
         if n % GPS_EVERY == 0:
             out += self.encoder.hil_gps(time_usec, state)
         if n % SLOW_EVERY == 0:
@@ -282,16 +292,23 @@ class Px4HilPhysics:
         period_s = SENSOR_PERIOD_STEPS * physics.dt_s
         next_wall = time.monotonic()
         timeout = self.options.silence_timeout_s
+        starved = False
         while not should_stop():
             # PX4's clock starts one sensor period in: time 0 would read as "unset"
             time_usec = round((physics.t_s + period_s) * 1e6)
             self._send_sensors(time_usec)
-            if self.lockstep:
-                deadline = time.monotonic() + timeout
+            if self.lockstep and not starved:
+                deadline = time.monotonic() + LOCKSTEP_WAIT_S
                 while self._controls_usec < time_usec and not should_stop():
-                    if time.monotonic() > deadline:
-                        return self._lost()
-                    if not self._read_link(min(0.1, deadline - time.monotonic())):
+                    left = deadline - time.monotonic()
+                    if left <= 0.0:
+                        # PX4 publishes no outputs in some states (a mode without
+                        # set-points): run in real time until its controls come back
+                        starved = True
+                        self.counters["lockstep_stalls"] += 1
+                        next_wall = time.monotonic()
+                        break
+                    if not self._read_link(left):
                         return self._lost()
             else:
                 next_wall += period_s
@@ -303,8 +320,10 @@ class Px4HilPhysics:
                         break
                 if next_wall < time.monotonic() - 0.5:
                     next_wall = time.monotonic()  # a host pause: slip, do not race
-                if self._last_rx_s is not None and time.monotonic() - self._last_rx_s > timeout:
-                    return self._lost()
+                if starved and self._controls_usec >= time_usec:
+                    starved = False
+            if self._last_rx_s is not None and time.monotonic() - self._last_rx_s > timeout:
+                return self._lost()
             physics.command(self.controls if self.armed else (0.0, 0.0, 0.0, 0.0))
             physics.advance(SENSOR_PERIOD_STEPS)
         self.outcome = "stopped"

@@ -71,16 +71,20 @@ class Px4SensorEncoder:
         q_conj = frames.quat_conj(state.quat_ned_frd_wxyz)
         return frames.rotate(q_conj, np.asarray(self.home.mag_ned_gauss))
 
-    def hil_sensor(self, time_usec: int, state: FirmwareState, *, with_slow: bool) -> bytes:
-        """IMU every call; magnetometer and barometer too when `with_slow`."""
+    def hil_sensor(
+        self, time_usec: int, state: FirmwareState, *, with_mag: bool, with_baro: bool
+    ) -> bytes:
+        """IMU every call; magnetometer and barometer as asked (and flagged)."""
         a = state.accel_frd_m_s2
         g = state.gyro_frd_rad_s
         fields = FIELDS_ACCEL | FIELDS_GYRO
         mag = (0.0, 0.0, 0.0)
         p_hpa = alt = 0.0
-        if with_slow:
-            fields |= FIELDS_MAG | FIELDS_BARO
+        if with_mag:
+            fields |= FIELDS_MAG
             mag = tuple(float(v) for v in self._mag_frd(state))
+        if with_baro:
+            fields |= FIELDS_BARO
             alt = self.home.alt_m - float(state.pos_ned_m[2])
             p_hpa = pressure_hpa(alt)
         msg = self.mav.hil_sensor_encode(
