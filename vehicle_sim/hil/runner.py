@@ -11,7 +11,6 @@ import signal
 import sys
 
 from vehicle_sim.hil.options import HilOptions
-from vehicle_sim.mocap_out import MocapOut
 
 EXIT_FIRMWARE_LOST = 3
 
@@ -23,6 +22,7 @@ def _log(line: str) -> None:
 def open_bridge(options: HilOptions):
     """The interface object for `options.mode` (sockets open, physics warmed up)."""
     from vehicle_sim.hil.motor_model import MotorLayout
+    from vehicle_sim.mocap_out import MocapOut
 
     mocap = None
     if options.mocap_out is not None:
