@@ -796,6 +796,9 @@ class SimRequest:
     latency: str | None = None
     seed: int | None = None
     extra_args: tuple[str, ...] = ()
+    # real firmware on flypend-sim's physics: "ardupilot" or "px4" (None: the model)
+    firmware: str | None = None
+    firmware_build: Any = None
 
 
 @dataclass
@@ -832,9 +835,15 @@ def fly(plan: FlightPlan) -> FlightResult:
     from motion_capture.receiver import ViconReceiver
 
     config, files, st = plan.config, plan.run_files, plan.config.station
-    sim = link = receiver = telemetry = None
+    sim = link = receiver = telemetry = firmware = None
     try:
         link_conn = "udpin:127.0.0.1:0" if plan.sim is not None else st.link
+        if plan.sim is not None and plan.sim.firmware is not None:
+            from gcs.firmware_sim import FirmwareSim
+
+            firmware = FirmwareSim.launch(plan.sim.firmware, plan.sim.firmware_build, files.folder)
+            link_conn = firmware.link_conn
+            _say(plan.echo, f"{plan.sim.firmware} firmware started (pid {firmware.firmware.pid})")
         try:
             link = MavLink(
                 link_conn,
@@ -861,7 +870,18 @@ def fly(plan: FlightPlan) -> FlightResult:
             )
         except TelemetryError as exc:
             raise StationError(str(exc)) from None
-        if plan.sim is not None:
+        if firmware is not None:
+            sim = firmware.start_physics(
+                mocap_port=receiver.address[1],
+                log_path=files.folder / "sim.log",
+                latency=plan.sim.latency,
+                seed=plan.sim.seed,
+            )
+            _say(plan.echo, sim.ready_line)
+            from gcs.firmware_sim import settle
+
+            settle(receiver)
+        elif plan.sim is not None:
             with private_key_argument(plan.signing_key_text) as key_argument:
                 cmd = sim_command(
                     mavlink_port=link.local_address[1],
@@ -906,7 +926,12 @@ def fly(plan: FlightPlan) -> FlightResult:
             if obj is not None:
                 with contextlib.suppress(Exception):
                     obj.close()
-        if sim is not None:
+        if firmware is not None:
+            status, fw_status = firmware.stop()
+            _say(
+                plan.echo, f"simulator stopped (exit {status}), firmware stopped (exit {fw_status})"
+            )
+        elif sim is not None:
             status = sim.stop()
             _say(plan.echo, f"simulator stopped (exit {status})")
 

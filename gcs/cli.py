@@ -3,7 +3,8 @@
     flypend-gcs [--link STR] [--mocap HOST:PORT] [--mocap-source IP]
                 [--vehicle-object NAME] [--pendulum-object NAME] [--controller adrc|lqr]
                 [--mission NAME|FILE] [--config FILE] [--rerun MODE] [--signing-key KEY]
-                [--duration S] [--no-pendulum] [--sim [--latency PROFILE] [--seed N]]
+                [--duration S] [--no-pendulum] [--sim [--latency PROFILE] [--seed N]
+                [--firmware ardupilot|px4 [--firmware-path PATH]]]
 
 Exit status: 0 the mission was flown and landed (with the pendulum balanced), 1 a
 failsafe, a fall or an abort, 2 bad usage, 130 interrupted (Ctrl-C: lands first).
@@ -89,6 +90,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--latency", metavar="PROFILE", help="with --sim: paper (default), ideal or ms")
     p.add_argument("--seed", type=int, metavar="N", help="with --sim: the simulator's noise seed")
+    p.add_argument(
+        "--firmware",
+        choices=("ardupilot", "px4"),
+        help="with --sim: fly real firmware (SITL) on flypend-sim's physics instead of its "
+        "autopilot model (found through FLYPEND_ARDUPILOT_SITL and FLYPEND_ARDUPILOT_DEFAULTS, "
+        "or FLYPEND_PX4_SITL)",
+    )
+    p.add_argument(
+        "--firmware-path",
+        metavar="PATH",
+        help="with --firmware: the arducopter SITL binary, or PX4's SITL folder (bin/px4, etc/)",
+    )
     return p
 
 
@@ -114,6 +127,12 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any, bytes | None]:
 
     if not args.sim and (args.latency is not None or args.seed is not None):
         raise UsageError("--latency and --seed only apply with --sim")
+    if not args.sim and (args.firmware is not None or args.firmware_path is not None):
+        raise UsageError("--firmware and --firmware-path only apply with --sim")
+    if args.firmware_path is not None and args.firmware is None:
+        raise UsageError("--firmware-path needs --firmware ardupilot|px4")
+    if args.firmware is not None and args.signing_key is not None:
+        raise UsageError("--signing-key is not supported with --firmware (set it on the firmware)")
     if args.sim and (args.link is not None or args.mocap is not None or args.mocap_source):
         raise UsageError("--sim picks its own loopback link and mocap ports; drop --link/--mocap")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
@@ -166,11 +185,27 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any, bytes | None]:
     return config, mission, key
 
 
+def _sim_request(args: argparse.Namespace) -> Any:
+    from gcs.app import SimRequest
+
+    if args.firmware is None:
+        return SimRequest(latency=args.latency, seed=args.seed)
+    from gcs.firmware_sim import FirmwareMissingError, find_build
+
+    try:
+        build = find_build(args.firmware, args.firmware_path)
+    except FirmwareMissingError as exc:
+        raise UsageError(str(exc)) from None
+    return SimRequest(
+        latency=args.latency, seed=args.seed, firmware=args.firmware, firmware_build=build
+    )
+
+
 def run(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     config, mission, key = _load(args)
 
-    from gcs.app import FlightPlan, SimRequest, StationError, fly, open_run
+    from gcs.app import FlightPlan, StationError, fly, open_run
     from gcs.sim_launcher import SimLaunchError
 
     try:
@@ -186,7 +221,7 @@ def run(argv: Sequence[str] | None = None) -> int:
         signing_key=key,
         signing_key_text=args.signing_key,
         no_pendulum=args.no_pendulum,
-        sim=SimRequest(latency=args.latency, seed=args.seed) if args.sim else None,
+        sim=_sim_request(args) if args.sim else None,
         handle_signals=True,
     )
     try:

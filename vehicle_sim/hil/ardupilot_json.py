@@ -30,7 +30,13 @@ from dataclasses import dataclass
 
 from vehicle_sim.disturbances import Knock
 from vehicle_sim.hil.motor_model import ARDUPILOT_CURVE, MotorLayout, ThrustCurve
-from vehicle_sim.hil.physics import FirmwareState, HilPhysics, physics_params, warm_up
+from vehicle_sim.hil.physics import (
+    FirmwareState,
+    HilPhysics,
+    RealTimeCap,
+    physics_params,
+    warm_up,
+)
 from vehicle_sim.mocap_out import MocapOut
 from vehicle_sim.params import SimParams
 
@@ -112,8 +118,10 @@ class ArduPilotJsonPhysics:
         silence_timeout_s: float = 5.0,
         log: Callable[[str], None] = print,
         physics_options: dict | None = None,
+        max_speed: float | None = 1.0,
     ) -> None:
         self.physics_options = physics_options or {}
+        self.cap = RealTimeCap(max_speed)
         self.base_params = base_params or SimParams()
         self.layout = layout or MotorLayout()
         self.curve = curve
@@ -135,6 +143,7 @@ class ArduPilotJsonPhysics:
         self._last_reply = b""
         self._last_rx_s: float | None = None
         self.outcome = "running"
+        self.pwm_max_us = 0
         self.counters = {
             "frames": 0,
             "bad_packets": 0,
@@ -181,7 +190,9 @@ class ArduPilotJsonPhysics:
             # SITL walks its frame rate towards SIM_RATE_HZ 1 Hz per frame
             self.counters["rate_changes"] += 1
             physics.set_step(frame_dt_s)
-        physics.command(packet.pwm_us[:4])
+        motors = packet.pwm_us[:4]
+        self.pwm_max_us = max(self.pwm_max_us, *motors)
+        physics.command(motors)
         physics.advance(1)
         self.counters["frames"] += 1
         self._last_count = packet.frame_count
@@ -217,6 +228,8 @@ class ArduPilotJsonPhysics:
                 reply = self.handle(data, addr)
                 if reply is None:
                     continue
+                if self.physics is not None:
+                    self.cap.wait(self.physics.t_s)
                 self._last_rx_s = now
                 try:
                     self.sock.sendto(reply, addr)
@@ -236,6 +249,7 @@ class ArduPilotJsonPhysics:
             ),
             "fell_s": f"{p.fell_at_s:.3f}" if p and p.fell_at_s is not None else "no",
             "knocks": p.knocks_delivered if p else 0,
+            "motor_pwm_max_us": self.pwm_max_us,
             "mocap_frames": self.mocap.frames_sent if self.mocap else 0,
         }
         return " ".join(f"{k}={v}" for k, v in items.items())

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -166,3 +167,36 @@ def physics_params(base: SimParams, dt_s: float) -> SimParams:
     if not (math.isfinite(dt_s) and 0.0 < dt_s <= 0.01):
         raise ValueError(f"physics step must be 0..10 ms, got {dt_s!r}")
     return dataclasses.replace(base, dt_s=dt_s)
+
+
+class RealTimeCap:
+    """Holds a lockstep exchange to at most real time.
+
+    Lockstep firmware runs as fast as the host allows (PX4 SITL about 1.2x here, ArduPilot
+    while it catches up after boot); a station, a tracker and a person watching all expect
+    at most real time. Slower stays possible: a host pause slows the whole loop, and the
+    cap does not make the lost time up afterwards (it re-bases once behind by `rebase_s`),
+    so a station that checks the tracker's frame rate never sees a burst.
+    """
+
+    def __init__(self, speed: float | None = 1.0, rebase_s: float = 0.01) -> None:
+        self.speed = speed
+        self.rebase_s = rebase_s
+        self._origin: tuple[float, float] | None = None  # (wall, sim)
+        self.slept_s = 0.0
+
+    def wait(self, sim_t_s: float) -> None:
+        if self.speed is None:
+            return
+        now = time.monotonic()
+        if self._origin is None:
+            self._origin = (now, sim_t_s)
+            return
+        wall0, sim0 = self._origin
+        target = wall0 + (sim_t_s - sim0) / self.speed
+        ahead = target - now
+        if ahead > 0.002:
+            time.sleep(ahead)
+            self.slept_s += ahead
+        elif ahead < -self.rebase_s:
+            self._origin = (now, sim_t_s)

@@ -34,7 +34,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from vehicle_sim.hil.motor_model import PX4_CURVE, MotorLayout
 from vehicle_sim.hil.options import HilOptions
-from vehicle_sim.hil.physics import HilPhysics, warm_up
+from vehicle_sim.hil.physics import HilPhysics, RealTimeCap, warm_up
 from vehicle_sim.hil.px4_sensors import Px4SensorEncoder
 from vehicle_sim.mocap_out import MocapOut
 from vehicle_sim.params import SimParams
@@ -148,8 +148,10 @@ class Px4HilPhysics:
         base_params: SimParams | None = None,
         log: Callable[[str], None] = print,
         physics_options: dict | None = None,
+        max_speed: float | None = 1.0,
     ) -> None:
         self.options = options
+        self.cap = RealTimeCap(max_speed)
         self.layout = layout or MotorLayout(options.frame)
         self.mocap = mocap
         self.base_params = base_params or SimParams()
@@ -296,6 +298,8 @@ class Px4HilPhysics:
         while not should_stop():
             # PX4's clock starts one sensor period in: time 0 would read as "unset"
             time_usec = round((physics.t_s + period_s) * 1e6)
+            if self.lockstep and not starved:
+                self.cap.wait(physics.t_s)
             self._send_sensors(time_usec)
             if self.lockstep and not starved:
                 deadline = time.monotonic() + LOCKSTEP_WAIT_S

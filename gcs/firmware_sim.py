@@ -1,0 +1,122 @@
+"""`flypend-gcs --sim --firmware ardupilot|px4`: real firmware on flypend's physics.
+
+Three processes on loopback ports picked free: the firmware (ArduCopter SITL on its JSON
+backend, or PX4 SITL with `simulator_mavlink`) with the project's parameter file,
+`flypend-sim --hil ...` as its physics streaming the mocap to the station, and the
+station itself flying the firmware over its own MAVLink link. The firmware is found
+through FLYPEND_ARDUPILOT_SITL / FLYPEND_ARDUPILOT_DEFAULTS / FLYPEND_PX4_SITL unless a
+path is given; it runs in `<run folder>/firmware` (its log and parameters stay there)
+and is stopped by PID after the physics.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from gcs.sim_launcher import SimProcess, start_sim
+from vehicle_sim import sitl
+from vehicle_sim.hil.firmware import start_ardupilot_json, start_px4_mavlink_sim
+
+FIRMWARES = ("ardupilot", "px4")
+# The firmware's boot runs the lockstep slower than real time (ArduCopter: about a
+# second at 85 Hz of mocap frames); the station checks the tracker's frame rate on its
+# first frames, so it starts after this, the stream's frames until then dropped.
+SETTLE_S = 3.0
+
+
+class FirmwareMissingError(Exception):
+    """No firmware build to run (one line naming the variable to set)."""
+
+
+def find_build(firmware: str, path: str | None):
+    """The build to run: `path` (the arducopter binary, or PX4's folder) or the env."""
+    try:
+        if firmware == "ardupilot":
+            if path is None:
+                return sitl.ArduPilotBuild.from_env()
+            defaults = os.environ.get(sitl.ENV_ARDUPILOT_DEFAULTS)
+            if not defaults:
+                beside = Path(path).expanduser().resolve().parent / "copter.parm"
+                if not beside.is_file():
+                    raise sitl.FirmwareNotFoundError(
+                        f"set {sitl.ENV_ARDUPILOT_DEFAULTS} to ArduPilot's copter.parm "
+                        f"(none beside {path})"
+                    )
+                defaults = str(beside)
+            return sitl.ArduPilotBuild.at(path, defaults)
+        if path is None:
+            return sitl.PX4Build.from_env()
+        return sitl.PX4Build.at(path)
+    except sitl.FirmwareNotFoundError as exc:
+        raise FirmwareMissingError(str(exc)) from None
+
+
+@dataclass
+class FirmwareSim:
+    """The firmware and, once started, its physics."""
+
+    firmware: sitl.FirmwareProcess
+    kind: str
+    link_conn: str
+    physics: SimProcess | None = None
+
+    @classmethod
+    def launch(cls, kind: str, build, run_folder: Path) -> FirmwareSim:
+        workdir = run_folder / "firmware"
+        if kind == "ardupilot":
+            station_port = sitl.free_udp_port()
+            fw = start_ardupilot_json(build, workdir, gcs_port=station_port)
+        else:
+            fw = start_px4_mavlink_sim(build, workdir)
+            station_port = fw.ports["offboard"]
+        return cls(fw, kind, f"udpin:127.0.0.1:{station_port}")
+
+    def hil_mode(self) -> str:
+        if self.kind == "ardupilot":
+            return f"ardupilot-json:127.0.0.1:{self.firmware.ports['json']}"
+        return f"px4-tcp:{self.firmware.ports['simulator_tcp']}"
+
+    def start_physics(
+        self, *, mocap_port: int, log_path: Path, latency: str | None, seed: int | None
+    ) -> SimProcess:
+        cmd = [
+            sys.executable,
+            "-m",
+            "vehicle_sim.cli",
+            "--hil",
+            self.hil_mode(),
+            "--mocap-out",
+            f"127.0.0.1:{mocap_port}",
+        ]
+        if latency is not None:
+            cmd += ["--latency", latency]
+        if seed is not None:
+            cmd += ["--seed", str(seed)]
+        self.physics = start_sim(cmd, log_path)
+        return self.physics
+
+    def stop(self) -> tuple[int | None, int | None]:
+        """(physics exit status, firmware exit status)."""
+        physics = None
+        if self.physics is not None:
+            physics = self.physics.stop()
+        with contextlib.suppress(Exception):
+            return physics, self.firmware.stop()
+        return physics, None
+
+
+def settle(receiver, seconds: float = SETTLE_S) -> int:
+    """Let the firmware boot on its physics, dropping the mocap frames meanwhile."""
+    import time
+
+    dropped = 0
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        while receiver.poll() is not None:
+            dropped += 1
+        time.sleep(0.01)
+    return dropped
