@@ -317,6 +317,13 @@ class QuadPendulumSim:
     def __deepcopy__(self, memo) -> QuadPendulumSim:
         return self.copy()
 
+    @property
+    def state_view(self) -> np.ndarray:
+        """The live raw state (read it, do not write it): no copy, for per-step readers."""
+        view = self._x[:]
+        view.flags.writeable = False
+        return view
+
     def state_vector(self) -> np.ndarray:
         """Copy of the raw state (layout in `vehicle_sim.dynamics`)."""
         return self._x[:].copy()

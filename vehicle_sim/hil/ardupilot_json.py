@@ -19,7 +19,6 @@ frame_count that goes back is a restarted SITL: the physics carries on.
 
 from __future__ import annotations
 
-import json
 import math
 import select
 import socket
@@ -87,19 +86,16 @@ def encode_servo_packet(packet: ServoPacket) -> bytes:
     )
 
 
-def _vec(v) -> list[float]:
-    return [round(float(x), 7) for x in v]
+def _vec(v) -> str:
+    return "[" + ",".join(f"{float(x):.7g}" for x in v) + "]"
 
 
 def encode_state(state: FirmwareState) -> bytes:
-    body = {
-        "timestamp": round(state.t_s, 9),
-        "imu": {"gyro": _vec(state.gyro_frd_rad_s), "accel_body": _vec(state.accel_frd_m_s2)},
-        "position": _vec(state.pos_ned_m),
-        "velocity": _vec(state.vel_ned_m_s),
-        "quaternion": _vec(state.quat_ned_frd_wxyz),
-    }
-    return ("\n" + json.dumps(body, separators=(",", ":")) + "\n").encode()
+    return (
+        f'\n{{"timestamp":{state.t_s:.9f},"imu":{{"gyro":{_vec(state.gyro_frd_rad_s)},'
+        f'"accel_body":{_vec(state.accel_frd_m_s2)}}},"position":{_vec(state.pos_ned_m)},'
+        f'"velocity":{_vec(state.vel_ned_m_s)},"quaternion":{_vec(state.quat_ned_frd_wxyz)}}}\n'
+    ).encode()
 
 
 class ArduPilotJsonPhysics:

@@ -86,9 +86,9 @@ class MotorLayout:
         yaw = 0.0 if self.frame == "plus" else -math.pi / 4.0
         return frames.euler_to_quat(0.0, 0.0, yaw)
 
-    def rotor_rpm(self, outputs, curve: ThrustCurve, max_rpm: float) -> np.ndarray:
+    def rotor_rpm(self, outputs, curve: ThrustCurve, max_rpm: float) -> list[float]:
         """Rotor speed commands (physics order) for the firmware's first four outputs."""
-        rpm = np.zeros(4)
+        rpm = [0.0, 0.0, 0.0, 0.0]
         for k in range(4):
             rpm[FIRMWARE_TO_ROTOR[k]] = curve.rpm(float(outputs[k]), max_rpm)
         return rpm

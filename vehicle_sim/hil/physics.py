@@ -72,6 +72,7 @@ class HilPhysics:
         self._q_bf = layout.body_quat_wxyz
         self._turned = layout.frame != "plus"
         self._truth: GroundTruth | None = None
+        self._vel_before = (0.0, 0.0, 0.0)
         self.stand_released_at_s: float | None = None
         self.fell_at_s: float | None = None
         self.knocks_delivered = 0
@@ -95,7 +96,9 @@ class HilPhysics:
         self.sim.set_motor_commands(self.layout.rotor_rpm(outputs, self.curve, self.params.max_rpm))
 
     def advance(self, n_steps: int = 1) -> None:
+        x = self.sim.state_view
         for _ in range(n_steps):
+            self._vel_before = (float(x[3]), float(x[4]), float(x[5]))
             self.sim.step(1)
             self._truth = None
             self._after_step()
@@ -112,17 +115,49 @@ class HilPhysics:
         return self._truth
 
     def firmware_state(self) -> FirmwareState:
-        truth = self.truth()
-        q = truth.quat_wxyz
-        specific_w = truth.acc_m_s2 + np.array([0.0, 0.0, self.params.g_m_s2])
-        specific_b = frames.rotate(frames.quat_conj(q), specific_w)
+        """The sensors' view after the last step. The accelerometer reads the step's mean
+        acceleration (its change of velocity over dt, as an integrating IMU does) minus
+        gravity; everything is read straight from the state, once per firmware frame."""
+        x = self.sim.state_view
+        dt = self.params.dt_s
+        v0 = self._vel_before
+        ax = (x[3] - v0[0]) / dt
+        ay = (x[4] - v0[1]) / dt
+        az = (x[5] - v0[2]) / dt + self.params.g_m_s2
+        q0, q1, q2, q3 = (float(v) for v in x[6:10])
+        wx, wy, wz = float(x[10]), float(x[11]), float(x[12])
+        if self._turned:
+            b0, b1, b2, b3 = (float(v) for v in self._q_bf)
+            q0, q1, q2, q3 = (
+                q0 * b0 - q1 * b1 - q2 * b2 - q3 * b3,
+                q0 * b1 + q1 * b0 + q2 * b3 - q3 * b2,
+                q0 * b2 - q1 * b3 + q2 * b0 + q3 * b1,
+                q0 * b3 + q1 * b2 - q2 * b1 + q3 * b0,
+            )
+            # rotate the rates into F: R(q_bf)ᵀ ω, a turn about Z only
+            c = 1.0 - 2.0 * b3 * b3
+            s_ = 2.0 * b0 * b3
+            wx, wy = c * wx + s_ * wy, -s_ * wx + c * wy
+        # specific force into the body: R(q)ᵀ a
+        r00 = 1.0 - 2.0 * (q2 * q2 + q3 * q3)
+        r01 = 2.0 * (q1 * q2 - q0 * q3)
+        r02 = 2.0 * (q1 * q3 + q0 * q2)
+        r10 = 2.0 * (q1 * q2 + q0 * q3)
+        r11 = 1.0 - 2.0 * (q1 * q1 + q3 * q3)
+        r12 = 2.0 * (q2 * q3 - q0 * q1)
+        r20 = 2.0 * (q1 * q3 - q0 * q2)
+        r21 = 2.0 * (q2 * q3 + q0 * q1)
+        r22 = 1.0 - 2.0 * (q1 * q1 + q2 * q2)
+        fx = r00 * ax + r10 * ay + r20 * az
+        fy = r01 * ax + r11 * ay + r21 * az
+        fz = r02 * ax + r12 * ay + r22 * az
         return FirmwareState(
-            t_s=truth.t_s,
-            gyro_frd_rad_s=frames.w_to_ned(truth.omega_b_rad_s),
-            accel_frd_m_s2=frames.w_to_ned(specific_b),
-            pos_ned_m=frames.w_to_ned(truth.pos_m),
-            vel_ned_m_s=frames.w_to_ned(truth.vel_m_s),
-            quat_ned_frd_wxyz=frames.quat_w_to_ned(q),
+            t_s=self.sim.t_s,
+            gyro_frd_rad_s=np.array([wx, -wy, -wz]),
+            accel_frd_m_s2=np.array([fx, -fy, -fz]),
+            pos_ned_m=np.array([x[0], -x[1], -x[2]]),
+            vel_ned_m_s=np.array([x[3], -x[4], -x[5]]),
+            quat_ned_frd_wxyz=np.array([q0, q1, -q2, -q3]),
         )
 
     def _after_step(self) -> None:
