@@ -83,6 +83,7 @@ COMMENTS = {
     "station.takeoff_height_m": "climb straight up to this height (z = 0: the floor)",
     "station.landed_height_m": "below this height the vehicle counts as on the ground",
     "station.disarm_delay_s": "zero thrust this long after touchdown, then disarm",
+    "station.tilt_trim_s": "learn the autopilot's tilt-estimate error from mocap (s; 0 = off)",
     "station.disarm_retry_s": "ask again this often while the disarm is refused",
     "station.disarm_timeout_s": "then fail loudly: the vehicle is still armed",
     "station.balance_wait_s": "land if balancing has not engaged by then",

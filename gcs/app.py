@@ -34,6 +34,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from gcs.config import FlypendConfig
+from gcs.control.tilt_trim import TiltTrim
 from gcs.control.types import AttitudeCommand, Measurement, RefSample
 from gcs.engage import EngageSequence
 from gcs.flight_log import (
@@ -207,6 +208,7 @@ class GroundStation:
         self._disarm_command: Any | None = None
         self._hover_thrust_noted = cfg.station.hover_thrust_norm is not None
         self._handed_to_land = False
+        self._tilt_trim = TiltTrim(cfg.station.tilt_trim_s) if cfg.station.tilt_trim_s > 0 else None
 
     # ----------------------------------------------------------------- control
 
@@ -341,6 +343,9 @@ class GroundStation:
                 s_m=obs.s_m if obs.pendulum_seen else None,
             )
             meas = Measurement(t_s, pos, obs.quat_wxyz, obs.r_m, obs.s_m, obs.pendulum_seen)
+            if self._tilt_trim is not None:
+                phase = self._out.phase if self._out is not None else None
+                self._tilt_trim.observe(t_s, obs.quat_wxyz, phase in _TRIM_PHASES)
         jitter = (
             abs(t_recv - self._last_recv_s - self._nominal_frame_s)
             if self._last_recv_s is not None
@@ -431,7 +436,8 @@ class GroundStation:
             return self._level_command(t_s, self._hover_thrust)
         if meas is None or ref is None:
             return self._cmd  # flying on the estimate: hold the last command
-        return self.controller.update(meas, ref)
+        cmd = self.controller.update(meas, ref)
+        return cmd if self._tilt_trim is None else self._tilt_trim.apply(cmd)
 
     def _send(self, now: float) -> None:
         if self._cmd is not None and self.link.can_transmit:
@@ -644,6 +650,8 @@ class GroundStation:
             self.engage.step(self.clock())
         elif action is Action.RESET_CONTROLLER:
             self.controller.reset()
+            if self._tilt_trim is not None:
+                self._tilt_trim.reset()
         elif action is Action.DISARM:
             vehicle = link.vehicle
             if (
@@ -773,6 +781,8 @@ class GroundStation:
 
 
 _RERUN_LEVELS = {"info": "INFO", "warn": "WARN", "error": "ERROR"}
+# Phases in which the vehicle is free to tilt: the tilt trim learns only then.
+_TRIM_PHASES = frozenset({Phase.WAIT_BALANCE, Phase.MISSION, Phase.HOVER})
 
 
 def _as_dict(counters: Any) -> dict[str, Any]:

@@ -120,6 +120,10 @@ class StationConfig:
     # (and at most as long again after it), so the frame finds its core awake (0 = off).
     busy_poll_ms: float = 0.0
 
+    # Tilt trim (gcs/control/tilt_trim.py): learn the autopilot's attitude-estimate error
+    # from the mocap with this time constant, s, and take it out of the command (0 = off).
+    tilt_trim_s: float = 0.0
+
     # Telemetry and logs.
     rerun: str = "auto"
     runs_dir: str = "runs"
@@ -149,7 +153,13 @@ class StationConfig:
             "disarm_timeout_s",
         ):
             _positive(name, getattr(self, name))
-        for name in ("odometry_rate_hz", "disarm_delay_s", "post_mission_hover_s", "fall_hover_s"):
+        for name in (
+            "odometry_rate_hz",
+            "tilt_trim_s",
+            "disarm_delay_s",
+            "post_mission_hover_s",
+            "fall_hover_s",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be >= 0, got {value!r}")

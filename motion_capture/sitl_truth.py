@@ -6,6 +6,11 @@ ground truth over MAVLink (ArduPilot: SIM_STATE, PX4 SIH: HIL_STATE_QUATERNION),
 into world W (Z up, X north, Y west, origin on the floor under the vehicle at boot) and
 `SitlTruthMocap` resamples it at a tracker's fixed rate into Vicon datagrams, through the
 project's codec. It models no tracker noise or latency: it is the truth, on time.
+
+Both messages give the position as integer latitude and longitude (1e-7 degree: 11 mm
+north, less east), a step a tracker does not have and a position loop would chase. So the
+position is the truth's velocity integrated, pulled to the fixes with a time constant of
+`POSITION_BLEND_S`: drift-free, and smooth to well under a millimetre.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ MSG_SIM_STATE = 108
 MSG_HIL_STATE_QUATERNION = 115
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 TRUTH_RATE_HZ = 200.0
+POSITION_BLEND_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -55,24 +61,64 @@ class LocalTangentPlane:
         return x, y, z
 
 
-def pose_from_message(msg, plane: LocalTangentPlane, t_s: float) -> TruthPose | None:
-    """The W pose in a SIM_STATE or HIL_STATE_QUATERNION message, None for others."""
+@dataclass(frozen=True)
+class TruthSample:
+    """One truth message in W: the quantised fix, the velocity and the attitude."""
+
+    pos_m: np.ndarray
+    vel_m_s: np.ndarray
+    quat_wxyz: np.ndarray
+
+
+def sample_from_message(msg, plane: LocalTangentPlane) -> TruthSample | None:
+    """The W state in a SIM_STATE or HIL_STATE_QUATERNION message, None for others."""
     mtype = msg.get_type()
     if mtype == "SIM_STATE":
         lat = msg.lat_int * 1e-7 if msg.lat_int else msg.lat
         lon = msg.lon_int * 1e-7 if msg.lon_int else msg.lon
         q_ned = np.array([msg.q1, msg.q2, msg.q3, msg.q4], dtype=float)
         alt = float(msg.alt)
+        vel_ned = np.array([msg.vn, msg.ve, msg.vd], dtype=float)
     elif mtype == "HIL_STATE_QUATERNION":
         lat, lon, alt = msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3
         q_ned = np.asarray(msg.attitude_quaternion, dtype=float)
+        vel_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float) * 1e-2
     else:
         return None
-    if not np.all(np.isfinite(q_ned)) or np.linalg.norm(q_ned) < 0.5:
+    if not (np.all(np.isfinite(q_ned)) and np.all(np.isfinite(vel_ned))):
+        return None
+    if np.linalg.norm(q_ned) < 0.5:
         return None
     q_w = frames.quat_normalize(frames.quat_ned_to_w(q_ned))
-    pos = plane.to_w(lat, lon, alt)
-    return TruthPose(t_s, pos, tuple(q_w.tolist()))
+    pos = np.array(plane.to_w(lat, lon, alt))
+    return TruthSample(pos, frames.ned_to_w(vel_ned), q_w)
+
+
+class PositionBlend:
+    """Velocity integrated between fixes, pulled to each fix with time constant tau_s."""
+
+    def __init__(self, tau_s: float = POSITION_BLEND_S) -> None:
+        self.tau_s = tau_s
+        self._pos: np.ndarray | None = None
+        self._vel = np.zeros(3)
+        self._t_s = 0.0
+
+    def update(self, t_s: float, fix_m: np.ndarray, vel_m_s: np.ndarray) -> np.ndarray:
+        if self._pos is None:
+            self._pos = np.array(fix_m, dtype=float)
+        else:
+            dt = min(max(t_s - self._t_s, 0.0), 0.1)
+            predicted = self._pos + 0.5 * (self._vel + vel_m_s) * dt
+            self._pos = predicted + min(dt / self.tau_s, 1.0) * (fix_m - predicted)
+        self._vel = np.array(vel_m_s, dtype=float)
+        self._t_s = t_s
+        return self._pos
+
+
+def _message_time_s(msg, arrival_s: float) -> float:
+    """PX4 stamps HIL_STATE_QUATERNION with its clock; SIM_STATE has only its arrival."""
+    usec = getattr(msg, "time_usec", None)
+    return usec * 1e-6 if usec else arrival_s
 
 
 class SitlTruthSource:
@@ -88,6 +134,7 @@ class SitlTruthSource:
         )
         self._rate_hz = rate_hz
         self._plane = LocalTangentPlane()
+        self._blend = PositionBlend()
         self._requested_at_s = -math.inf
         self.pose: TruthPose | None = None
         self.truth_messages = 0
@@ -117,9 +164,10 @@ class SitlTruthSource:
             if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1:
                 self.autopilot = msg.autopilot
                 self._target = (msg.get_srcSystem(), 1)
-            pose = pose_from_message(msg, self._plane, now_s)
-            if pose is not None:
-                self.pose = pose
+            sample = sample_from_message(msg, self._plane)
+            if sample is not None:
+                pos = self._blend.update(_message_time_s(msg, now_s), sample.pos_m, sample.vel_m_s)
+                self.pose = TruthPose(now_s, tuple(pos.tolist()), tuple(sample.quat_wxyz.tolist()))
                 self.truth_messages += 1
         if now_s - self._requested_at_s > 1.0:
             self._request(now_s, stale=self.pose is None or now_s - self.pose.t_s > 0.5)

@@ -63,7 +63,7 @@ def fly_firmware(
     station_args: list[str],
     *,
     config_toml: str = "",
-    extra_defaults: tuple[Path, ...] = (),
+    firmware_params: dict[str, float] | None = None,
     timeout_s: float = 150.0,
     on_running=None,
 ) -> FirmwareFlight:
@@ -73,20 +73,25 @@ def fly_firmware(
     (a test can pause the mocap mid-flight).
     """
     workdir = tmp_path / autopilot
+    workdir.mkdir(parents=True, exist_ok=True)
+    params = firmware_params or {}
     station_port = sitl.free_udp_port()
     mocap_port = sitl.free_udp_port()
     if autopilot == "ardupilot":
         truth_port = sitl.free_udp_port()
+        extra = workdir / "test.parm"
+        extra.write_text("".join(f"{k} {v:g}\n" for k, v in params.items()))
         fw = sitl.start_ardupilot(
             ardupilot_build(),
             workdir,
             serial0=f"udpclient:127.0.0.1:{station_port}",
             serial1=f"udpclient:127.0.0.1:{truth_port}",
-            extra_defaults=extra_defaults,
+            extra_defaults=(extra,),
         )
         truth_conn = f"udpin:127.0.0.1:{truth_port}"
     else:
-        fw = sitl.start_px4(px4_build(), workdir)
+        env = {f"PX4_PARAM_{k}": f"{v:g}" for k, v in params.items()}
+        fw = sitl.start_px4(px4_build(), workdir, env=env)
         station_port = fw.ports["offboard"]
         truth_conn = f"udpout:127.0.0.1:{fw.ports['gcs_local']}"
     truth = SitlTruthMocap(SitlTruthSource(truth_conn), ("127.0.0.1", mocap_port)).start()
