@@ -2,6 +2,7 @@
 
     flypend-mocap listen [--bind HOST:PORT] [--source IP] [--count N] [--json]
     flypend-mocap emit [--dest HOST:PORT] [--rate HZ] [--count N] [--noise paper|off] ...
+    flypend-mocap sitl-truth --mavlink CONN [--dest HOST:PORT] [--rate HZ] [--object NAME]
 
 `listen` prints each frame's objects, the measured rate and the receiver's counters, and
 a counters summary when it stops (Ctrl-C, or after N frames). With --json, stdout has one
@@ -9,6 +10,9 @@ JSON object per frame and line, `{"frame": N, "t_recv": s, "objects": {NAME: {"p
 [x, y, z], "quat_wxyz": [w, x, y, z]}}}` (t_recv on the monotonic clock), and the summary
 goes to stderr. `emit` streams a test signal (a vehicle on a slow circle with a leaning
 pendulum) so the listener, or a ground station, can be tried without the simulator.
+`sitl-truth` streams the pose of a SITL autopilot's simulated vehicle (ArduPilot's
+SIM_STATE, PX4 SIH's HIL_STATE_QUATERNION, read from a MAVLink link of the firmware the
+station does not use), so the station can fly real firmware without a lab.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from typing import NoReturn, TextIO
 import numpy as np
 
 from motion_capture import frames
+from motion_capture.addresses import parse_host_port
 from motion_capture.emitter import MocapNoise, MocapSampler, MocapStream, ViconEmitter
 from motion_capture.libmocap import KNOWN_SYSTEMS, LibMotionCaptureSource, MocapBackendError
 from motion_capture.receiver import (
@@ -100,7 +105,9 @@ def _key_value(text: str) -> tuple[str, str]:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, description="Look at (or emit) a Vicon UDP object stream.")
-    sub = parser.add_subparsers(dest="command", metavar="{listen,emit}", parser_class=_Parser)
+    sub = parser.add_subparsers(
+        dest="command", metavar="{listen,emit,sitl-truth}", parser_class=_Parser
+    )
     sub.required = True
 
     listen = sub.add_parser("listen", help="print the frames of a stream and its counters")
@@ -151,6 +158,25 @@ def build_parser() -> argparse.ArgumentParser:
     )
     emit.add_argument("--vehicle-object", default="quad", metavar="NAME")
     emit.add_argument("--pendulum-object", default="pendulum", metavar="NAME")
+
+    truth = sub.add_parser(
+        "sitl-truth", help="stream a SITL autopilot's simulated pose as a Vicon stream"
+    )
+    truth.add_argument(
+        "--mavlink", required=True, metavar="CONN",
+        help="pymavlink connection to a spare link of the firmware: ArduPilot "
+        "udpin:127.0.0.1:PORT (its --serial1 udpclient:127.0.0.1:PORT), PX4 "
+        "udpout:127.0.0.1:18570+instance (its GCS link)",
+    )  # fmt: skip
+    truth.add_argument(
+        "--dest", default=f"127.0.0.1:{DEFAULT_PORT}", metavar="HOST:PORT",
+        help=f"where to send (default 127.0.0.1:{DEFAULT_PORT}, the station's default)",
+    )  # fmt: skip
+    truth.add_argument("--rate", type=_positive, default=100.0, metavar="HZ", help="default 100")
+    truth.add_argument("--object", default="quad", metavar="NAME", help="default quad")
+    truth.add_argument(
+        "--duration", type=_positive, metavar="S", help="stop after S seconds (default: Ctrl-C)"
+    )
     return parser
 
 
@@ -325,12 +351,41 @@ def emit(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     return 0
 
 
+def sitl_truth(args: argparse.Namespace, err: TextIO) -> int:
+    from motion_capture.sitl_truth import SitlTruthMocap, SitlTruthSource
+
+    try:
+        host, port = parse_host_port(args.dest)
+    except ValueError as exc:
+        raise UsageError(f"--dest: {exc}") from None
+    try:
+        source = SitlTruthSource(args.mavlink)
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"--mavlink {args.mavlink}: {exc}") from None
+    stream = SitlTruthMocap(source, (host, port), object_name=args.object, rate_hz=args.rate)
+    print(f"{PROG}: truth of {args.mavlink} -> {host}:{port} as {args.object!r}", file=err)
+    stream.start()
+    t0 = time.monotonic()
+    try:
+        while args.duration is None or time.monotonic() - t0 < args.duration:
+            time.sleep(0.5)
+    finally:
+        stream.close()
+        print(
+            f"{PROG}: {stream.frames_sent} frames sent, {source.truth_messages} truth messages",
+            file=err,
+        )
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     out, err = sys.stdout, sys.stderr
     try:
         args = build_parser().parse_args(argv)
         if args.command == "listen":
             return listen(args, out, err)
+        if args.command == "sitl-truth":
+            return sitl_truth(args, err)
         return emit(args, out, err)
     except UsageError as exc:
         print(f"{PROG}: error: {exc}", file=err)

@@ -44,7 +44,9 @@ def test_ardupilot_hover_from_a_cold_start(tmp_path):
 
 
 def test_px4_hover_from_a_cold_start(tmp_path):
-    flight = fly_firmware("px4", tmp_path, HOVER_ARGS)
+    # PX4 flies its EKF2 attitude, which on SIH is off the truth by 1-3 degrees; the mocap
+    # measures that, and the tilt trim takes it out (docs/firmware.md).
+    flight = fly_firmware("px4", tmp_path, HOVER_ARGS, config_toml="tilt_trim_s = 1.0\n")
     assert flight.event_lines(r"hover thrust 0\.\d+ from the vehicle's MPC_THR_HOVER")
     assert flight.event_lines(r"takeoff -> mission")
     _check_hover(flight, "PX4")
