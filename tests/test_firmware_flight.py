@@ -9,9 +9,19 @@ by itself, and land and disarm the way the firmware's land detector accepts.
 from __future__ import annotations
 
 import pytest
-from firmware_flight import fly_firmware
+
+from benchmarks import firmware_flight
+from vehicle_sim import sitl
 
 pytestmark = [pytest.mark.firmware, pytest.mark.realtime]
+
+
+def fly_firmware(autopilot, tmp_path, station_args, **kwargs):
+    try:
+        return firmware_flight.fly_firmware(autopilot, tmp_path, station_args, **kwargs)
+    except sitl.FirmwareNotFoundError as exc:
+        pytest.skip(f"real {autopilot} SITL needed: {exc}")
+
 
 HOVER_ARGS = ["--no-pendulum", "--mission", "hover", "--duration", "20"]
 MAX_XY_ERROR_MM = 30.0

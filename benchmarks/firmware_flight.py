@@ -1,41 +1,32 @@
-"""Flying `flypend-gcs` against real SITL firmware: the shared harness of the firmware tests.
+"""`flypend-gcs` against real SITL firmware, no pendulum: hover figures per autopilot.
+
+    python -m benchmarks.firmware_flight [--autopilot ardupilot|px4 ...] [--runs N]
+        [--duration S] [--tilt-trim S] [--json]
 
 The firmware is found through FLYPEND_ARDUPILOT_SITL / FLYPEND_ARDUPILOT_DEFAULTS /
-FLYPEND_PX4_SITL (tests skip, naming the variable, without them). Each one runs in a
-temporary working directory on free loopback ports. The station is the real CLI, in a
-subprocess, started at the same moment as the firmware; its mocap is the firmware's own
-simulated truth (`motion_capture.sitl_truth`), through the project's Vicon codec.
+FLYPEND_PX4_SITL. Each one runs in a temporary working directory on free loopback ports,
+its own physics (ArduPilot's multicopter model, PX4's SIH). The station is the real CLI,
+in a subprocess, started at the same moment as the firmware; its mocap is the firmware's
+own simulated truth (`motion_capture.sitl_truth`), through the project's Vicon codec.
+The firmware tests (`pytest -m firmware`) fly through the same `fly_firmware`.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import re
+import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import pytest
-
 from motion_capture.sitl_truth import SitlTruthMocap, SitlTruthSource
 from vehicle_sim import sitl
-
-
-def ardupilot_build() -> sitl.ArduPilotBuild:
-    try:
-        return sitl.ArduPilotBuild.from_env()
-    except sitl.FirmwareNotFoundError as exc:
-        pytest.skip(f"real ArduPilot SITL needed: {exc}")
-
-
-def px4_build() -> sitl.PX4Build:
-    try:
-        return sitl.PX4Build.from_env()
-    except sitl.FirmwareNotFoundError as exc:
-        pytest.skip(f"real PX4 SITL needed: {exc}")
 
 
 @dataclass
@@ -82,7 +73,7 @@ def fly_firmware(
         extra = workdir / "test.parm"
         extra.write_text("".join(f"{k} {v:g}\n" for k, v in params.items()))
         fw = sitl.start_ardupilot(
-            ardupilot_build(),
+            sitl.ArduPilotBuild.from_env(),
             workdir,
             serial0=f"udpclient:127.0.0.1:{station_port}",
             serial1=f"udpclient:127.0.0.1:{truth_port}",
@@ -91,7 +82,7 @@ def fly_firmware(
         truth_conn = f"udpin:127.0.0.1:{truth_port}"
     else:
         env = {f"PX4_PARAM_{k}": f"{v:g}" for k, v in params.items()}
-        fw = sitl.start_px4(px4_build(), workdir, env=env)
+        fw = sitl.start_px4(sitl.PX4Build.from_env(), workdir, env=env)
         station_port = fw.ports["offboard"]
         truth_conn = f"udpout:127.0.0.1:{fw.ports['gcs_local']}"
     truth = SitlTruthMocap(SitlTruthSource(truth_conn), ("127.0.0.1", mocap_port)).start()
@@ -136,3 +127,65 @@ def fly_firmware(
         if (run_dir / "events.log").exists():
             events = (run_dir / "events.log").read_text()
     return FirmwareFlight(proc.returncode, out, err, run_dir, metrics, fw.log_tail(60), events)
+
+
+def hover_figures(autopilot: str, duration_s: float, tilt_trim_s: float) -> dict:
+    """One no-pendulum hover from a cold start: exit code, X/Y maximal and RMS errors (mm)."""
+    with tempfile.TemporaryDirectory(prefix=f"flypend-{autopilot}-") as tmp:
+        config = f"tilt_trim_s = {tilt_trim_s:g}\n" if tilt_trim_s > 0 else ""
+        flight = fly_firmware(
+            autopilot,
+            Path(tmp),
+            ["--no-pendulum", "--mission", "hover", "--duration", f"{duration_s:g}"],
+            config_toml=config,
+        )
+    m = flight.metrics or {}
+    return {
+        "exit_code": flight.exit_code,
+        **{k: m.get(k) for k in ("x_mae_mm", "y_mae_mm", "x_rms_mm", "y_rms_mm", "sim_seconds")},
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.firmware_flight")
+    parser.add_argument("--autopilot", nargs="+", choices=("ardupilot", "px4"),
+                        default=["ardupilot", "px4"])  # fmt: skip
+    parser.add_argument("--runs", type=int, default=3)
+    parser.add_argument("--duration", type=float, default=20.0, metavar="S")
+    parser.add_argument(
+        "--tilt-trim", type=float, default=None, metavar="S",
+        help="[station] tilt_trim_s (default: 1 on PX4, off on ArduPilot)",
+    )  # fmt: skip
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    if args.runs < 1 or args.duration <= 0:
+        parser.error("--runs and --duration must be positive")
+    report: dict = {"duration_s": args.duration, "autopilots": {}}
+    for autopilot in args.autopilot:
+        trim = (
+            args.tilt_trim if args.tilt_trim is not None else (1.0 if autopilot == "px4" else 0.0)
+        )
+        try:
+            runs = [hover_figures(autopilot, args.duration, trim) for _ in range(args.runs)]
+        except sitl.FirmwareNotFoundError as exc:
+            print(f"firmware_flight: {exc}", file=sys.stderr)
+            return 2
+        worst = [max(r["x_mae_mm"] or 1e9, r["y_mae_mm"] or 1e9) for r in runs]
+        report["autopilots"][autopilot] = {
+            "tilt_trim_s": trim,
+            "runs": runs,
+            "flown": sum(r["exit_code"] == 0 for r in runs),
+            "worst_xy_mae_mm_median": statistics.median(worst),
+            "worst_xy_mae_mm_max": max(worst),
+        }
+        if not args.json:
+            for r in runs:
+                print(f"{autopilot}: exit {r['exit_code']}, X/Y maximal error "
+                      f"{r['x_mae_mm']} / {r['y_mae_mm']} mm")  # fmt: skip
+    if args.json:
+        print(json.dumps(report, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
