@@ -362,3 +362,62 @@ def test_pilot_taking_over_ends_the_flight_without_commanding():
     out = f.run(0.02)
     assert out.phase is Phase.DONE and out.output is Output.NONE
     assert "left the station's control mode (POSCTL)" in f.sup.failsafes[0]
+
+
+def _landing(config: StationConfig | None = None) -> Flight:
+    f = Flight(config, end_pos_m=(0.0, 0.0, 0.8))
+    f.to_mission()
+    f.run(3.5, until=Phase.LAND)
+    assert f.sup.phase is Phase.LAND
+    return f
+
+
+def test_a_landed_report_in_the_air_is_not_believed():
+    f = _landing()
+    f.link = replace(f.link, landed=True)  # a wrong land detector, vehicle still at 0.8 m
+    f.run(2.0)
+    assert f.sup.phase is Phase.LAND
+    assert all(out.output is Output.CONTROL for out in f.outputs[-200:])  # thrust not cut
+    warnings = [t for t in f.texts() if "not believed" in t]
+    assert len(warnings) == 1 and "0.80 m" in warnings[0]
+    f.pos_m = (0.0, 0.0, 0.05)  # now it is down: both sources agree
+    f.run(0.1, until=Phase.DISARM)
+    assert f.sup.phase is Phase.DISARM
+    assert "the autopilot agrees" in f.texts()[-1]
+
+
+def test_touchdown_without_a_land_state_waits_for_the_descent_to_end():
+    f = _landing()
+    f.pos_m = (0.0, 0.0, 0.1)  # near the floor, but the ramp is still coming down
+    f.run(1.0)
+    assert f.sup.phase is Phase.LAND
+    f.run(6.0, until=Phase.DISARM)
+    assert f.sup.phase is Phase.DISARM and "end of the descent" in f.texts()[-1]
+
+
+def test_a_refused_disarm_is_asked_again_and_done_only_when_disarmed():
+    f = _landing(StationConfig(disarm_retry_s=0.5, disarm_timeout_s=5.0))
+    refusals = {"left": 3}
+
+    def react(out):
+        if Action.DISARM in out.actions:
+            refusals["left"] -= 1
+            if refusals["left"] < 0:
+                f.link = replace(f.link, armed=False)
+
+    f.react = react
+    f.pos_m = (0.0, 0.0, 0.05)
+    f.run(8.0, until=Phase.DONE)
+    assert f.sup.phase is Phase.DONE and f.sup.exit_code == 0
+    assert f.actions().count(Action.DISARM) == 4
+    assert sum("disarming again" in t for t in f.texts()) == 3
+
+
+def test_a_vehicle_that_never_disarms_fails_loudly():
+    f = _landing(StationConfig(disarm_retry_s=1.0, disarm_timeout_s=3.0))
+    f.react = lambda out: None  # refuses every disarm
+    f.pos_m = (0.0, 0.0, 0.05)
+    f.run(10.0, until=Phase.ABORTED)
+    assert f.sup.phase is Phase.ABORTED and f.sup.exit_code == 1
+    assert "VEHICLE STILL ARMED" in f.texts()[-1]
+    assert 3 <= f.actions().count(Action.DISARM) <= 5
