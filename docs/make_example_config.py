@@ -62,6 +62,7 @@ COMMENTS = {
     "mocap.axes": '"z-up" (Vicon) or "y-up" (OptiTrack\'s default)',
     "station": "The ground station (gcs/station_config.py): link, failsafes, telemetry.",
     "station.link": "pymavlink connection string; --link",
+    "station.vehicle_sysid": "the first autopilot heard is the vehicle; set: only this id",
     "station.mocap_bind": "where the Vicon UDP stream arrives; --mocap",
     "station.mocap_source": 'accept mocap only from this IP ("" = any); --mocap-source',
     "station.link_rate_hz": "SET_ATTITUDE_TARGET rate",

@@ -195,6 +195,8 @@ class GroundStation:
         self._engage_history_seen = 0
         if hasattr(link, "add_listener"):
             link.add_listener("STATUSTEXT", self._on_statustext)
+        if hasattr(link, "on_notice"):  # other systems and senders on the link
+            link.on_notice = lambda now, text: self._event(self._station_time(now), "warn", text)
         self._odometry_period_s = (
             1.0 / cfg.station.odometry_rate_hz if cfg.station.odometry_rate_hz > 0 else None
         )
@@ -771,7 +773,7 @@ def fly(plan: FlightPlan) -> FlightResult:
     import signal
 
     from gcs.link import LinkError, MavLink
-    from gcs.sim_launcher import private_key_argument, sim_command, start_sim
+    from gcs.sim_launcher import SIM_VEHICLE_SYSID, private_key_argument, sim_command, start_sim
     from gcs.telemetry import Telemetry, TelemetryError
     from motion_capture.receiver import ViconReceiver
 
@@ -779,9 +781,12 @@ def fly(plan: FlightPlan) -> FlightResult:
     sim = link = receiver = telemetry = None
     try:
         link_conn = "udpin:127.0.0.1:0" if plan.sim is not None else st.link
+        # The simulator it starts is system 1: nothing else on the link is taken for it.
+        vehicle_sysid = SIM_VEHICLE_SYSID if plan.sim is not None else st.vehicle_sysid
         try:
             link = MavLink(
                 link_conn,
+                vehicle_sysid=vehicle_sysid,
                 signing_key=plan.signing_key,
                 tlog_path=files.tlog,
                 # Signing timestamps must keep increasing across runs (specs/mavlink.md).

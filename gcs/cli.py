@@ -1,6 +1,6 @@
 """`flypend-gcs`: the ground station.
 
-    flypend-gcs [--link STR] [--mocap HOST:PORT] [--mocap-source IP]
+    flypend-gcs [--link STR] [--vehicle-sysid N] [--mocap HOST:PORT] [--mocap-source IP]
                 [--vehicle-object NAME] [--pendulum-object NAME] [--controller adrc|lqr]
                 [--mission NAME|FILE] [--config FILE] [--rerun MODE] [--signing-key KEY]
                 [--duration S] [--no-pendulum] [--sim [--latency PROFILE] [--seed N]]
@@ -51,6 +51,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="where to receive the Vicon UDP stream (default 0.0.0.0:51001)",
     )
     p.add_argument("--mocap-source", metavar="IP", help="accept mocap datagrams only from this IP")
+    p.add_argument(
+        "--vehicle-sysid",
+        type=int,
+        metavar="N",
+        help="the vehicle's MAVLink system id (1-255): no other system is taken for it "
+        "(default: the first autopilot heard)",
+    )
     p.add_argument(
         "--vehicle-object", metavar="NAME", help="mocap object of the vehicle (default quad)"
     )
@@ -127,6 +134,8 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any, bytes | None]:
             station["mocap_bind"] = args.mocap
         if args.mocap_source is not None:
             station["mocap_source"] = args.mocap_source
+        if args.vehicle_sysid is not None:
+            station["vehicle_sysid"] = args.vehicle_sysid
         if args.rerun is not None:
             station["rerun"] = args.rerun
         mocap: dict[str, Any] = {}
@@ -145,6 +154,13 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any, bytes | None]:
 
             station["hover_thrust_norm"] = SimParams().hover_thrust_norm
         config = with_overrides(config, station=station, mocap=mocap, control=control)
+        from gcs.sim_launcher import SIM_VEHICLE_SYSID
+
+        if args.sim and config.station.vehicle_sysid not in (None, SIM_VEHICLE_SYSID):
+            raise UsageError(
+                f"--sim flies system {SIM_VEHICLE_SYSID}; vehicle_sysid is"
+                f" {config.station.vehicle_sysid}"
+            )
         mission = load_mission(args.mission or ("paper" if args.sim else "hover"), args.duration)
     except (ConfigError, ValueError) as exc:
         raise UsageError(str(exc)) from None

@@ -41,6 +41,7 @@ from gcs.link_endpoint import (
     open_connection,
     parse_endpoint,
 )
+from gcs.link_identity import AUTOPILOT_NAMES, VehicleIdentity  # noqa: F401 (re-export)
 from gcs.link_records import (
     LANDED_STATE_NAMES,
     MAV_RESULT_ACCEPTED,
@@ -52,6 +53,7 @@ from gcs.link_records import (
     VehicleStatus,
     result_name,
 )
+from gcs.mavlink_datagram import DatagramParser
 from motion_capture import frames
 
 HEARTBEAT_PERIOD_S = 1.0
@@ -62,21 +64,12 @@ SETPOINT_STREAM_GAP_S = 0.5
 # SET_ATTITUDE_TARGET type_mask: ignore the three body rates -> attitude + thrust.
 ATTITUDE_THRUST_TYPE_MASK = 7
 
-AUTOPILOT_NAMES = {
-    mavlink2.MAV_AUTOPILOT_PX4: "px4",
-    mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot",
-}
-# Heartbeats of these MAV_TYPEs never come from the vehicle we fly.
-_NOT_A_VEHICLE_TYPES = frozenset(
-    {
-        mavlink2.MAV_TYPE_GCS,
-        mavlink2.MAV_TYPE_GIMBAL,
-        mavlink2.MAV_TYPE_ADSB,
-        mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
-        mavlink2.MAV_TYPE_CAMERA,
-        mavlink2.MAV_TYPE_ANTENNA_TRACKER,
-    }
-)
+# Datagrams from other addresses than the vehicle's are read at most at this rate (per
+# second, all such senders together); the rest are dropped unread.
+OTHER_SENDERS_RATE_HZ = 20.0
+# Datagrams read per poll, at most: a flood cannot stall the loop.
+MAX_DATAGRAMS_PER_POLL = 256
+UDP_MAX_DATAGRAM_BYTES = 65535
 
 PX4_MAIN_MODE_OFFBOARD = 6
 ARDUCOPTER_MODE_GUIDED_NOGPS = 20
@@ -124,9 +117,18 @@ class MavLink:
         tlog_path: str | os.PathLike | None = None,
         signing_timestamp_path: str | os.PathLike | None = None,
         signing_link_id: int = 0,
+        vehicle_sysid: int | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
+        """`vehicle_sysid`: only a heartbeat of this system id selects the vehicle."""
         key = signing.validate_key(signing_key) if signing_key is not None else None
+        self.counters = LinkCounters()
+        self.notices: deque[StatusText] = deque(maxlen=50)  # the link's own warnings
+        # Called with (now_s, text) for each notice (the station logs them as events).
+        self.on_notice: Callable[[float, str], None] | None = None
+        self.identity = VehicleIdentity(
+            self.counters, required_sysid=vehicle_sysid, notify=self._notice
+        )
         self.endpoint = parse_endpoint(conn)
         self.conn_str = conn
         self._clock = clock
@@ -144,6 +146,12 @@ class MavLink:
             self._conn.handle_eof = self._on_tcp_closed
             self._conn.handle_disconnect = self._on_tcp_closed
         self._stream = isinstance(self._conn, mavutil.mavtcp | mavutil.mavtcpin | mavutil.mavserial)
+        self._udp: mavutil.mavudp | None = (
+            self._conn if isinstance(self._conn, mavutil.mavudp) else None
+        )
+        self._datagrams = DatagramParser(self._mav)
+        self._other_budget = OTHER_SENDERS_RATE_HZ
+        self._other_budget_s: float | None = None
 
         self._signing_timestamp_path = signing_timestamp_path
         self.signed = signing_key is not None
@@ -169,7 +177,6 @@ class MavLink:
                     f"cannot write tlog {self.tlog_path}: {exc.strerror or exc}"
                 ) from None
 
-        self.counters = LinkCounters()
         self.vehicle: VehicleInfo | None = None
         self.status = VehicleStatus()
         self.messages: dict[str, Any] = {}  # latest message of each type from the vehicle
@@ -255,26 +262,7 @@ class MavLink:
             return 0
         if self._tlog_setpoints:
             self._flush_setpoint_tlog()
-        n_read = 0
-        recv = self._conn.recv
-        parse = self._mav.parse_buffer
-        for _ in range(256):  # bounded: a flood cannot stall the loop
-            try:
-                data = recv(4096) if self._stream else recv()
-            except OSError:
-                data = b""
-            if not data:
-                break
-            try:
-                msgs = parse(data)
-            except Exception:  # robust parsing returns BAD_DATA; anything else is still bad
-                self._mav.buf, self._mav.buf_index = bytearray(), 0
-                self.counters.bad_data += 1
-                continue
-            if msgs:
-                for msg in msgs:
-                    self._dispatch(msg, now_s)
-                n_read += len(msgs)
+        n_read = self._read_datagrams(now_s) if self._udp is not None else self._read_stream(now_s)
 
         if self._setpoints_since_poll:
             self._setpoints_since_poll = 0
@@ -290,6 +278,97 @@ class MavLink:
         if self._commands or self._param_ops:
             self._advance_pending(now_s)
         return n_read
+
+    def _read_stream(self, now_s: float) -> int:
+        """A byte stream (serial, TCP): frames may span reads, pymavlink keeps the buffer."""
+        n_read = 0
+        recv = self._conn.recv
+        parse = self._mav.parse_buffer
+        for _ in range(256):  # bounded: a flood cannot stall the loop
+            try:
+                data = recv(4096) if self._stream else recv()
+            except OSError:
+                data = b""
+            if not data:
+                break
+            try:
+                msgs = parse(data)
+            except Exception:  # robust parsing returns BAD_DATA; anything else is still bad
+                self._datagrams.reset()
+                self.counters.bad_data += 1
+                continue
+            if msgs:
+                for msg in msgs:
+                    self._dispatch(msg, now_s, None)
+                n_read += len(msgs)
+        return n_read
+
+    def _read_datagrams(self, now_s: float) -> int:
+        """UDP: each datagram parsed on its own (`gcs.mavlink_datagram`), by sender.
+
+        Once the vehicle's address is known, datagrams from other addresses are read at
+        most at OTHER_SENDERS_RATE_HZ (to count and report who they are) and otherwise
+        dropped unread, so a flood costs a recvfrom each and never reaches the parser.
+        """
+        udp = self._udp
+        sock = udp.port
+        counters = self.counters
+        parse = self._datagrams.parse
+        n_read = 0
+        for _ in range(MAX_DATAGRAMS_PER_POLL):
+            try:
+                data, address = sock.recvfrom(UDP_MAX_DATAGRAM_BYTES)
+            except OSError:  # EAGAIN: nothing pending; ECONNREFUSED: no peer listening yet
+                break
+            counters.datagrams += 1
+            vehicle_address = self.identity.address
+            if vehicle_address is not None and address != vehicle_address:
+                counters.other_senders += 1
+                if not self._take_other_budget(now_s):
+                    counters.other_senders_dropped += 1
+                    continue
+            result = parse(data)
+            if result.truncated:
+                counters.truncated += 1
+            counters.bad_data += result.parse_errors
+            valid = False
+            for msg in result.messages:
+                if self._dispatch(msg, now_s, address):
+                    valid = True
+            n_read += len(result.messages)
+            if valid and udp.udp_server and self.identity.address is None:
+                udp.clients.add(address)  # replies go to whoever speaks MAVLink, until locked
+                udp.clients_last_alive[address] = time.time()
+        return n_read
+
+    def _take_other_budget(self, now_s: float) -> bool:
+        last = self._other_budget_s
+        self._other_budget_s = now_s
+        if last is not None and now_s > last:
+            self._other_budget = min(
+                OTHER_SENDERS_RATE_HZ, self._other_budget + (now_s - last) * OTHER_SENDERS_RATE_HZ
+            )
+        if self._other_budget >= 1.0:
+            self._other_budget -= 1.0
+            return True
+        return False
+
+    def _on_vehicle_address(self, address: tuple[Any, ...] | None) -> None:
+        """Send only to the vehicle from now on (pymavlink sends to every sender)."""
+        udp = self._udp
+        if udp is None or address is None:
+            return
+        if udp.udp_server:
+            udp.clients.clear()
+            udp.clients.add(address)
+            udp.clients_last_alive = {address: time.time()}
+        elif udp.broadcast:
+            udp.last_address = address
+
+    def _notice(self, now_s: float, text: str) -> None:
+        self.notices.append(StatusText(now_s, mavlink2.MAV_SEVERITY_WARNING, text))
+        if self.on_notice is not None:
+            self.on_notice(now_s, text)
 
     def _heartbeat_tick(self, now_s: float) -> None:
         self._next_heartbeat_s = (
@@ -312,54 +391,44 @@ class MavLink:
         if self._tlog is not None:
             self._tlog.flush()
 
-    def _dispatch(self, msg: Any, now_s: float) -> None:
+    def _dispatch(self, msg: Any, now_s: float, address: tuple[Any, ...] | None) -> bool:
+        """Handle one parsed item; True if it was a well-formed message (from anyone)."""
         mtype = msg.get_type()
         if mtype == "BAD_DATA":
             if msg.reason == "Invalid signature":
                 self.counters.signing_rejects += 1
             else:
                 self.counters.bad_data += 1
-            return
+            return False
         self.counters.received += 1
         if self._tlog is not None:
             self._write_tlog(msg.get_msgbuf())
         if msg.get_msgId() < 0:  # MAVLink_unknown
             self.counters.unknown += 1
-            return
+            return True
+        identity = self.identity
         if mtype == "RADIO_STATUS":  # from the radio (its own ids), not the vehicle
-            self.messages[mtype] = msg
-            return
-        vehicle = self.vehicle
-        if vehicle is not None:
-            if msg.get_srcSystem() != vehicle.system_id:
-                self.counters.foreign += 1
-                return
-            if mtype == "HEARTBEAT" and msg.get_srcComponent() != vehicle.component_id:
-                return  # a camera, gimbal or companion on the vehicle
-        elif mtype != "HEARTBEAT":
-            return
+            if address is None or identity.address in (None, address):
+                self.messages[mtype] = msg
+            return True
+        had_vehicle = identity.vehicle is not None
+        old_address = identity.address
+        if not identity.admit(msg, mtype, address, now_s, self.status):
+            return True
+        if not had_vehicle or identity.address != old_address:
+            self.vehicle = identity.vehicle
+            self._on_vehicle_address(identity.address)
         handler = self._handlers.get(mtype)
         if handler is not None:
             handler(msg, now_s)
-            if self.vehicle is None:
-                return  # not a vehicle heartbeat
         self.messages[mtype] = msg
         listeners = self._listeners.get(mtype)
         if listeners:
             for callback in listeners:
                 callback(msg)
+        return True
 
     def _on_heartbeat(self, msg: Any, now_s: float) -> None:
-        if self.vehicle is None:
-            if not _is_vehicle_heartbeat(msg):
-                return
-            self.vehicle = VehicleInfo(
-                autopilot=AUTOPILOT_NAMES.get(msg.autopilot, "generic"),
-                system_id=msg.get_srcSystem(),
-                component_id=msg.get_srcComponent(),
-                mav_type=msg.type,
-                autopilot_id=msg.autopilot,
-            )
         st = self.status
         st.last_heartbeat_s = now_s
         st.link_lost = False
@@ -744,15 +813,6 @@ class MavLink:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def _is_vehicle_heartbeat(msg: Any) -> bool:
-    """An autopilot's heartbeat (not a GCS, gimbal, camera... nor system 0)."""
-    if msg.get_srcSystem() == 0 or msg.get_srcComponent() != mavlink2.MAV_COMP_ID_AUTOPILOT1:
-        return False
-    if msg.autopilot == mavlink2.MAV_AUTOPILOT_INVALID:
-        return False
-    return msg.type not in _NOT_A_VEHICLE_TYPES
 
 
 parse_signing_key = signing.parse_signing_key

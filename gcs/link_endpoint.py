@@ -109,18 +109,35 @@ def _parse_serial(conn: str) -> Endpoint:
     return Endpoint(kind="serial", device=device, baud=baud)
 
 
-def _check_udp_port_free(host: str, port: int) -> None:
-    # pymavlink binds with SO_REUSEADDR, which on Linux lets a second station bind the same
-    # UDP port and silently share (or lose) the vehicle's datagrams; a plain bind detects it.
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+class ExclusiveUdpIn(mavutil.mavudp):
+    """pymavlink's listening UDP link, on a socket bound without SO_REUSEADDR.
+
+    pymavlink binds `udpin` sockets with SO_REUSEADDR. On Linux a second socket that sets
+    it too can then bind the same port while the station runs, and receive the vehicle's
+    datagrams in its place. Bound without it, the port is the station's alone: any later
+    bind of it (with or without SO_REUSEADDR, on the same or the wildcard address) fails.
+    """
+
+    def __init__(self, host: str, port: int, **ids: int) -> None:
+        # As a sender pymavlink makes the socket and leaves it unbound (on POSIX); it is
+        # replaced by ours, then the link behaves as pymavlink's udpin in every other way.
+        super().__init__(f"{host}:{port}", input=False, **ids)
+        self.port.close()
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            probe.bind((host, port))
+            sock.bind((host, port))
         except OSError as exc:
+            sock.close()
             if exc.errno == errno.EADDRINUSE:
                 raise OSError(
                     exc.errno, f"UDP port {port} is already in use (another ground station?)"
                 ) from None
             raise
+        mavutil.set_close_on_exec(sock.fileno())
+        sock.setblocking(False)
+        self.port = sock
+        self.fd = sock.fileno()
+        self.udp_server = True
 
 
 TCP_CONNECT_TIMEOUT_S = 5.0
@@ -147,17 +164,14 @@ def open_connection(endpoint: Endpoint, conn: str) -> mavutil.mavfile:
             # pymavlink resolves UDP hosts lazily and drops send errors: resolve now.
             host = socket.gethostbyname(endpoint.host)
             address = f"{host}:{endpoint.port}"
-            if endpoint.kind in ("udpin", "udp") and endpoint.port != 0:
-                _check_udp_port_free(host, endpoint.port)
+            if endpoint.kind in ("udpin", "udp"):
+                return ExclusiveUdpIn(host, endpoint.port, **ids)
             if endpoint.kind == "tcp":
                 return _connect_tcp(address, ids)
             if endpoint.kind == "tcpin":
                 return mavutil.mavtcpin(address, **ids)
             return mavutil.mavudp(
-                address,
-                input=endpoint.kind in ("udpin", "udp"),
-                broadcast=endpoint.kind == "udpbcast",
-                **ids,
+                address, input=False, broadcast=endpoint.kind == "udpbcast", **ids
             )
         except Exception as exc:  # socket.gaierror, OSError, serial.SerialException
             reason = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__

@@ -48,11 +48,20 @@ class VehicleStatus:
 @dataclass
 class LinkCounters:
     sent: int = 0
-    received: int = 0
+    received: int = 0  # well-framed messages (CRC and signature good), from anyone
+    datagrams: int = 0  # UDP datagrams read (a stream link counts none)
     bad_data: int = 0  # malformed bytes and frames (CRC, length), signing rejects excluded
+    truncated: int = 0  # datagrams that ended inside a frame: the partial frame dropped
     signing_rejects: int = 0  # unsigned / badly signed / replayed packets dropped
     unknown: int = 0  # well-framed messages of ids outside the dialect
     foreign: int = 0  # messages from systems other than the vehicle, ignored
+    other_systems: int = 0  # distinct (sysid, compid) heard besides the vehicle
+    other_vehicle_heartbeats: int = 0  # autopilot heartbeats of systems not the vehicle
+    other_components: int = 0  # messages of the vehicle's other components, ignored
+    wrong_address: int = 0  # messages with the vehicle's ids from another address, dropped
+    vehicle_relocks: int = 0  # the disarmed, silent vehicle found again at a new address
+    other_senders: int = 0  # datagrams from addresses other than the vehicle's, once known
+    other_senders_dropped: int = 0  # of those, dropped unread over the rate limit
     heartbeats_sent: int = 0
     setpoints_sent: int = 0
     invalid_setpoints: int = 0  # non-finite commands, dropped instead of sent

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import IO
 
 SIM_READY_PREFIX = "flypend-sim ready:"
+SIM_VEHICLE_SYSID = 1  # the simulated vehicle's MAVLink system id
 SIM_START_TIMEOUT_S = 30.0
 SIM_STOP_TIMEOUT_S = 5.0
 

@@ -57,6 +57,9 @@ class StationConfig:
 
     # Endpoints.
     link: str = "udpin:0.0.0.0:14540"
+    # Only a heartbeat of this MAVLink system id (1-255) selects the vehicle; None: the
+    # first autopilot heard. Set it when anything else may speak on the link.
+    vehicle_sysid: int | None = None
     mocap_bind: str = "0.0.0.0:51001"
     # Only accept mocap datagrams from this IP ("" = any sender).
     mocap_source: str = ""
@@ -122,6 +125,12 @@ class StationConfig:
     def __post_init__(self) -> None:
         if not self.link.strip():
             raise ValueError("link must be a pymavlink connection string")
+        if self.vehicle_sysid is not None and (
+            isinstance(self.vehicle_sysid, bool)
+            or not isinstance(self.vehicle_sysid, int)
+            or not 1 <= self.vehicle_sysid <= 255
+        ):
+            raise ValueError(f"vehicle_sysid must be an integer 1-255, got {self.vehicle_sysid!r}")
         parse_host_port(self.mocap_bind)
         for name in (
             "link_rate_hz",

@@ -51,6 +51,10 @@ def _one_line_usage_error(proc, pattern):
         (["--rerun", "sometimes"], r"rerun 'sometimes'"),
         (["--signing-key", "abc"], r"signing key"),
         (["--vehicle-object", "quad", "--pendulum-object", "quad"], r"must differ"),
+        (["--vehicle-sysid", "0"], r"vehicle_sysid must be an integer 1-255, got 0"),
+        (["--vehicle-sysid", "256"], r"vehicle_sysid must be an integer 1-255, got 256"),
+        (["--vehicle-sysid", "one"], r"--vehicle-sysid: invalid int value"),
+        (["--sim", "--vehicle-sysid", "7"], r"--sim flies system 1; vehicle_sysid is 7"),
     ],
 )
 def test_bad_flags_are_one_line_and_exit_2(tmp_path, args, pattern):
@@ -156,6 +160,7 @@ def test_help_lists_every_flag():
         "--link",
         "--mocap",
         "--mocap-source",
+        "--vehicle-sysid",
         "--vehicle-object",
         "--pendulum-object",
         "--controller",

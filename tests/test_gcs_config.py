@@ -61,6 +61,9 @@ vehicle_object = "cf1"
         ("[station]\nbusy_poll_ms = 10\n", "shorter than the mocap frame period (10 ms)"),
         ("[station]\nmocap_rate_hz = 200\nbusy_poll_ms = 6\n", "period (5 ms), got 6"),
         ('[station]\nbusy_poll_ms = "5"\n', "station.busy_poll_ms"),
+        ("[station]\nvehicle_sysid = 0\n", "vehicle_sysid must be an integer 1-255, got 0"),
+        ('[station]\nvehicle_sysid = "1"\n', "station.vehicle_sysid: expected an integer"),
+        ("[station]\nvehicle_sysid = 1.0\n", "station.vehicle_sysid: expected an integer"),
     ],
 )
 def test_bad_files_name_the_key(tmp_path, text, message):

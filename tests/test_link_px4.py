@@ -77,10 +77,12 @@ def test_heartbeats_of_gcs_and_other_components_are_not_the_vehicle():
             px4.heartbeat()
             link.poll(0.1)
             assert link.vehicle is not None and link.vehicle.system_id == 3
-            # After detection, a different system is ignored and counted.
+            # Before and after detection, every other system is ignored and counted.
             other_gcs.mav.heartbeat_send(6, 8, 0, 0, 4)
             link.poll(0.2)
-            assert link.counters.foreign == 1
+            assert link.counters.foreign == 3
+            assert link.counters.other_systems == 2  # 254/190 and 1/100, each reported once
+            assert [n.text.split(":")[0] for n in link.notices] == ["another system on the link"] * 2
             assert link.status.last_heartbeat_s == pytest.approx(0.1)
         finally:
             px4.close()
