@@ -82,7 +82,8 @@ def test_heartbeats_of_gcs_and_other_components_are_not_the_vehicle():
             link.poll(0.2)
             assert link.counters.foreign == 3
             assert link.counters.other_systems == 2  # 254/190 and 1/100, each reported once
-            assert [n.text.split(":")[0] for n in link.notices] == ["another system on the link"] * 2
+            kinds = [n.text.split(":")[0] for n in link.notices]
+            assert kinds == ["another system on the link"] * 2
             assert link.status.last_heartbeat_s == pytest.approx(0.1)
         finally:
             px4.close()
