@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
+GCS_SYSTEM_ID = 255  # the station's own (gcs.link_endpoint); not imported: that loads pymavlink
 SIM_READY_PREFIX = "flypend-sim ready:"
 SIM_VEHICLE_SYSID = 1  # the simulated vehicle's MAVLink system id
 SIM_START_TIMEOUT_S = 30.0
@@ -90,6 +91,10 @@ def sim_command(
         "hover",
         "--max-catchup-ms",
         f"{SIM_MAX_CATCHUP_MS:g}",
+        # Commands and parameters only from this station (its socket is the only one the
+        # simulator's link is connected to; this is its system id).
+        "--station-sysid",
+        str(GCS_SYSTEM_ID),
     ]
     if latency is not None:
         cmd += ["--latency", latency]

@@ -3,7 +3,7 @@
     flypend-sim [--mavlink STR]... [--mocap-out HOST:PORT] [--start hover|ground]
                 [--autopilot px4|ardupilot] [--latency PROFILE|MS] [--noise-mm X]
                 [--seed N] [--knock T:J[:AXIS]]... [--signing-key KEY] [--speed X]
-                [--max-catchup-ms MS] [--config FILE]
+                [--max-catchup-ms MS] [--station-sysid N] [--config FILE]
 
 Prints one `flypend-sim ready: ...` line once its sockets are open, runs until SIGINT
 or SIGTERM, then prints one `flypend-sim stopped: ...` line of counters and exits 0.
@@ -39,6 +39,7 @@ CONFIG_KEYS = (
     "signing_key",
     "speed",
     "max_catchup_ms",
+    "station_sysid",
 )
 
 
@@ -103,11 +104,18 @@ def build_parser() -> argparse.ArgumentParser:
         "the simulated world stops while its process is paused (default 1000)",
     )
     p.add_argument(
+        "--station-sysid",
+        type=int,
+        metavar="N",
+        help="take commands, parameters and set-points only from MAVLink system N, its "
+        "station (default: from any system)",
+    )
+    p.add_argument(
         "--config",
         metavar="FILE",
         help="TOML file with the same keys "
         "(mavlink, mocap_out, start, autopilot, latency, noise_mm, seed, knock, "
-        "signing_key, speed, max_catchup_ms); flags override it",
+        "signing_key, speed, max_catchup_ms, station_sysid); flags override it",
     )
     return p
 
@@ -202,6 +210,7 @@ def options_from_args(argv: Sequence[str] | None):
     speed = pick("speed", float, 1.0)
     max_catchup_ms = pick("max_catchup_ms", float, 1000.0)
     seed = pick("seed", int, 0)
+    station_sysid = pick("station_sysid", int, None)
     for name, value in (
         ("--noise-mm", noise_mm),
         ("--speed", speed),
@@ -222,6 +231,7 @@ def options_from_args(argv: Sequence[str] | None):
             signing_key=key,
             speed=speed,
             max_catchup_ms=max_catchup_ms,
+            station_sysid=station_sysid,
         )
     except ValueError as exc:
         raise UsageError(str(exc)) from None
@@ -234,13 +244,14 @@ def startup_line(options) -> str:
         "off" if options.signing_key is None else f"on(key {key_fingerprint(options.signing_key)})"
     )
     knocks = ",".join(f"{k.t_s:g}:{k.impulse_Ns:g}:{k.axis}" for k in options.knocks) or "none"
+    station = "any" if options.station_sysid is None else options.station_sysid
     return (
         f"{PROG} ready: autopilot={options.autopilot} sysid=1 compid=1 "
         f"mavlink={','.join(options.mavlink) or 'off'} mocap={mocap} "
         f"start={options.start} latency={lat.name}(mocap {lat.mocap_s * 1e3:g} ms, "
         f"link {lat.link_s * 1e3:g} ms) noise_mm={options.noise_mm:g} seed={options.seed} "
         f"knocks={knocks} signing={signing} speed={options.speed:g} "
-        f"max_catchup_ms={options.max_catchup_ms:g} pid={os.getpid()}"
+        f"max_catchup_ms={options.max_catchup_ms:g} station_sysid={station} pid={os.getpid()}"
     )
 
 

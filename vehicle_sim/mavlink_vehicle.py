@@ -4,19 +4,28 @@
 connections. It is driven from the simulation loop and never blocks:
 
 - `receive(t_s)` drains every link (non-blocking) into a delay line (the command-link
-  latency: everything the vehicle receives arrives `link_latency_s` later, in order);
+  latency: everything the vehicle receives arrives `link_latency_s` later, in order).
+  A UDP link is read datagram by datagram (`gcs.mavlink_datagram`): a partial frame in
+  one datagram never swallows the next, so junk cannot delay a command by more than the
+  time it takes to read it;
 - `process(t_s, truth)` handles what has arrived by then, dispatching by type;
 - `send_telemetry(t_s, truth)` sends the streams that are due, per link.
 
 What the vehicle *does* (modes, arming, set-points, failsafes) is the `FlightStack`'s;
 this module turns it into and out of messages. W <-> NED/FRD only through
 `motion_capture.frames`.
+
+Who may command it: a `udpout` link is bound to the route's source address and connected
+to its station (`vehicle_sim.link_binding`), so only the station's datagrams reach it; a
+listening UDP link talks to the first sender of a valid frame only. With `station_sysid`,
+messages of any other system id are ignored (counted as `not_from_station`).
 """
 
 from __future__ import annotations
 
 import math
 import os
+import socket
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -28,6 +37,7 @@ from pymavlink import mavutil
 if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "2.0") != "2.0":  # imported before us
     mavutil.set_dialect(mavutil.current_dialect)
 
+from gcs.mavlink_datagram import DatagramParser
 from motion_capture import frames
 from motion_capture.emitter import LatencyQueue
 from vehicle_sim.flight_stack import (
@@ -39,6 +49,7 @@ from vehicle_sim.flight_stack import (
     FlightStack,
     VehicleState,
 )
+from vehicle_sim.link_binding import pin_udpout
 from vehicle_sim.setpoint import Rejection, addressed_to, decode_set_attitude_target
 from vehicle_sim.signing import SigningCounters, enable_signing
 from vehicle_sim.sim_params import ParamTable
@@ -49,6 +60,9 @@ SYSTEM_ID = 1
 COMPONENT_ID = 1
 MAV_TYPE_QUADROTOR = 2
 MAX_MESSAGES_PER_POLL = 500
+MAX_DATAGRAMS_PER_POLL = 256
+UDP_MAX_DATAGRAM_BYTES = 65535
+UDP_RECEIVE_BUFFER_BYTES = 4 << 20
 
 MAV_CMD_NAV_LAND = 21
 MAV_CMD_DO_SET_MODE = 176
@@ -114,6 +128,8 @@ class Link:
     next_due_s: dict[int, float] = field(default_factory=dict)
     received: int = 0
     bad_data: int = 0
+    parser: DatagramParser | None = None  # UDP links: parsed datagram by datagram
+    peer: tuple[Any, ...] | None = None  # a listening UDP link's station, once it spoke
 
     def set_interval(self, msg_id: int, interval_s: float | None, t_s: float) -> None:
         self.intervals_s[msg_id] = interval_s
@@ -142,8 +158,10 @@ class MavlinkVehicle:
         link_latency_s: float = 0.0,
         knock: Callable[[float, int, int], str | None] | None = None,
         connect: Callable[..., Any] = mavutil.mavlink_connection,
+        station_sysid: int | None = None,
     ) -> None:
         self.stack = stack
+        self.station_sysid = station_sysid
         self.params = params
         self._knock = knock
         self.signing_counters = SigningCounters()
@@ -161,6 +179,17 @@ class MavlinkVehicle:
                 if signing_key is not None:
                     enable_signing(conn, signing_key, self.signing_counters, link_id=i)
                 link = Link(url, conn)
+                if isinstance(conn, mavutil.mavudp):
+                    try:
+                        pin_udpout(conn)
+                    except Exception:  # unresolvable host, port out of range
+                        conn.close()
+                        raise
+                    link.parser = DatagramParser(conn.mav)
+                    # Room for a burst (the kernel caps it at net.core.rmem_max).
+                    conn.port.setsockopt(
+                        socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER_BYTES
+                    )
                 for msg_id, rate_hz in DEFAULT_STREAMS_HZ.items():
                     link.set_interval(msg_id, 1.0 / rate_hz, 0.0)
                 self.links.append(link)
@@ -189,6 +218,9 @@ class MavlinkVehicle:
         """Drain every link without blocking; returns the number of messages read."""
         count = 0
         for link in self.links:
+            if link.parser is not None:
+                count += self._receive_datagrams(link, t_s)
+                continue
             for _ in range(MAX_MESSAGES_PER_POLL):
                 try:
                     msg = link.conn.recv_msg()
@@ -204,6 +236,42 @@ class MavlinkVehicle:
                 link.received += 1
                 count += 1
                 self._queue.push(t_s, Arrival(link, msg))
+        return count
+
+    def _receive_datagrams(self, link: Link, t_s: float) -> int:
+        conn = link.conn
+        sock = conn.port
+        parse = link.parser.parse
+        count = 0
+        for _ in range(MAX_DATAGRAMS_PER_POLL):
+            try:
+                data, address = sock.recvfrom(UDP_MAX_DATAGRAM_BYTES)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # ECONNREFUSED: the station is not listening (yet, or any more)
+                self.counters["link_errors"] += 1
+                break
+            if conn.udp_server and link.peer is not None and address != link.peer:
+                self.counters["other_senders"] += 1
+                continue
+            result = parse(data)
+            if result.truncated:
+                self.counters["truncated"] += 1
+            bad = result.parse_errors
+            for msg in result.messages:
+                if msg.get_type() == "BAD_DATA":
+                    bad += 1
+                    continue
+                link.received += 1
+                count += 1
+                self._queue.push(t_s, Arrival(link, msg))
+                if conn.udp_server and link.peer is None:
+                    link.peer = address  # the station: the only one this link answers
+                    conn.clients = {address}
+                    conn.clients_last_alive = {address: 0.0}
+            if bad:
+                link.bad_data += bad
+                self.counters["bad_data"] += bad
         return count
 
     def process(self, t_s: float, truth: Callable[[], VehicleState]) -> int:
@@ -222,6 +290,9 @@ class MavlinkVehicle:
         self, link: Link, msg: Any, t_s: float, truth: Callable[[], VehicleState]
     ) -> None:
         kind = msg.get_type()
+        if self.station_sysid is not None and msg.get_srcSystem() != self.station_sysid:
+            self.counters["not_from_station"] += 1
+            return
         self.counters[f"rx_{kind}"] += 1
         if kind == "SET_ATTITUDE_TARGET":
             self._on_set_attitude_target(msg, t_s)

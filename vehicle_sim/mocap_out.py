@@ -9,8 +9,10 @@ and seeded noise; `motion_capture.emitter` does the sampling and the sending.
 from __future__ import annotations
 
 import math
+import socket
 from collections.abc import Callable
 
+from motion_capture.addresses import resolve_udp
 from motion_capture.emitter import (
     DEFAULT_RATE_HZ,
     MocapSampler,
@@ -18,7 +20,15 @@ from motion_capture.emitter import (
     ViconEmitter,
     poses_from_truth,
 )
+from vehicle_sim.link_binding import source_address_for
 from vehicle_sim.profiles import NoiseProfile
+
+
+def _source_bind(dest: str) -> str:
+    """Bind the sending socket to the address its route leaves from, not the wildcard."""
+    target = resolve_udp(dest)
+    ip = source_address_for(target.sockaddr[0], target.sockaddr[1], target.family)
+    return f"[{ip}]:0" if target.family == socket.AF_INET6 else f"{ip}:0"
 
 
 class MocapOut:
@@ -38,7 +48,7 @@ class MocapOut:
         self.dest = dest
         self._sampler = MocapSampler(noise, seed=seed)
         self._stream = MocapStream(self._sampler, rate_hz=rate_hz, latency_s=latency_s)
-        self._emitter = ViconEmitter(dest, self._stream)
+        self._emitter = ViconEmitter(dest, self._stream, bind=_source_bind(dest))
         self._names = (vehicle_object, pendulum_object)
 
     @property

@@ -81,6 +81,8 @@ class SimOptions:
     speed: float = 1.0
     # Missed physics run after a host pause, at most (wall ms); the rest is slipped.
     max_catchup_ms: float = 1000.0
+    # Take messages only from this MAVLink system id (its station); None: from any.
+    station_sysid: int | None = None
 
     def __post_init__(self) -> None:
         if self.start not in STARTS:
@@ -95,6 +97,12 @@ class SimOptions:
             raise ValueError(f"speed must be 0.01..100, got {self.speed!r}")
         if not (math.isfinite(self.max_catchup_ms) and 1.0 <= self.max_catchup_ms <= 10_000.0):
             raise ValueError(f"max_catchup_ms must be 1..10000, got {self.max_catchup_ms!r}")
+        if self.station_sysid is not None and (
+            isinstance(self.station_sysid, bool)
+            or not isinstance(self.station_sysid, int)
+            or not 1 <= self.station_sysid <= 255
+        ):
+            raise ValueError(f"station_sysid must be an integer 1-255, got {self.station_sysid!r}")
 
     @property
     def noise(self) -> NoiseProfile:
@@ -163,6 +171,7 @@ class RealtimeSimulator:
                 signing_key=options.signing_key,
                 link_latency_s=options.latency.link_s,
                 knock=self._knock_command,
+                station_sysid=options.station_sysid,
                 **kwargs,
             )
         except Exception:
@@ -468,6 +477,9 @@ class RealtimeSimulator:
             "slipped_ms": f"{p.slipped_s * 1e3:.1f}",
             "rx": sum(link.received for link in v.links) if v else 0,
             "bad_data": vc.get("bad_data", 0),
+            "truncated": vc.get("truncated", 0),
+            "not_from_station": vc.get("not_from_station", 0),
+            "other_senders": vc.get("other_senders", 0),
             "setpoints_accepted": c["setpoints_accepted"],
             "setpoints_rejected": c["setpoints_rejected"],
             "setpoints_ignored": c["setpoints_ignored"],
