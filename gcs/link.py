@@ -64,9 +64,12 @@ SETPOINT_STREAM_GAP_S = 0.5
 # SET_ATTITUDE_TARGET type_mask: ignore the three body rates -> attitude + thrust.
 ATTITUDE_THRUST_TYPE_MASK = 7
 
-# Datagrams from other addresses than the vehicle's are read at most at this rate (per
-# second, all such senders together); the rest are dropped unread.
-OTHER_SENDERS_RATE_HZ = 20.0
+# Datagrams from other addresses than the vehicle's are parsed at most at this rate (per
+# second, all such senders together, in bursts of at most OTHER_SENDERS_BURST), enough to
+# count and report who they are; the rest are counted and dropped unread. Parsing costs
+# 5-80 us a datagram: the cap keeps a flood's share of a poll under ~2 ms.
+OTHER_SENDERS_RATE_HZ = 200.0
+OTHER_SENDERS_BURST = 20.0
 # Datagrams read per poll, at most: a flood cannot stall the loop.
 MAX_DATAGRAMS_PER_POLL = 256
 UDP_MAX_DATAGRAM_BYTES = 65535
@@ -150,7 +153,7 @@ class MavLink:
             self._conn if isinstance(self._conn, mavutil.mavudp) else None
         )
         self._datagrams = DatagramParser(self._mav)
-        self._other_budget = OTHER_SENDERS_RATE_HZ
+        self._other_budget = OTHER_SENDERS_BURST
         self._other_budget_s: float | None = None
 
         self._signing_timestamp_path = signing_timestamp_path
@@ -346,7 +349,7 @@ class MavLink:
         self._other_budget_s = now_s
         if last is not None and now_s > last:
             self._other_budget = min(
-                OTHER_SENDERS_RATE_HZ, self._other_budget + (now_s - last) * OTHER_SENDERS_RATE_HZ
+                OTHER_SENDERS_BURST, self._other_budget + (now_s - last) * OTHER_SENDERS_RATE_HZ
             )
         if self._other_budget >= 1.0:
             self._other_budget -= 1.0

@@ -109,6 +109,9 @@ def _parse_serial(conn: str) -> Endpoint:
     return Endpoint(kind="serial", device=device, baud=baud)
 
 
+UDP_RECEIVE_BUFFER_BYTES = 1 << 20
+
+
 class ExclusiveUdpIn(mavutil.mavudp):
     """pymavlink's listening UDP link, on a socket bound without SO_REUSEADDR.
 
@@ -134,6 +137,8 @@ class ExclusiveUdpIn(mavutil.mavudp):
                 ) from None
             raise
         mavutil.set_close_on_exec(sock.fileno())
+        # Room for what arrives during a host pause, junk included (capped by rmem_max).
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER_BYTES)
         sock.setblocking(False)
         self.port = sock
         self.fd = sock.fileno()

@@ -14,7 +14,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs import signing
-from gcs.link import OTHER_SENDERS_RATE_HZ, MavLink
+from gcs.link import OTHER_SENDERS_BURST, OTHER_SENDERS_RATE_HZ, MavLink
 from gcs.link_identity import RELOCK_AFTER_S
 from gcs.mavlink_datagram import DatagramParser
 from tests.test_link_fake_vehicle import FakeVehicle, fly
@@ -157,8 +157,10 @@ def test_a_flood_from_another_address_is_rate_limited(station, other):
         c = station.counters
         assert c.other_senders == sent
         read = c.other_senders - c.other_senders_dropped
-        assert read <= OTHER_SENDERS_RATE_HZ * 7.2 + OTHER_SENDERS_RATE_HZ  # budget + a burst
-        assert c.other_senders_dropped >= sent - read
+        # The station's clock ran 7.1 s from the lock: the rate's budget plus one burst.
+        assert 0 < read <= OTHER_SENDERS_RATE_HZ * 7.1 + OTHER_SENDERS_BURST
+        assert c.other_senders_dropped > 0
+        assert c.bad_data + c.truncated >= read  # what was read was classified
         assert not station.status.link_lost
         assert station.status.heartbeat_age_s(5.0) < 1.1
     finally:
