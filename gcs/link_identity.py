@@ -86,6 +86,9 @@ class VehicleIdentity:
         self.address: Address | None = None  # where the vehicle speaks from (UDP only)
         self._notify = notify
         self._others: set[tuple[int, int]] = set()
+        # System ids of other autopilots heard: with no configured sysid, more than one
+        # vehicle on the link means the first one heard may not be the one to fly.
+        self.other_vehicle_sysids: set[int] = set()
         self._wrong_addresses: set[Address] = set()
         self._notices = 0
 
@@ -170,6 +173,8 @@ class VehicleIdentity:
         key = (msg.get_srcSystem(), msg.get_srcComponent())
         if mtype == "HEARTBEAT" and is_vehicle_heartbeat(msg):
             self.counters.other_vehicle_heartbeats += 1
+            if len(self.other_vehicle_sysids) < 256:
+                self.other_vehicle_sysids.add(key[0])
         if key in self._others or len(self._others) >= 65536:
             return
         self._others.add(key)

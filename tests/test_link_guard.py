@@ -14,7 +14,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs import signing
-from gcs.link import OTHER_SENDERS_BURST, OTHER_SENDERS_RATE_HZ, MavLink
+from gcs.link import OTHER_SENDERS_BURST, OTHER_SENDERS_RATE_HZ, LinkError, MavLink
 from gcs.link_identity import RELOCK_AFTER_S
 from gcs.mavlink_datagram import DatagramParser
 from tests.test_link_fake_vehicle import FakeVehicle, fly
@@ -80,10 +80,15 @@ def test_several_frames_in_one_datagram_and_a_truncated_tail():
 # --- the station's link ------------------------------------------------------------------------
 
 
-def test_two_byte_fragments_at_30_per_s_do_not_make_the_station_deaf(station, other):
+@pytest.mark.parametrize("signed", [False, True])
+def test_two_byte_fragments_at_30_per_s_do_not_make_the_station_deaf(other, signed):
     """The issue's attack: `\\xfd\\xff` at 30/s while the vehicle speaks at 1 Hz."""
+    key = bytes(range(32)) if signed else None
+    station = MavLink("udpin:127.0.0.1:0", signing_key=key)
     port = station.local_address[1]
-    vehicle = FakeVehicle(f"udpout:127.0.0.1:{port}")
+    vehicle = FakeVehicle(f"udpout:127.0.0.1:{port}", signing_key=key)
+    if signed:
+        vehicle.mav.signing.timestamp = signing.wall_timestamp_10us()
     try:
 
         def fragments(t):
@@ -96,7 +101,9 @@ def test_two_byte_fragments_at_30_per_s_do_not_make_the_station_deaf(station, ot
         assert station.counters.truncated >= 200  # each fragment dropped, counted
         heartbeats = station.counters.received - station.counters.foreign
         assert heartbeats >= 10
+        assert station.counters.signing_rejects == 0
     finally:
+        station.close()
         vehicle.close()
 
 
@@ -205,6 +212,7 @@ def test_a_configured_sysid_ignores_a_vehicle_that_spoke_first(other):
         assert link.vehicle is not None and link.vehicle.system_id == 1
         c = link.counters
         assert c.other_vehicle_heartbeats == 3 and c.other_systems == 1
+        assert link.identity.other_vehicle_sysids == {42}
         assert any("sysid 42" in n.text and "vehicle_sysid 1" in n.text for n in link.notices)
     finally:
         link.close()
@@ -345,6 +353,18 @@ def test_the_link_port_cannot_be_taken_while_the_station_runs(host, option):
             assert err.value.errno == errno.EADDRINUSE
     finally:
         link.close()
+
+
+def test_a_port_held_by_a_pymavlink_station_is_refused_not_shared():
+    from pymavlink import mavutil
+
+    first = mavutil.mavudp("127.0.0.1:0", input=True)  # SO_REUSEADDR, as pymavlink binds
+    try:
+        port = first.port.getsockname()[1]
+        with pytest.raises(LinkError, match=f"UDP port {port} is already in use"):
+            MavLink(f"udpin:127.0.0.1:{port}")
+    finally:
+        first.close()
 
 
 def test_a_station_on_the_wildcard_address_keeps_its_port_too():
