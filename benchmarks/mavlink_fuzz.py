@@ -25,6 +25,14 @@ and the pendulum's RMS, the datagrams sent per class, and the link's counters
 
 `tests/test_mavlink_fuzz_flight.py` runs one 20,000-datagram flight in CI; this is the
 longer version (not part of CI).
+
+    python -m benchmarks.mavlink_fuzz sim-burst [--tries 4] [--count 5000] [--json]
+
+The simulator's side: `flypend-sim` linked to a socket of this process; `--count`
+datagrams of the campaign's malformed classes sent from that socket as fast as it goes
+(the only address the simulator's connected link accepts), then a COMMAND_LONG
+(REQUEST_MESSAGE), resent every 0.5 s as a station does, until its COMMAND_ACK. Printed:
+the burst's length and the time from its end to the answer, per try.
 """
 
 from __future__ import annotations
@@ -328,6 +336,65 @@ def summary_line(f: FuzzFlight) -> str:
     )
 
 
+SIM_BURST_CLASSES = ("random", "truncated", "bit_flipped", "fragment")
+MAV_CMD_REQUEST_MESSAGE = 512
+RESEND_S = 0.5
+
+
+def sim_burst(count: int, seed: int, timeout_s: float = 30.0) -> dict[str, Any]:
+    """One try: a burst at a fresh flypend-sim, then how long until it answers a command."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as station:
+        station.bind(("127.0.0.1", 0))
+        port = station.getsockname()[1]
+        cmd = [sys.executable, "-m", "vehicle_sim.cli", "--mavlink", f"udpout:127.0.0.1:{port}"]
+        cmd += ["--mocap-out", "off"]
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        try:
+            line = proc.stdout.readline()
+            if "ready" not in line:
+                raise RuntimeError(f"flypend-sim did not start: {line.strip()}")
+            station.settimeout(10.0)
+            _, sim_address = station.recvfrom(4096)
+            mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+            t0 = time.monotonic()
+            for _, data in campaign(count, seed, SIM_BURST_CLASSES):
+                station.sendto(data, sim_address)
+            t_end = time.monotonic()
+            command = bytes(
+                mavlink2.MAVLink_command_long_message(
+                    1, 1, MAV_CMD_REQUEST_MESSAGE, 0, 0, 0, 0, 0, 0, 0, 0
+                ).pack(mav)
+            )
+            parser = mavlink2.MAVLink(None)
+            parser.robust_parsing = True
+            sends, next_send = 0, t_end
+            station.settimeout(0.02)
+            while time.monotonic() - t_end < timeout_s:
+                if time.monotonic() >= next_send:
+                    station.sendto(command, sim_address)
+                    sends += 1
+                    next_send += RESEND_S
+                try:
+                    data, _ = station.recvfrom(65535)
+                except TimeoutError:
+                    continue
+                for msg in parser.parse_buffer(data) or []:
+                    if msg.get_type() == "COMMAND_ACK" and msg.command == MAV_CMD_REQUEST_MESSAGE:
+                        return {
+                            "burst_s": t_end - t0,
+                            "answer_s": time.monotonic() - t_end,
+                            "sends": sends,
+                        }
+            return {"burst_s": t_end - t0, "answer_s": None, "sends": sends}
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(10.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
 def _classes(text: str) -> tuple[str, ...]:
     names = tuple(n.strip() for n in text.split(",") if n.strip())
     unknown = [n for n in names if n not in CLASSES]
@@ -338,6 +405,24 @@ def _classes(text: str) -> tuple[str, ...]:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["sim-burst"]:
+        p = argparse.ArgumentParser(prog="python -m benchmarks.mavlink_fuzz sim-burst")
+        p.add_argument("--tries", type=int, default=4)
+        p.add_argument("--count", type=int, default=5000)
+        p.add_argument("--seed", type=int, default=0)
+        p.add_argument("--json", action="store_true")
+        a = p.parse_args(argv[1:])
+        tries = [sim_burst(a.count, a.seed + i) for i in range(a.tries)]
+        if a.json:
+            print(json.dumps({"count": a.count, "tries": tries}, indent=2))
+        else:
+            for i, t in enumerate(tries):
+                answer = "never" if t["answer_s"] is None else f"{t['answer_s']:.3f} s"
+                print(
+                    f"try {i}: {a.count} datagrams in {t['burst_s']:.3f} s; command answered"
+                    f" {answer} after the burst ({t['sends']} sent)"
+                )
+        return 0 if all(t["answer_s"] is not None for t in tries) else 1
     if argv[:1] == ["send"]:
         p = argparse.ArgumentParser(prog="python -m benchmarks.mavlink_fuzz send")
         p.add_argument("--port", type=int, required=True)
