@@ -242,7 +242,7 @@ def fly_fuzzed(
     echo: Callable[[str], None] | None = None,
 ) -> FuzzFlight:
     """One `--sim` hover flight with the campaign sent by a separate process."""
-    from gcs.app import FlightPlan, SimRequest, fly, open_run
+    from gcs.app import FlightPlan, SimRequest, StationError, fly, open_run
     from gcs.config import FlypendConfig, with_overrides
     from gcs.flight_log import read_events
     from gcs.mission import load_mission
@@ -296,22 +296,33 @@ def fly_fuzzed(
         on_start=on_start,
         max_wall_s=duration_s + 60.0,
     )
-    with _heartbeats_before_the_vehicle(PRE_HEARTBEATS) as pre:
-        result = fly(plan)
+    error = None
+    result = None
+    try:
+        with _heartbeats_before_the_vehicle(PRE_HEARTBEATS) as pre:
+            result = fly(plan)
+    except StationError as exc:  # e.g. a loaded host's mocap rate refused at start-up
+        error = str(exc)
     proc = sender.get("proc")
     sent: dict[str, int] = {}
     if proc is not None:
+        if result is None:
+            proc.kill()
         out, _ = proc.communicate(timeout=60.0)
         sent = json.loads(out) if proc.returncode == 0 and out.strip() else {}
-    events = [text for _, _, _, text in read_events(plan.run_files.events)]
-    metrics = result.metrics
+    events = (
+        [text for _, _, _, text in read_events(plan.run_files.events)]
+        if plan.run_files.events.exists()
+        else []
+    )
+    metrics = result.metrics if result is not None else None
     flight = FuzzFlight(
-        exit_code=result.exit_code,
+        exit_code=result.exit_code if result is not None else 2,
         balanced=bool(metrics and metrics.get("balanced")),
-        mission_completed=result.mission_completed,
-        failsafes=list(result.failsafes),
+        mission_completed=result is not None and result.mission_completed,
+        failsafes=list(result.failsafes) if result is not None else [f"station error: {error}"],
         metrics=metrics,
-        link=dict(result.timing.get("link", {})),
+        link=dict(result.timing.get("link", {})) if result is not None else {},
         sent=sent,
         pre_heartbeats=pre[0],
         events=events,
@@ -326,6 +337,8 @@ def fly_fuzzed(
 def summary_line(f: FuzzFlight) -> str:
     c = f.link
     r_rms = (f.metrics or {}).get("r_rms_mm")
+    if not c:
+        return f"exit {f.exit_code}: {'; '.join(f.failsafes)}"
     return (
         f"exit {f.exit_code} balanced={f.balanced} r_rms_mm={r_rms} sent={sum(f.sent.values())}"
         f" other_senders={c.get('other_senders')} parsed="
