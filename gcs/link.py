@@ -180,7 +180,6 @@ class MavLink:
                     f"cannot write tlog {self.tlog_path}: {exc.strerror or exc}"
                 ) from None
 
-        self.vehicle: VehicleInfo | None = None
         self.status = VehicleStatus()
         self.messages: dict[str, Any] = {}  # latest message of each type from the vehicle
         self.statustexts: deque[StatusText] = deque(maxlen=50)
@@ -205,6 +204,15 @@ class MavLink:
         }
 
     # -- properties -----------------------------------------------------------------------
+
+    @property
+    def vehicle(self) -> VehicleInfo | None:
+        """The vehicle the link is locked onto (None until its first heartbeat)."""
+        return self.identity.vehicle
+
+    @vehicle.setter
+    def vehicle(self, info: VehicleInfo | None) -> None:
+        self.identity.vehicle = info
 
     @property
     def attitude(self) -> Any | None:
@@ -414,12 +422,10 @@ class MavLink:
             if address is None or identity.address in (None, address):
                 self.messages[mtype] = msg
             return True
-        had_vehicle = identity.vehicle is not None
         old_address = identity.address
         if not identity.admit(msg, mtype, address, now_s, self.status):
             return True
-        if not had_vehicle or identity.address != old_address:
-            self.vehicle = identity.vehicle
+        if identity.address != old_address:
             self._on_vehicle_address(identity.address)
         handler = self._handlers.get(mtype)
         if handler is not None:
