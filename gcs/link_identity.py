@@ -42,7 +42,8 @@ AUTOPILOT_NAMES = {
 }
 # The vehicle's silence (s) after which, disarmed, it may be found again at a new address.
 RELOCK_AFTER_S = 3.0
-# Other systems and addresses reported by name, at most (all are counted).
+# Other systems and addresses reported by name, at most (all are counted); a relock is
+# always reported.
 MAX_NOTICES = 10
 
 Address = tuple[Any, ...]
@@ -92,7 +93,11 @@ class VehicleIdentity:
         self._wrong_addresses: set[Address] = set()
         self._notices = 0
 
-    def _notice(self, now_s: float, text: str) -> None:
+    def _notice(self, now_s: float, text: str, *, always: bool = False) -> None:
+        if always:
+            if self._notify is not None:
+                self._notify(now_s, text)
+            return
         self._notices += 1
         if self._notify is None or self._notices > MAX_NOTICES:
             return
@@ -166,6 +171,7 @@ class VehicleIdentity:
             now_s,
             f"vehicle (sysid {self.vehicle.system_id}) silent at"
             f" {old[0]}:{old[1]}, now heard{_where(address)} (disarmed): following it",
+            always=True,
         )
 
     def _other_system(self, msg: Any, mtype: str, address: Address | None, now_s: float) -> None:

@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs import signing
 from gcs.link import OTHER_SENDERS_BURST, OTHER_SENDERS_RATE_HZ, LinkError, MavLink
-from gcs.link_identity import RELOCK_AFTER_S
+from gcs.link_identity import MAX_NOTICES, RELOCK_AFTER_S
 from gcs.mavlink_datagram import DatagramParser
 from tests.test_link_fake_vehicle import FakeVehicle, fly
 
@@ -290,6 +290,7 @@ def test_the_vehicle_is_followed_to_a_new_address_only_disarmed_and_silent(stati
         assert station.identity.address != old_address
         assert station.counters.vehicle_relocks == 1
         assert station.counters.wrong_address == 1
+        assert "following it" in station.notices[-1].text
     finally:
         moved.close()
 
@@ -400,3 +401,13 @@ def test_a_serial_frame_split_across_reads_is_still_parsed():
         link.close()
         os.close(master)
         os.close(slave)
+
+
+def test_many_other_systems_are_all_counted_and_the_first_ten_named(station, other):
+    port = station.local_address[1]
+    for sysid in range(100, 130):
+        other.sendto(_heartbeat(sysid=sysid, autopilot=mavlink2.MAV_AUTOPILOT_INVALID), ("127.0.0.1", port))
+    station.poll(0.0)
+    assert station.counters.other_systems == 30
+    assert len(station.notices) == MAX_NOTICES
+    assert station.notices[-1].text.endswith("(further ones are counted, not reported)")
