@@ -406,7 +406,9 @@ def test_a_serial_frame_split_across_reads_is_still_parsed():
 def test_many_other_systems_are_all_counted_and_the_first_ten_named(station, other):
     port = station.local_address[1]
     for sysid in range(100, 130):
-        other.sendto(_heartbeat(sysid=sysid, autopilot=mavlink2.MAV_AUTOPILOT_INVALID), ("127.0.0.1", port))
+        other.sendto(
+            _heartbeat(sysid=sysid, autopilot=mavlink2.MAV_AUTOPILOT_INVALID), ("127.0.0.1", port)
+        )
     station.poll(0.0)
     assert station.counters.other_systems == 30
     assert len(station.notices) == MAX_NOTICES
