@@ -195,6 +195,7 @@ class FuzzFlight:
     sent: dict[str, int]
     pre_heartbeats: int
     events: list[str]
+    timing: dict[str, Any] = field(default_factory=dict)  # the loop's (timing.json)
     sim_sockets: list[tuple[str, int]] = field(default_factory=list)  # the child's laddrs
     run_folder: Path | None = None
 
@@ -326,6 +327,9 @@ def fly_fuzzed(
         sent=sent,
         pre_heartbeats=pre[0],
         events=events,
+        timing={
+            k: v for k, v in (result.timing.items() if result else ()) if not isinstance(v, dict)
+        },
         sim_sockets=sim_sockets,
         run_folder=plan.run_files.folder,
     )
@@ -346,6 +350,7 @@ def summary_line(f: FuzzFlight) -> str:
         f" bad_data={c.get('bad_data')} truncated={c.get('truncated')}"
         f" foreign={c.get('foreign')} other_vehicle_heartbeats={c.get('other_vehicle_heartbeats')}"
         f" wrong_address={c.get('wrong_address')}"
+        f" compute_p99_ms={f.timing.get('compute_p99_ms', float('nan')):.3f}"
     )
 
 
@@ -487,6 +492,8 @@ def main(argv: list[str] | None = None) -> int:
                             "failsafes": f.failsafes,
                             "r_rms_mm": (f.metrics or {}).get("r_rms_mm"),
                             "s_rms_mm": (f.metrics or {}).get("s_rms_mm"),
+                            "compute_median_ms": f.timing.get("compute_median_ms"),
+                            "compute_p99_ms": f.timing.get("compute_p99_ms"),
                             "sent": f.sent,
                             "pre_heartbeats": f.pre_heartbeats,
                             "link": f.link,

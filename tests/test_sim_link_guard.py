@@ -63,6 +63,7 @@ def test_the_sim_launchers_simulator_binds_loopback_only():
         cmd = sim_command(mavlink_port=link.getsockname()[1], mocap_port=mocap.getsockname()[1])
         sim = launch_sim(cmd, None)
         try:
+            assert "station_sysid=255" in sim.ready_line  # it obeys the station's id only
             link.settimeout(10.0)
             link.recvfrom(4096)  # the vehicle speaks: its sockets are all open now
             conns = psutil.Process(sim.proc.pid).net_connections(kind="inet")
