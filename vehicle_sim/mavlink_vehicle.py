@@ -246,9 +246,9 @@ class MavlinkVehicle:
         for _ in range(MAX_DATAGRAMS_PER_POLL):
             try:
                 data, address = sock.recvfrom(UDP_MAX_DATAGRAM_BYTES)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:  # ECONNREFUSED: the station is not listening (yet, or any more)
+            except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+                break  # nothing pending, or the station not listening (yet, or any more)
+            except OSError:
                 self.counters["link_errors"] += 1
                 break
             if conn.udp_server and link.peer is not None and address != link.peer:
