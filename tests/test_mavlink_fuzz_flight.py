@@ -36,8 +36,9 @@ def test_20000_malformed_datagrams_during_a_hover_flight(tmp_path):
     assert c["other_vehicle_heartbeats"] > PRE_HEARTBEATS
     assert c["bad_data"] > 0  # random bytes, flipped bits
     assert c["truncated"] > 0  # cut frames, 0xFD fragments
-    assert c["foreign"] > c["other_vehicle_heartbeats"] - 1
-    assert c["other_systems"] == 1  # system 42 (flipped ids aside, which fail the CRC)
+    assert c["foreign"] >= c["other_vehicle_heartbeats"]
+    # System 42; random bytes may, rarely, form a valid frame of some other system.
+    assert c["other_systems"] >= 1
     assert c["wrong_address"] > 0  # the vehicle's ids from the fuzzer's address: dropped
     assert c["vehicle_relocks"] == 0
 
