@@ -222,6 +222,9 @@ class EngageSequence:
         )
 
     def _wait_ready(self, now_s: float) -> EngageState:
+        ambiguous = self._other_autopilots()
+        if ambiguous:
+            return self._fail(now_s, ambiguous)
         status = self.link.status
         if not status.booted or status.prearm_ok is False:
             return self.state
@@ -229,6 +232,26 @@ class EngageSequence:
         if self.autopilot == "px4":
             return self._to(now_s, EngageState.STREAMING, f"{note}; streaming set-points first")
         return self._to(now_s, EngageState.SET_MODE, f"{note}; requesting GUIDED_NOGPS")
+
+    def _other_autopilots(self) -> str:
+        """Why not to arm when another autopilot is on the link and no system id is set.
+
+        The vehicle is the first autopilot heard; a second one means the station cannot
+        know it picked the right one (a forged heartbeat sent first would win).
+        """
+        identity = getattr(self.link, "identity", None)
+        if identity is None or identity.required_sysid is not None:
+            return ""
+        others = sorted(identity.other_vehicle_sysids)
+        if not others:
+            return ""
+        listed = ", ".join(str(n) for n in others)
+        vehicle = self.link.vehicle
+        mine = vehicle.system_id if vehicle is not None else "?"
+        return (
+            f"more than one autopilot on the link (system {mine}, and {listed}): set "
+            "[station] vehicle_sysid (or --vehicle-sysid) to the one to fly"
+        )
 
     def _past_arm_timeout(self, now_s: float) -> bool:
         return self._started_s is not None and now_s - self._started_s > self.arm_timeout_s

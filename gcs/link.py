@@ -53,8 +53,8 @@ from gcs.link_records import (
     VehicleStatus,
     result_name,
 )
-from gcs.mavlink_datagram import DatagramParser
 from motion_capture import frames
+from vehicle_sim.mavlink_datagram import DatagramParser
 
 HEARTBEAT_PERIOD_S = 1.0
 LINK_LOST_AFTER_S = 3.0
@@ -316,7 +316,7 @@ class MavLink:
         return n_read
 
     def _read_datagrams(self, now_s: float) -> int:
-        """UDP: each datagram parsed on its own (`gcs.mavlink_datagram`), by sender.
+        """UDP: each datagram parsed on its own (`vehicle_sim.mavlink_datagram`), by sender.
 
         Once the vehicle's address is known, datagrams from other addresses are read at
         most at OTHER_SENDERS_RATE_HZ (to count and report who they are) and otherwise

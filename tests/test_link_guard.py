@@ -16,8 +16,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 from gcs import signing
 from gcs.link import OTHER_SENDERS_BURST, OTHER_SENDERS_RATE_HZ, LinkError, MavLink
 from gcs.link_identity import MAX_NOTICES, RELOCK_AFTER_S
-from gcs.mavlink_datagram import DatagramParser
 from tests.test_link_fake_vehicle import FakeVehicle, fly
+from vehicle_sim.mavlink_datagram import DatagramParser
 
 MAV_CMD_COMPONENT_ARM_DISARM = mavlink2.MAV_CMD_COMPONENT_ARM_DISARM
 
@@ -413,3 +413,28 @@ def test_many_other_systems_are_all_counted_and_the_first_ten_named(station, oth
     assert station.counters.other_systems == 30
     assert len(station.notices) == MAX_NOTICES
     assert station.notices[-1].text.endswith("(further ones are counted, not reported)")
+
+
+def test_two_autopilots_and_no_configured_sysid_are_never_armed(station, other):
+    """A forged heartbeat sent first would be taken for the vehicle: with two autopilots on
+    the link and no vehicle_sysid, the engage sequence refuses to guess."""
+    from gcs.engage import EngageSequence
+
+    port = station.local_address[1]
+    other.sendto(_heartbeat(sysid=42), ("127.0.0.1", port))  # the forger speaks first
+    vehicle = FakeVehicle(f"udpout:127.0.0.1:{port}")
+    try:
+        seq = EngageSequence(station)
+
+        def each(t):
+            if int(t * 10) % 5 == 0:
+                other.sendto(_heartbeat(sysid=42), ("127.0.0.1", port))
+            seq.step(t)
+
+        fly(station, vehicle, 0.0, 3.0, each=each, until=lambda t: seq.done)
+        assert seq.failed, seq.history
+        assert "more than one autopilot on the link" in seq.reason
+        assert "vehicle_sysid" in seq.reason
+        assert not vehicle.armed and not vehicle.commands(MAV_CMD_COMPONENT_ARM_DISARM)
+    finally:
+        vehicle.close()

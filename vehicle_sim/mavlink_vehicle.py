@@ -5,7 +5,7 @@ connections. It is driven from the simulation loop and never blocks:
 
 - `receive(t_s)` drains every link (non-blocking) into a delay line (the command-link
   latency: everything the vehicle receives arrives `link_latency_s` later, in order).
-  A UDP link is read datagram by datagram (`gcs.mavlink_datagram`): a partial frame in
+  A UDP link is read datagram by datagram (`vehicle_sim.mavlink_datagram`): a partial frame in
   one datagram never swallows the next, so junk cannot delay a command by more than the
   time it takes to read it;
 - `process(t_s, truth)` handles what has arrived by then, dispatching by type;
@@ -37,7 +37,6 @@ from pymavlink import mavutil
 if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "2.0") != "2.0":  # imported before us
     mavutil.set_dialect(mavutil.current_dialect)
 
-from gcs.mavlink_datagram import DatagramParser
 from motion_capture import frames
 from motion_capture.emitter import LatencyQueue
 from vehicle_sim.flight_stack import (
@@ -50,6 +49,7 @@ from vehicle_sim.flight_stack import (
     VehicleState,
 )
 from vehicle_sim.link_binding import pin_udpout
+from vehicle_sim.mavlink_datagram import DatagramParser
 from vehicle_sim.setpoint import Rejection, addressed_to, decode_set_attitude_target
 from vehicle_sim.signing import SigningCounters, enable_signing
 from vehicle_sim.sim_params import ParamTable

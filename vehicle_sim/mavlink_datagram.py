@@ -8,7 +8,8 @@ datagrams whole: a sender of tiny fragments makes the receiver deaf. `DatagramPa
 runs pymavlink's own parser (framing, CRC, signing) over each datagram, then drops what
 is left unfinished, so every datagram is read on its own.
 
-Both the station's link and the simulator's vehicle use it.
+Both the station's link and the simulator's vehicle use it; it lives with the simulator
+because the simulator never imports the station.
 """
 
 from __future__ import annotations
