@@ -57,6 +57,9 @@ class StationConfig:
 
     # Endpoints.
     link: str = "udpin:0.0.0.0:14540"
+    # Only a heartbeat of this MAVLink system id (1-255) selects the vehicle; None: the
+    # first autopilot heard. Set it when anything else may speak on the link.
+    vehicle_sysid: int | None = None
     mocap_bind: str = "0.0.0.0:51001"
     # Only accept mocap datagrams from this IP ("" = any sender).
     mocap_source: str = ""
@@ -120,6 +123,10 @@ class StationConfig:
     # (and at most as long again after it), so the frame finds its core awake (0 = off).
     busy_poll_ms: float = 0.0
 
+    # Tilt trim (gcs/control/tilt_trim.py): learn the autopilot's attitude-estimate error
+    # from the mocap with this time constant, s, and take it out of the command (0 = off).
+    tilt_trim_s: float = 0.0
+
     # Telemetry and logs.
     rerun: str = "auto"
     runs_dir: str = "runs"
@@ -127,6 +134,12 @@ class StationConfig:
     def __post_init__(self) -> None:
         if not self.link.strip():
             raise ValueError("link must be a pymavlink connection string")
+        if self.vehicle_sysid is not None and (
+            isinstance(self.vehicle_sysid, bool)
+            or not isinstance(self.vehicle_sysid, int)
+            or not 1 <= self.vehicle_sysid <= 255
+        ):
+            raise ValueError(f"vehicle_sysid must be an integer 1-255, got {self.vehicle_sysid!r}")
         parse_host_port(self.mocap_bind)
         for name in (
             "link_rate_hz",
@@ -149,7 +162,13 @@ class StationConfig:
             "disarm_timeout_s",
         ):
             _positive(name, getattr(self, name))
-        for name in ("odometry_rate_hz", "disarm_delay_s", "post_mission_hover_s", "fall_hover_s"):
+        for name in (
+            "odometry_rate_hz",
+            "tilt_trim_s",
+            "disarm_delay_s",
+            "post_mission_hover_s",
+            "fall_hover_s",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be >= 0, got {value!r}")
