@@ -214,16 +214,25 @@ class RealTimeCap:
     so a station that checks the tracker's frame rate never sees a burst.
     """
 
-    def __init__(self, speed: float | None = 1.0, rebase_s: float = 0.01) -> None:
+    def __init__(
+        self,
+        speed: float | None = 1.0,
+        rebase_s: float = 0.01,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
         self.speed = speed
         self.rebase_s = rebase_s
+        self._clock = clock
+        self._sleep = sleep
         self._origin: tuple[float, float] | None = None  # (wall, sim)
         self.slept_s = 0.0
 
     def wait(self, sim_t_s: float) -> None:
         if self.speed is None:
             return
-        now = time.monotonic()
+        now = self._clock()
         if self._origin is None:
             self._origin = (now, sim_t_s)
             return
@@ -231,7 +240,7 @@ class RealTimeCap:
         target = wall0 + (sim_t_s - sim0) / self.speed
         ahead = target - now
         if ahead > 0.002:
-            time.sleep(ahead)
+            self._sleep(ahead)
             self.slept_s += ahead
         elif ahead < -self.rebase_s:
             self._origin = (now, sim_t_s)
