@@ -32,6 +32,7 @@ from motion_capture import frames
 from vehicle_sim import sitl
 from vehicle_sim.hil.ardupilot_json import ArduPilotJsonPhysics
 from vehicle_sim.hil.firmware import start_ardupilot_json, start_px4_mavlink_sim
+from vehicle_sim.hil.motor_model import MotorLayout
 from vehicle_sim.hil.options import HilMode, HilOptions
 from vehicle_sim.hil.px4_mavlink import Px4HilPhysics
 from vehicle_sim.params import SimParams
@@ -61,7 +62,9 @@ class Recorder:
 class ArduPilotInTheLoop:
     """ArduCopter SITL flying the HIL physics in a thread, and a pymavlink link to it."""
 
-    def __init__(self, build: sitl.ArduPilotBuild, *, keep_stand: bool = False, log=None):
+    def __init__(
+        self, build: sitl.ArduPilotBuild, *, keep_stand: bool = False, log=None, frame="plus"
+    ):
         self.physics_server: ArduPilotJsonPhysics | None = None
         self.firmware: sitl.FirmwareProcess | None = None
         self._stop = threading.Event()
@@ -74,10 +77,18 @@ class ArduPilotInTheLoop:
             f"udpin:127.0.0.1:{self.gcs_port}", source_system=245, dialect="ardupilotmega"
         )
         try:
-            self.firmware = start_ardupilot_json(build, self.workdir, gcs_port=self.gcs_port)
+            extra = ()
+            if frame == "x":  # FRAME_TYPE 1 after the project's file
+                x_parm = self.workdir / "frame-x.parm"
+                x_parm.write_text("FRAME_TYPE 1\n")
+                extra = (x_parm,)
+            self.firmware = start_ardupilot_json(
+                build, self.workdir, gcs_port=self.gcs_port, extra_defaults=extra
+            )
             self.physics_server = ArduPilotJsonPhysics(
                 "127.0.0.1",
                 self.firmware.ports["json"],
+                layout=MotorLayout(frame),
                 mocap=None,
                 silence_timeout_s=30.0,
                 log=log or (lambda line: None),

@@ -381,3 +381,28 @@ def test_arducopter_boots_arms_and_takes_off_on_the_pendulum_physics():
 def _up_z(physics) -> float:
     q = physics.truth().quat_wxyz
     return 1.0 - 2.0 * (q[1] ** 2 + q[2] ** 2)
+
+
+@pytest.mark.firmware
+@pytest.mark.timeout(180)
+def test_arducopter_quad_x_flies_the_physics_through_the_x_motor_order():
+    """FRAME_TYPE 1 with `--frame x`: a wrong motor order would flip it at lift-off."""
+    from benchmarks.firmware_attitude import ArduPilotInTheLoop, take_off
+
+    hil = ArduPilotInTheLoop(_ardupilot_or_skip(), frame="x")
+    try:
+        hil.wait_heartbeat(30.0)
+        hil.wait_prearm_ok(90.0)
+        physics = hil.physics
+        tilts = []
+        physics.observers.append(
+            lambda p: tilts.append(math.degrees(math.acos(min(1.0, _up_z(p)))))
+        )
+        take_off(hil, 1.0, SimParams().hover_thrust_norm, 30.0)
+        truth = physics.truth()
+        att = hil.mav.recv_match(type="ATTITUDE", blocking=True, timeout=2.0)
+    finally:
+        hil.close()
+    assert truth.pos_m[2] > 0.9 and max(tilts) < 10.0, max(tilts)
+    # the firmware's heading is its turned body's: 45° east of north (its compass agrees)
+    assert att is not None and abs(math.degrees(att.yaw) - 45.0) < 10.0, att

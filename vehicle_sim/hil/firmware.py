@@ -42,15 +42,17 @@ def start_ardupilot_json(
     *,
     gcs_port: int,
     instance: int | None = None,
+    extra_defaults: tuple[str | os.PathLike, ...] = (),
 ) -> sitl.FirmwareProcess:
     """ArduCopter SITL on JSON physics; `ports["json"]` is where flypend-sim must listen
-    (SITL resends an unanswered frame every second, so binding it afterwards is fine)."""
+    (SITL resends an unanswered frame every second, so binding it afterwards is fine).
+    `extra_defaults` are applied after the project's file."""
     return sitl.start_ardupilot(
         build,
         workdir,
         serial0=f"udpclient:127.0.0.1:{gcs_port}",
         model="JSON:127.0.0.1",
-        extra_defaults=[ARDUPILOT_PARAMS],
+        extra_defaults=[ARDUPILOT_PARAMS, *extra_defaults],
         instance=instance,
     )
 
