@@ -1,26 +1,39 @@
 """Receiving the Vicon object stream: a non-blocking UDP socket around a pure stream tracker.
 
 `StreamTracker` is the clock- and socket-free core: it filters by source, decodes,
-counts, and follows the frame numbers. `ViconReceiver` is the thin shell that drains a
-socket into it on each `poll()` and returns the newest frame. Both never raise on bad
-data: a malformed datagram is counted and dropped, and the valid ones around it decode.
+counts, locks onto one sender, and follows the frame numbers. `ViconReceiver` is the thin
+shell that drains a socket into it on each `poll()` and returns the newest frame. Both
+never raise on bad data: a malformed datagram is counted (by the rule it broke,
+`malformed_<kind>`) and dropped, and the valid ones around it decode.
 
-Frame numbers are uint32 and compared modulo 2**32: a step forward of d < 2**31 counts
-d - 1 lost frames; a step backwards is a restart (counted, and the stream resyncs to the
-new numbers); the same number again is a duplicate (counted and dropped).
+One sender: the first address (IP and port) whose frame holds one of the wanted objects
+(any decodable frame when no names are given) becomes the stream; frames from any other
+address are counted as `foreign` and dropped, so a second tracker, a test emitter or a
+forger sending the same object names is never merged into the stream. When the locked
+sender has been silent for `RELOCK_AFTER_S` (longer than every mocap-loss failsafe), the
+next sender of the wanted objects takes over (`relocks`): a tracker restarted on another
+port is found again without restarting the station. `source` (`IP` or `IP:PORT`) filters
+before that; datagrams it refuses are `filtered`.
+
+Frame numbers are uint32 and compared modulo 2**32: a step forward of 1 < d <=
+`MAX_LOST_STEP` counts d - 1 lost frames; a step backwards, or forward by more than
+`MAX_LOST_STEP` (random or forged numbers, a tracker restarted at another count) is a
+restart (counted, and the stream resyncs to the new numbers); the same number again is a
+duplicate (counted and dropped).
 """
 
 from __future__ import annotations
 
 import socket
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import asdict, dataclass
 from typing import Protocol, runtime_checkable
 
 from motion_capture.addresses import Endpoint, SourceFilter, resolve_udp
 from motion_capture.vicon_udp import (
     DEFAULT_PORT,
+    MALFORMED_KINDS,
     MAX_DATAGRAM_BYTES,
     MalformedDatagram,
     ViconFrame,
@@ -30,24 +43,41 @@ from motion_capture.vicon_udp import (
 DEFAULT_BIND = f"0.0.0.0:{DEFAULT_PORT}"
 _HALF_RANGE = 1 << 31
 _U32 = 0xFFFFFFFF
+# A forward step of more frames than this is a restart, not a loss: 10 s at 100 Hz.
+MAX_LOST_STEP = 1000
+RELOCK_AFTER_S = 2.0
+# Distinct foreign senders remembered (for the station's warning), the rest only counted.
+MAX_FOREIGN_ADDRESSES = 16
 
 
 @dataclass
 class ReceiverCounters:
-    """Datagrams seen so far. received = decoded + malformed + filtered."""
+    """Datagrams seen so far. received = decoded + malformed + filtered + foreign, and
+    malformed = the sum of the malformed_<kind> counters (`vicon_udp.MALFORMED_KINDS`)."""
 
     received: int = 0
     decoded: int = 0
     malformed: int = 0
     filtered: int = 0
+    foreign: int = 0
     lost: int = 0
     restarts: int = 0
     duplicates: int = 0
     unknown_items: int = 0
     socket_errors: int = 0
+    relocks: int = 0
+    malformed_short: int = 0
+    malformed_overrun: int = 0
+    malformed_item_size: int = 0
+    malformed_non_finite: int = 0
+    malformed_name: int = 0
+    malformed_other: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
+
+
+_MALFORMED_FIELDS = {kind: f"malformed_{kind}" for kind in (*MALFORMED_KINDS, "other")}
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,34 +103,66 @@ class MocapSource(Protocol):
 
 
 class StreamTracker:
-    """Filters, decodes and counts datagrams of one stream, in arrival order."""
+    """Filters, decodes, counts and locks onto one sender's datagrams, in arrival order.
 
-    def __init__(self, source: str | None = None) -> None:
+    `objects`: the object names that make a sender the stream (None: any frame does).
+    """
+
+    def __init__(self, source: str | None = None, objects: Collection[str] | None = None) -> None:
         self.counters = ReceiverCounters()
         self._filter = SourceFilter(source) if source is not None else None
+        self._objects = frozenset(objects) if objects is not None else None
         self._last_frame: int | None = None
+        self.sender: tuple[str, int | None] | None = None
+        self._sender_last_s = 0.0
+        self.foreign_senders: list[tuple[str, int | None]] = []
 
     @property
     def last_frame_number(self) -> int | None:
         return self._last_frame
 
     def accept(
-        self, data: bytes | memoryview, source_host: str, t_recv_s: float
+        self,
+        data: bytes | memoryview,
+        source_host: str,
+        t_recv_s: float,
+        source_port: int | None = None,
     ) -> ReceivedFrame | None:
-        """The frame in one datagram, or None when it is filtered, malformed or a duplicate."""
+        """The frame in one datagram, or None when it is filtered, malformed, from another
+        sender than the stream's, or a duplicate."""
         c = self.counters
         c.received += 1
-        if self._filter is not None and not self._filter.accepts(source_host):
+        if self._filter is not None and not self._filter.accepts(source_host, source_port):
             c.filtered += 1
             return None
         try:
             frame = decode(data)
-        except MalformedDatagram:
+        except MalformedDatagram as exc:
             c.malformed += 1
+            name = _MALFORMED_FIELDS.get(exc.kind, "malformed_other")
+            setattr(c, name, getattr(c, name) + 1)
             return None
         except Exception:  # a decoder bug must not take the station down either
             c.malformed += 1
+            c.malformed_other += 1
             return None
+        if source_host.startswith("::ffff:"):  # one sender, whichever socket family saw it
+            source_host = source_host[7:]
+        address = (source_host, source_port)
+        if address != self.sender:
+            if not self._takes_over(frame, t_recv_s):
+                c.foreign += 1
+                if (
+                    address not in self.foreign_senders
+                    and len(self.foreign_senders) < MAX_FOREIGN_ADDRESSES
+                ):
+                    self.foreign_senders.append(address)
+                return None
+            if self.sender is not None:
+                c.relocks += 1
+            self.sender = address
+            self._last_frame = None
+        self._sender_last_s = t_recv_s
         c.decoded += 1
         c.unknown_items += frame.unknown_items
         number = frame.frame_number
@@ -110,19 +172,28 @@ class StreamTracker:
             if step == 0:
                 c.duplicates += 1
                 return None
-            if step < _HALF_RANGE:
+            if step <= MAX_LOST_STEP:
                 c.lost += step - 1
             else:
                 c.restarts += 1
         self._last_frame = number
         return ReceivedFrame(frame, t_recv_s)
 
+    def _takes_over(self, frame: ViconFrame, t_recv_s: float) -> bool:
+        """A frame from a new address: does its sender become (or replace) the stream?"""
+        if self.sender is not None and t_recv_s - self._sender_last_s < RELOCK_AFTER_S:
+            return False
+        if self._objects is None:
+            return True
+        return any(name in self._objects for name in frame.objects)
+
 
 class ViconReceiver:
     """UDP receiver of the object stream (IPv4 or IPv6), polled without blocking.
 
     `bind` is `HOST:PORT` or `[IPV6]:PORT` (port 0 picks a free port, see `address`);
-    `source`, when given, is the one IP address whose datagrams are accepted.
+    `source`, when given, is the one IP address (or `IP:PORT`) whose datagrams are
+    accepted; `objects`, the names whose first sender becomes the stream (`StreamTracker`).
     Raises ValueError for a bad address and OSError when the socket cannot be bound.
     """
 
@@ -131,10 +202,11 @@ class ViconReceiver:
         bind: str = DEFAULT_BIND,
         source: str | None = None,
         *,
+        objects: Collection[str] | None = None,
         max_datagrams_per_poll: int = 10_000,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        self._tracker = StreamTracker(source)
+        self._tracker = StreamTracker(source, objects)
         endpoint = resolve_udp(bind, passive=True)
         sock = socket.socket(endpoint.family, socket.SOCK_DGRAM)
         try:
@@ -155,6 +227,10 @@ class ViconReceiver:
     @property
     def counters(self) -> ReceiverCounters:
         return self._tracker.counters
+
+    @property
+    def tracker(self) -> StreamTracker:
+        return self._tracker
 
     @property
     def address(self) -> tuple:
@@ -187,7 +263,7 @@ class ViconReceiver:
             except OSError:
                 self._tracker.counters.socket_errors += 1
                 break
-            got = accept(view[:size], addr[0], clock())
+            got = accept(view[:size], addr[0], clock(), addr[1])
             if got is not None:
                 newest = got
         return newest

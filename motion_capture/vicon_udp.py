@@ -53,8 +53,22 @@ _item_header_unpack = _ITEM_HEADER.unpack_from
 _payload_unpack = _OBJECT_PAYLOAD.unpack_from
 
 
+MALFORMED_KINDS = ("short", "overrun", "item_size", "non_finite", "name")
+
+
 class MalformedDatagram(ValueError):  # noqa: N818 (the contract name)
-    """A datagram that does not follow the object-stream layout."""
+    """A datagram that does not follow the object-stream layout.
+
+    `kind` says which rule it broke (`MALFORMED_KINDS`): "short" (under the 5-byte header),
+    "overrun" (an item header or payload running past the end: truncated datagrams, huge
+    declared sizes, more items announced than sent), "item_size" (an object item shorter
+    than 72 bytes), "non_finite" (a NaN or infinite coordinate), "name" (an empty, non-UTF-8
+    or repeated object name).
+    """
+
+    def __init__(self, message: str, kind: str = "other") -> None:
+        super().__init__(message)
+        self.kind = kind
 
 
 def quat_from_vicon_xyz(rx_rad: float, ry_rad: float, rz_rad: float) -> tuple[float, ...]:
@@ -176,9 +190,9 @@ def _decode_name(raw: bytes) -> str:
     try:
         name = raw.decode("utf-8")
     except UnicodeDecodeError:
-        raise MalformedDatagram(f"object name {raw!r} is not UTF-8") from None
+        raise MalformedDatagram(f"object name {raw!r} is not UTF-8", "name") from None
     if not name or not name.isprintable():
-        raise MalformedDatagram(f"object name {name!r} is empty or not printable")
+        raise MalformedDatagram(f"object name {name!r} is empty or not printable", "name")
     return name
 
 
@@ -186,28 +200,34 @@ def decode(data: bytes | bytearray | memoryview) -> ViconFrame:
     """The frame in one datagram; raises `MalformedDatagram` (see the module rules)."""
     size = len(data)
     if size < _HEADER_SIZE:
-        raise MalformedDatagram(f"datagram of {size} bytes is shorter than the 5-byte header")
+        raise MalformedDatagram(
+            f"datagram of {size} bytes is shorter than the 5-byte header", "short"
+        )
     frame_number, n_items = _header_unpack(data, 0)
     offset = _HEADER_SIZE
     objects: dict[str, ViconObject] = {}
     unknown = 0
     for _ in range(n_items):
         if offset + _ITEM_HEADER_SIZE > size:
-            raise MalformedDatagram(f"item header at byte {offset} runs past the end ({size})")
+            raise MalformedDatagram(
+                f"item header at byte {offset} runs past the end ({size})", "overrun"
+            )
         item_id, item_size = _item_header_unpack(data, offset)
         payload_at = offset + _ITEM_HEADER_SIZE
         offset = payload_at + item_size
         if offset > size:
-            raise MalformedDatagram(f"item of {item_size} bytes runs past the end ({size})")
+            raise MalformedDatagram(
+                f"item of {item_size} bytes runs past the end ({size})", "overrun"
+            )
         if item_id != OBJECT_ITEM_ID:
             unknown += 1
             continue
         if item_size < OBJECT_PAYLOAD_BYTES:
-            raise MalformedDatagram(f"object item of {item_size} bytes, expected 72")
+            raise MalformedDatagram(f"object item of {item_size} bytes, expected 72", "item_size")
         raw_name, tx, ty, tz, rx, ry, rz = _payload_unpack(data, payload_at)
         # x * 0 is 0 for finite x and NaN for NaN or infinity.
         if tx * 0.0 + ty * 0.0 + tz * 0.0 + rx * 0.0 + ry * 0.0 + rz * 0.0 != 0.0:
-            raise MalformedDatagram("object with a NaN or infinite coordinate")
+            raise MalformedDatagram("object with a NaN or infinite coordinate", "non_finite")
         name = _NAMES.get(raw_name)
         if name is None:
             name = _decode_name(raw_name)
@@ -215,6 +235,6 @@ def decode(data: bytes | bytearray | memoryview) -> ViconFrame:
                 _NAMES.clear()
             _NAMES[raw_name] = name
         if name in objects:
-            raise MalformedDatagram(f"object name {name!r} twice in one datagram")
+            raise MalformedDatagram(f"object name {name!r} twice in one datagram", "name")
         objects[name] = ViconObject(name, (tx, ty, tz), (rx, ry, rz))
     return ViconFrame(frame_number, objects, unknown)
