@@ -50,6 +50,7 @@ from gcs.link import ARDUCOPTER_MODE_GUIDED_NOGPS, PX4_MAIN_MODE_OFFBOARD
 from gcs.loop_scheduling import take_realtime_priority
 from gcs.metrics import FlightLog, compute_metrics, pendulum_tilt_from_rs
 from gcs.mission import MAV_CMD_USER_1, KnockSchedule, knock_command_params, start_position
+from gcs.mocap_gate import GateLimits, MocapGate, RejectionLog, RoomBox
 from gcs.scenarios import Scenario
 from gcs.supervisor import Action, Event, LinkState, Output, Phase, Supervisor
 from gcs.telemetry import TelemetryFrame
@@ -149,6 +150,13 @@ class GroundStation:
             pendulum_length_m=cfg.control.pendulum_length_m,
         )
         self.controller = make_controller(cfg)
+        self.gate = MocapGate(
+            RoomBox.around(
+                cfg.station.geofence, self.supervisor.floor_z_m, GateLimits().room_margin_m
+            ),
+            cfg.control.pendulum_length_m,
+        )
+        self._rejections = RejectionLog()
         self.telemetry = telemetry
         self.events = (
             EventLog(settings.run_files.events, echo=settings.echo)
@@ -252,11 +260,10 @@ class GroundStation:
                 if fds:
                     self._frame_wait.wait(fds, now, wait_s, self._last_recv_s)
                 received = self.mocap.poll()
-                if received is not None:
-                    self._on_frame(received)
+                used = received is not None and self._on_frame(received)
                 now = self.clock()
                 if (
-                    received is None
+                    not used
                     and self._cmd is not None
                     and now >= self._next_send_s + 0.25 * self._period_s
                 ):
@@ -308,22 +315,26 @@ class GroundStation:
 
     # ------------------------------------------------------------------- frames
 
-    def _on_frame(self, received: Any) -> None:
+    def _on_frame(self, received: Any) -> bool:
+        """One frame in; False when the plausibility gate refused it (a dropout)."""
         t_recv = received.t_recv_s
         clock = self._frame_clock
-        if clock is None:
-            t_taken = t_recv
-        else:
-            t_taken = clock.stamp(received.frame.frame_number, t_recv)
-            self._lag_s = clock.lag_s
-            if not self._rate_checked:
-                self._check_rate(clock)
-        t_s = t_taken - self._t0_s
+        number = received.frame.frame_number
+        t_s = (t_recv if clock is None else clock.peek(number, t_recv)) - self._t0_s
         objects = received.frame.objects
         self._frames_seen += 1
         if not self._objects_ok:
             self._check_objects(objects, t_s)
         obs = observe(objects, self.config.mocap)
+        if obs is not None:
+            obs = self._gated(t_s, obs)
+            if obs is None:
+                return False
+        if clock is not None:
+            t_s = clock.stamp(number, t_recv) - self._t0_s
+            self._lag_s = clock.lag_s
+            if not self._rate_checked:
+                self._check_rate(clock)
         sup = self.supervisor
         if obs is None:
             sup.on_mocap(t_s, vehicle_pos_m=None)
@@ -366,6 +377,22 @@ class GroundStation:
             t_s, t_recv - self._t0_s, meas, obs, ref, cmd, out, compute_s, age_s, jitter, sent
         )
         self._forward_odometry(now, meas)
+        return True
+
+    def _gated(self, t_s: float, obs: Any) -> Any | None:
+        """The observation as the plausibility gate lets it through: None when the vehicle
+        pose is refused, without the pendulum when only (r, s) is."""
+        rs = (obs.r_m, obs.s_m) if obs.pendulum_seen else None
+        verdict = self.gate.check(t_s, tuple(obs.pos_m.tolist()), tuple(obs.quat_wxyz.tolist()), rs)
+        if not verdict.accepted:
+            if verdict.reason != "acquiring":
+                line = self._rejections.note(t_s, verdict)
+                if line is not None:
+                    self._event(t_s, "warn", line)
+            return None
+        if obs.pendulum_seen and not verdict.pendulum_ok:
+            return dataclasses.replace(obs, r_m=math.nan, s_m=math.nan, pendulum_seen=False)
+        return obs
 
     def _check_rate(self, clock: FrameClock) -> None:
         """The frame clock counts time in frames: the tracker must stream at mocap_rate_hz."""
@@ -793,7 +820,11 @@ def fly(plan: FlightPlan) -> FlightResult:
             raise StationError(str(exc)) from None
         bind = "127.0.0.1:0" if plan.sim is not None else st.mocap_bind
         try:
-            receiver = ViconReceiver(bind, None if plan.sim else (st.mocap_source or None))
+            receiver = ViconReceiver(
+                bind,
+                None if plan.sim else (st.mocap_source or None),
+                objects=(config.mocap.vehicle_object, config.mocap.pendulum_object),
+            )
         except (ValueError, OSError) as exc:
             raise StationError(f"cannot receive mocap on {bind}: {exc}") from None
         try:

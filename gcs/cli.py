@@ -1,6 +1,6 @@
 """`flypend-gcs`: the ground station.
 
-    flypend-gcs [--link STR] [--mocap HOST:PORT] [--mocap-source IP]
+    flypend-gcs [--link STR] [--mocap HOST:PORT] [--mocap-source IP[:PORT]]
                 [--vehicle-object NAME] [--pendulum-object NAME] [--controller adrc|lqr]
                 [--mission NAME|FILE] [--config FILE] [--rerun MODE] [--signing-key KEY]
                 [--duration S] [--no-pendulum] [--sim [--latency PROFILE] [--seed N]]
@@ -50,7 +50,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="HOST:PORT",
         help="where to receive the Vicon UDP stream (default 0.0.0.0:51001)",
     )
-    p.add_argument("--mocap-source", metavar="IP", help="accept mocap datagrams only from this IP")
+    p.add_argument(
+        "--mocap-source",
+        metavar="IP[:PORT]",
+        help="accept mocap datagrams only from this sender (default: the first sender of the "
+        "vehicle or pendulum object, locked onto for the flight; others are counted)",
+    )
     p.add_argument(
         "--vehicle-object", metavar="NAME", help="mocap object of the vehicle (default quad)"
     )

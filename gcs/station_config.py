@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from motion_capture.addresses import parse_host_port
+from motion_capture.addresses import SourceFilter, parse_host_port
 
 RERUN_MODES = ("auto", "spawn", "connect", "serve", "save", "off")
 MOCAP_TIME_BASES = ("frame", "arrival")
@@ -58,7 +58,8 @@ class StationConfig:
     # Endpoints.
     link: str = "udpin:0.0.0.0:14540"
     mocap_bind: str = "0.0.0.0:51001"
-    # Only accept mocap datagrams from this IP ("" = any sender).
+    # Only accept mocap datagrams from this sender: IP or IP:PORT ("" = the first sender of
+    # the configured objects, locked onto for the flight).
     mocap_source: str = ""
     # Commands (SET_ATTITUDE_TARGET) per second.
     link_rate_hz: float = 50.0
@@ -123,6 +124,11 @@ class StationConfig:
         if not self.link.strip():
             raise ValueError("link must be a pymavlink connection string")
         parse_host_port(self.mocap_bind)
+        if self.mocap_source:
+            try:
+                SourceFilter(self.mocap_source)
+            except ValueError as exc:
+                raise ValueError(f"mocap_source: {exc}") from None
         for name in (
             "link_rate_hz",
             "mocap_rate_hz",

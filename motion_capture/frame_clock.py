@@ -79,6 +79,17 @@ class FrameClock:
         self.lag_s = t_recv_s - stamp
         return stamp
 
+    def peek(self, frame_number: int, t_recv_s: float) -> float:
+        """The stamp `stamp` would give, without taking the frame into the clock: a frame
+        that may be refused (`gcs.mocap_gate`) must not move the clock first."""
+        last = self._last_number
+        if last is None:
+            return t_recv_s
+        step = (frame_number - last) & _U32
+        if step == 0 or step >= _HALF_RANGE or step * self.period_s > self.max_gap_s:
+            return t_recv_s
+        return min(self._offset_s + (self._count + step) * self.period_s, t_recv_s)
+
     @property
     def measured_period_s(self) -> float | None:
         """Median arrival time per frame over the last 256 frames; None before 32."""

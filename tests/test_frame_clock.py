@@ -1,5 +1,7 @@
 """`FrameClock`: frame numbers and arrival times in, the times the frames were taken out."""
 
+import random
+
 import numpy as np
 import pytest
 
@@ -114,3 +116,17 @@ def test_a_tracker_restart_starts_the_clock_over_at_the_arrival(jump):
 def test_bad_settings_are_refused():
     with pytest.raises(ValueError, match="nominal_period_s"):
         FrameClock(0.0)
+
+
+def test_peek_is_the_stamp_without_moving_the_clock():
+    rnd = random.Random(5)
+    clock, twin = FrameClock(0.01), FrameClock(0.01)
+    t = 0.0
+    number = 100
+    for _ in range(2000):
+        t += 0.01 + rnd.uniform(0.0, 0.004)
+        number = rnd.choice([number + 1, number + 3, number - 7, rnd.getrandbits(32)])
+        number &= 0xFFFFFFFF
+        peeked = clock.peek(number, t)
+        clock.peek(rnd.getrandbits(32), t)  # a refused frame: peeked and dropped
+        assert peeked == clock.stamp(number, t) == twin.stamp(number, t)

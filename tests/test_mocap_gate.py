@@ -1,0 +1,215 @@
+"""The mocap plausibility gate: absurd frames never get through nor become the reference,
+and a vehicle that is really there is accepted again after any gap."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gcs.mocap_gate import GateLimits, MocapGate, RejectionLog, RoomBox
+from gcs.station_config import Geofence
+
+DT_S = 0.01
+LEVEL = (1.0, 0.0, 0.0, 0.0)
+HOVER = (0.0, 0.0, 0.8)
+
+
+def _gate(**limits) -> MocapGate:
+    room = RoomBox.around(Geofence(), floor_z_m=0.0, margin_m=1.0)
+    return MocapGate(room, pendulum_length_m=0.39, limits=GateLimits(**limits))
+
+
+def _hover(gate: MocapGate, n: int, t0_s: float = 0.0, pos=HOVER, rs=(0.0, 0.0)) -> float:
+    """n frames of a still vehicle from t0_s; the time of the next frame."""
+    t = t0_s
+    for _ in range(n):
+        gate.check(t, pos, LEVEL, rs)
+        t += DT_S
+    return t
+
+
+def test_the_first_frames_are_confirmed_then_accepted():
+    gate = _gate()
+    verdicts = [gate.check(i * DT_S, HOVER, LEVEL, (0.0, 0.0)) for i in range(8)]
+    assert [v.accepted for v in verdicts] == [False] * 5 + [True] * 3
+    assert {v.reason for v in verdicts[:5]} == {"acquiring"}
+    assert gate.counters.acquiring == 5 and gate.counters.accepted == 3
+    assert gate.counters.implausible == 0
+    assert verdicts[-1].pendulum_ok
+
+
+def test_a_single_absurd_frame_is_rejected_and_does_not_poison_the_next():
+    gate = _gate()
+    t = _hover(gate, 20)
+    bad = gate.check(t, (1e305, 1e305, 1e305), LEVEL, (0.0, 0.0))
+    assert not bad.accepted and bad.reason == "out_of_bounds"
+    assert "1e+305" in bad.detail and len(bad.detail) < 120  # never 300 digits
+    good = gate.check(t + DT_S, HOVER, LEVEL, (0.0, 0.0))
+    assert good.accepted and good.pendulum_ok
+
+
+@pytest.mark.parametrize(
+    ("pos", "quat", "reason"),
+    [
+        ((0.0, 0.0, 0.85), LEVEL, "position_jumps"),  # 5 cm in 10 ms (with no velocity)
+        ((0.3, 0.0, 0.8), LEVEL, "position_jumps"),  # 30 m/s
+        ((0.0, 0.0, 0.8), (0.0, 1.0, 0.0, 0.0), "attitude_jumps"),  # upside down in 10 ms
+        ((0.0, 0.0, 0.8), (0.9, 0.0, 0.0, 0.0), "bad_quaternions"),
+        ((0.0, 0.0, -1.5), LEVEL, "out_of_bounds"),  # under the floor
+        ((4.5, 0.0, 0.8), LEVEL, "out_of_bounds"),  # beyond the fence and its margin
+        ((math.nan, 0.0, 0.8), LEVEL, "out_of_bounds"),
+    ],
+)
+def test_implausible_frames_are_counted_by_reason(pos, quat, reason):
+    gate = _gate()
+    t = _hover(gate, 10)
+    verdict = gate.check(t, pos, quat, None)
+    assert not verdict.accepted and verdict.reason == reason
+    assert getattr(gate.counters, reason) == 1 and gate.counters.implausible == 1
+
+
+def test_a_vehicle_moving_fast_but_physically_is_accepted():
+    """3 m/s with 20 m/s² of acceleration and 0.5 mm of noise: nothing rejected."""
+    gate = _gate()
+    import random
+
+    rnd = random.Random(1)
+    rejected = 0
+    for i in range(600):
+        t = i * DT_S
+        x = 0.5 * 20.0 * min(t, 0.15) ** 2 + 3.0 * max(t - 0.15, 0.0)
+        x = min(x, 3.0)
+        pos = (x + rnd.gauss(0, 5e-4), rnd.gauss(0, 5e-4), 0.8 + rnd.gauss(0, 5e-4))
+        yaw = 2.0 * t  # 2 rad/s
+        quat = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+        if not gate.check(t, pos, quat, (0.01, 0.0)).accepted:
+            rejected += 1
+    assert rejected == gate.counters.acquiring == 5
+    assert gate.counters.implausible == 0
+
+
+def test_a_burst_of_random_frames_never_becomes_the_track():
+    """300 random frames inside the room (3 s of them, so the genuine track goes stale):
+    not one accepted; the genuine vehicle afterwards is, within the confirmation frames."""
+    import random
+
+    rnd = random.Random(7)
+    gate = _gate()
+    t = _hover(gate, 20)
+    for _ in range(300):
+        pos = (rnd.uniform(-3.5, 3.5), rnd.uniform(-3.5, 3.5), rnd.uniform(0.0, 3.5))
+        assert not gate.check(t, pos, LEVEL, None).accepted
+        t += DT_S
+    verdicts = [gate.check(t + i * DT_S, HOVER, LEVEL, None).accepted for i in range(8)]
+    assert verdicts == [False] * 5 + [True] * 3
+    assert gate.counters.reacquired == 1
+
+
+def test_a_real_jump_is_reacquired_after_the_stale_time_not_locked_out():
+    """The tracker re-fits the body 30 cm away and stays there: refused for ~0.15 s, then
+    confirmed and accepted (well inside the 0.5 s mocap-loss failsafe)."""
+    gate = _gate()
+    t = _hover(gate, 20)
+    moved = (0.3, 0.0, 0.8)
+    first_accepted = None
+    for i in range(60):
+        if gate.check(t + i * DT_S, moved, LEVEL, None).accepted:
+            first_accepted = i
+            break
+    assert first_accepted is not None
+    assert first_accepted * DT_S < 0.25
+    assert gate.counters.position_jumps >= 10
+
+
+def test_a_gap_in_the_stream_is_ridden_through():
+    """No frames for 80 ms (less than the stale time): the next one is checked against
+    the prediction with the grown bound, and accepted."""
+    gate = _gate()
+    t = _hover(gate, 20)
+    assert gate.check(t + 0.08, (0.02, 0.0, 0.8), LEVEL, None).accepted
+
+
+def test_a_second_sender_5_cm_off_interleaved_is_rejected():
+    gate = _gate()
+    t = _hover(gate, 20)
+    off = (0.05, 0.0, 0.8)
+    results = []
+    for i in range(100):
+        pos = HOVER if i % 2 == 0 else off
+        results.append(gate.check(t + i * DT_S / 2, pos, LEVEL, None).accepted)
+    assert all(results[0::2]) and not any(results[1::2])
+
+
+def test_pendulum_out_of_reach_is_dropped_but_the_vehicle_kept():
+    gate = _gate()
+    t = _hover(gate, 20)
+    verdict = gate.check(t, HOVER, LEVEL, (5.0, 0.0))
+    assert verdict.accepted and not verdict.pendulum_ok
+    assert gate.counters.pendulum_implausible == 1
+    assert gate.check(t + DT_S, HOVER, LEVEL, (0.0, 0.0)).pendulum_ok
+
+
+def test_bad_limits_are_refused():
+    with pytest.raises(ValueError, match="max_speed_m_s"):
+        GateLimits(max_speed_m_s=0.0)
+
+
+finite = st.floats(allow_nan=True, allow_infinity=True, width=64)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    junk=st.lists(
+        st.tuples(st.tuples(finite, finite, finite), st.tuples(finite, finite, finite, finite)),
+        min_size=1,
+        max_size=20,
+    ),
+)
+def test_any_junk_between_genuine_frames_leaves_the_track_intact(junk):
+    """Whatever comes in between (NaN, inf, 1e308, anything), the genuine frames go on
+    being accepted: junk is never the reference, and junk far from the track is refused."""
+    gate = _gate()
+    t = _hover(gate, 20)
+    for pos, quat in junk:
+        verdict = gate.check(t, pos, quat, None)
+        if verdict.accepted:
+            # Only a pose the real vehicle could have had 10 ms later gets through.
+            assert math.dist(pos, HOVER) <= 10.0 * DT_S + 0.02 + 1e-9
+        t += DT_S / 20
+        assert gate.check(t, HOVER, LEVEL, None).accepted
+        t += DT_S
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    burst=st.lists(st.tuples(finite, finite, finite), min_size=1, max_size=60),
+    gap_s=st.floats(0.0, 2.0),
+)
+def test_after_any_burst_and_gap_the_vehicle_is_reacquired(burst, gap_s):
+    gate = _gate()
+    t = _hover(gate, 20)
+    for pos in burst:
+        gate.check(t, pos, LEVEL, None)
+        t += DT_S
+    t += gap_s
+    accepted = [gate.check(t + i * DT_S, HOVER, LEVEL, None).accepted for i in range(12)]
+    assert accepted[-1] and all(accepted[6:])
+
+
+def test_rejection_log_is_rate_limited():
+    log = RejectionLog(interval_s=1.0)
+    gate = _gate()
+    _hover(gate, 10)
+    bad = gate.check(0.2, (1e308, 0.0, 0.0), LEVEL, None)
+    lines = [log.note(0.2 + i * 0.01, bad) for i in range(300)]
+    said = [line for line in lines if line is not None]
+    assert len(said) == 3  # the first at once, then one a second
+    assert said[0].startswith("mocap frame rejected (out of bounds)")
+    assert "more mocap frames rejected" in said[1]
+    assert log.note(3.5, bad) is not None  # a second since the last line
+    assert log.note(3.6, bad) is None
+    assert log.flush(3.7) is None
+    assert log.flush(3.7, force=True) == "1 more mocap frames rejected in 0.2 s (out of bounds 1)"
