@@ -51,6 +51,7 @@ from gcs.loop_scheduling import take_realtime_priority
 from gcs.metrics import FlightLog, compute_metrics, pendulum_tilt_from_rs
 from gcs.mission import MAV_CMD_USER_1, KnockSchedule, knock_command_params, start_position
 from gcs.mocap_gate import GateLimits, MocapGate, RejectionLog, RoomBox
+from gcs.run_health import CounterWatch, anomalies, counters_of, describe
 from gcs.scenarios import Scenario
 from gcs.supervisor import Action, Event, LinkState, Output, Phase, Supervisor
 from gcs.telemetry import TelemetryFrame
@@ -66,6 +67,9 @@ OBJECT_CHECK_S = 3.0
 RATE_TOLERANCE = 0.1
 # Seconds the link keeps being polled after the end, so the last ACKs reach the tlog.
 DRAIN_S = 0.3
+# Exit status of a flight that went well but left some run files incomplete (a full disk).
+EXIT_INCOMPLETE_FILES = 3
+HEALTH_FILE = "health.json"
 
 
 class StationError(Exception):
@@ -98,6 +102,10 @@ class FlightResult:
     setpoint_ages_s: np.ndarray = field(default_factory=lambda: np.empty(0))
     vehicle_armed: bool = False  # at the end: the last heartbeat, or a newer arm/disarm ACK
     vehicle_landed_state: int = 0  # MAV_LANDED_STATE at the end (1 on the ground)
+    # Every counter of the flight (health.json) and the run files left incomplete: name ->
+    # what happened to it.
+    health: dict[str, Any] = field(default_factory=dict)
+    incomplete_files: dict[str, str] = field(default_factory=dict)
 
 
 def make_controller(config: FlypendConfig) -> Any:
@@ -157,6 +165,15 @@ class GroundStation:
             cfg.control.pendulum_length_m,
         )
         self._rejections = RejectionLog()
+        self._watch = CounterWatch(
+            {
+                "mocap receiver": lambda: getattr(self.mocap, "counters", None),
+                "mocap gate": lambda: self.gate.counters,
+                "link": lambda: getattr(self.link, "counters", None),
+            }
+        )
+        self._foreign_reported = 0
+        self._write_errors_reported: set[str] = set()
         self.telemetry = telemetry
         self.events = (
             EventLog(settings.run_files.events, echo=settings.echo)
@@ -271,6 +288,8 @@ class GroundStation:
                 self.link.poll(now)
                 t_s = self._station_time(now)
                 self._poll_engage(now)
+                if self._watch.due(t_s):
+                    self._watch_health(t_s)
                 if self._stop_requests == 1 and not sup.interrupted:
                     sup.interrupt()
                 limit = self.settings.max_wall_s
@@ -303,6 +322,41 @@ class GroundStation:
             self._event(t_s, "warn", f"no mocap frames yet on {self._mocap_address()}{detail}")
         if self.link.status.last_heartbeat_s is None:
             self._event(t_s, "warn", f"no vehicle heartbeat yet on {self.link_description()}")
+
+    def _watch_health(self, t_s: float) -> None:
+        """Once a second: counters that grew, new foreign mocap senders, failed writes."""
+        for line in self._watch.changes(t_s):
+            self._event(t_s, "warn", line)
+        line = self._rejections.flush(t_s)
+        if line is not None:
+            self._event(t_s, "warn", line)
+        tracker = getattr(self.mocap, "tracker", None)
+        foreign = getattr(tracker, "foreign_senders", ())
+        if len(foreign) > self._foreign_reported:
+            new = ", ".join(_address_text(a) for a in foreign[self._foreign_reported :])
+            self._foreign_reported = len(foreign)
+            stream = _address_text(tracker.sender) if tracker.sender else "none yet"
+            self._event(
+                t_s,
+                "warn",
+                f"mocap frames from another sender ignored: {new} (the stream is {stream};"
+                " --mocap-source IP:PORT picks one)",
+            )
+        for error in self._write_errors():
+            if error not in self._write_errors_reported:
+                self._write_errors_reported.add(error)
+                self._event(t_s, "warn", f"cannot write {error}: flying on, the file is incomplete")
+
+    def _write_errors(self) -> list[str]:
+        """What failed to be written during the flight so far (a full disk)."""
+        errors = [
+            getattr(self.link, "tlog_error", None),
+            self.events.write_error if self.events is not None else None,
+            self.frames.store.write_error,
+            self.log.rows.write_error,
+            self.setpoint_ages.write_error,
+        ]
+        return [e for e in errors if isinstance(e, str)]
 
     def _mocap_address(self) -> str:
         address = getattr(self.mocap, "address", None)
@@ -698,26 +752,39 @@ class GroundStation:
         metrics = compute_metrics(self.log, self.mission) if len(self.log) else None
         setpoint_ages_s = self.setpoint_ages.column("age_s")
         timing = timing_summary(self.frames, setpoint_ages_s)
-        timing["mocap"] = _as_dict(getattr(self.mocap, "counters", None))
-        timing["link"] = _as_dict(getattr(self.link, "counters", None))
+        health = self._health()
+        timing["mocap"] = health["mocap_receiver"]
+        timing["link"] = health["link"]
         exit_code = sup.exit_code
         balanced = metrics is not None and bool(metrics.get("balanced"))
         if exit_code == 0 and self.require_pendulum and not balanced:
             exit_code = 1
+        t_end = self.now_s()
+        self._log_counters(t_end)
         files = self.settings.run_files
+        incomplete: dict[str, str] = {}
         if files is not None:
-            self.frames.save(files.frames)
+            self._save(files.frames, self.frames.save, incomplete)
             if metrics is not None:
-                write_json(files.metrics, metrics)
-            write_json(
-                files.folder / "timing.json",
-                {k: v for k, v in timing.items() if not isinstance(v, dict)},
-            )
-        # The run's files are written: the spill files go (frames' went in save()).
-        self.log.load_spill()
-        self.setpoint_ages.load_spill()
+                self._save(files.metrics, lambda p: write_json(p, metrics), incomplete)
+            flat = {k: v for k, v in timing.items() if not isinstance(v, dict)}
+            self._save(files.folder / "timing.json", lambda p: write_json(p, flat), incomplete)
+            incomplete.update(self._incomplete_during_flight(files))
+            health["incomplete_files"] = dict(incomplete)
+            self._save(files.folder / HEALTH_FILE, lambda p: write_json(p, health), incomplete)
+            health["incomplete_files"] = dict(incomplete)
+            if incomplete:
+                listed = "; ".join(f"{name} ({why})" for name, why in incomplete.items())
+                self._event(t_end, "error", f"incomplete run files: {listed}")
+        # The run's files are written: the spill files go, except those that hold rows a
+        # file could not be written with.
+        self.frames.store.load_spill(delete="frames.npz" not in incomplete)
+        self.log.load_spill(delete="metrics.json" not in incomplete)
+        self.setpoint_ages.load_spill(delete="timing.json" not in incomplete)
         if self.events is not None:
             self.events.close()
+        if exit_code == 0 and incomplete:
+            exit_code = EXIT_INCOMPLETE_FILES
         return FlightResult(
             exit_code=exit_code,
             phase=sup.phase,
@@ -732,7 +799,67 @@ class GroundStation:
             setpoint_ages_s=setpoint_ages_s,
             vehicle_armed=self._link_state(self.clock()).armed,
             vehicle_landed_state=int(self.link.status.landed_state),
+            health=health,
+            incomplete_files=incomplete,
         )
+
+    def _health(self) -> dict[str, Any]:
+        """Every counter of the flight, by group (health.json, the summary)."""
+        tracker = getattr(self.mocap, "tracker", None)
+        sender = getattr(tracker, "sender", None)
+        return {
+            "mocap_receiver": counters_of(getattr(self.mocap, "counters", None)),
+            "mocap_sender": _address_text(sender) if sender else None,
+            "mocap_foreign_senders": [
+                _address_text(a) for a in getattr(tracker, "foreign_senders", ())
+            ],
+            "mocap_gate": counters_of(self.gate.counters),
+            "link": counters_of(getattr(self.link, "counters", None)),
+            "write_errors": self._write_errors(),
+        }
+
+    def _log_counters(self, t_s: float) -> None:
+        """One events.log line per group of counters with anything unusual in it."""
+        line = self._rejections.flush(t_s, force=True)
+        if line is not None:
+            self._event(t_s, "warn", line)
+        groups = {
+            "mocap receiver": getattr(self.mocap, "counters", None),
+            "mocap gate": self.gate.counters,
+            "link": getattr(self.link, "counters", None),
+        }
+        for name, counters in groups.items():
+            values = counters_of(counters)
+            if anomalies(values):
+                self._event(t_s, "warn", f"{name} counters: {describe(values)}")
+
+    def _save(self, path: Path, write: Callable[[Path], None], incomplete: dict) -> None:
+        """Write one run file; a failure (a full disk) is noted, never raised."""
+        try:
+            write(path)
+        except OSError as exc:
+            incomplete[path.name] = f"not written: {exc.strerror or exc}"
+
+    def _incomplete_during_flight(self, files: RunFiles) -> dict[str, str]:
+        """The files written while flying whose writes failed, and why."""
+        out: dict[str, str] = {}
+        tlog_error = getattr(self.link, "tlog_error", None)
+        if tlog_error:
+            out[files.tlog.name] = f"cut short: {tlog_error}"
+        if self.events is not None and self.events.write_error:
+            lost = self.events.lines_lost
+            out[files.events.name] = f"{lost} lines missing: {self.events.write_error}"
+        telemetry = self.telemetry
+        sink = getattr(telemetry, "sink", None)
+        if getattr(sink, "kind", None) == "save":
+            name = Path(sink.target).name
+            if getattr(telemetry, "last_error", None):
+                out[name] = f"recording failed: {telemetry.last_error}"
+            elif getattr(telemetry, "dropped", 0):
+                out[name] = f"{telemetry.dropped} frames dropped"
+            elif out and Path(sink.target).parent.resolve() == files.folder.resolve():
+                out[name] = "written to the same full disk: may be cut short"
+        return out
 
     @staticmethod
     def _fileno(obj: Any) -> int | None:
@@ -746,14 +873,10 @@ class GroundStation:
 _RERUN_LEVELS = {"info": "INFO", "warn": "WARN", "error": "ERROR"}
 
 
-def _as_dict(counters: Any) -> dict[str, Any]:
-    if counters is None:
-        return {}
-    if hasattr(counters, "as_dict"):
-        return counters.as_dict()
-    if dataclasses.is_dataclass(counters):
-        return dataclasses.asdict(counters)
-    return {}
+def _address_text(address: tuple) -> str:
+    host, port = address[0], address[1]
+    host = f"[{host}]" if ":" in host else host
+    return f"{host}:{port}" if port is not None else host
 
 
 def open_run(runs_dir: str | Path) -> RunFiles:

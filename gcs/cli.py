@@ -6,7 +6,9 @@
                 [--duration S] [--no-pendulum] [--sim [--latency PROFILE] [--seed N]]
 
 Exit status: 0 the mission was flown and landed (with the pendulum balanced), 1 a
-failsafe, a fall or an abort, 2 bad usage, 130 interrupted (Ctrl-C: lands first).
+failsafe, a fall or an abort, 2 bad usage, 3 flown and landed but some run files could
+not be written whole (a full disk: the summary lists them), 130 interrupted (Ctrl-C:
+lands first).
 """
 
 from __future__ import annotations
@@ -204,7 +206,11 @@ def run(argv: Sequence[str] | None = None) -> int:
         return 1
     _print_summary(result, mission, run_files)
     if plan.telemetry_sink.startswith("save="):
-        print(f"recording: rerun {plan.telemetry_sink.removeprefix('save=')}")
+        rrd = Path(plan.telemetry_sink.removeprefix("save="))
+        if rrd.name in result.incomplete_files:
+            print(f"recording: {rrd} is incomplete ({result.incomplete_files[rrd.name]})")
+        else:
+            print(f"recording: rerun {rrd}")
     return result.exit_code
 
 
@@ -224,6 +230,21 @@ def _print_summary(result: Any, mission: Any, run_files: Any) -> None:
             print(f"  {key:<18} {_fmt(value)}")
     else:
         print(f"no metrics: mission {mission.name!r} did not start")
+    from gcs.run_health import describe
+
+    for group in ("mocap_receiver", "mocap_gate", "link"):
+        counters = result.health.get(group)
+        if counters:
+            print(f"{group.replace('_', ' ')}: {describe(counters)}")
+    sender = result.health.get("mocap_sender")
+    foreign = result.health.get("mocap_foreign_senders")
+    if sender or foreign:
+        others = f"; ignored: {', '.join(foreign)}" if foreign else ""
+        print(f"mocap sender: {sender or 'none'}{others}")
+    if result.incomplete_files:
+        print("INCOMPLETE run files (the flight went on; these are cut short or missing):")
+        for name, why in result.incomplete_files.items():
+            print(f"  {name:<18} {why}")
     t = result.timing
     if t.get("frames"):
         print(

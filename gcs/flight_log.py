@@ -7,6 +7,9 @@ runs/<YYYYmmdd-HHMMSS>/
     events.log      one line per supervisor event: time, level, phase, text
     frames.npz      per-frame loop timing and what the station measured and commanded
     metrics.json    the metrics of specs/scenarios.md (missions with a name or file)
+    timing.json     the loop's compute time, frame age and jitter (median, p99, max)
+    health.json     every counter of the mocap receiver, the plausibility gate and the
+                    link, the mocap sender locked onto, and the files left incomplete
     *.spill         only during a flight (or after a crash): the per-frame rows beyond the
                     one block kept in memory, raw float64 (`gcs.frame_store.read_spill`):
                     frames.spill (FRAME_COLUMNS), flight_log.spill
@@ -16,12 +19,16 @@ runs/<YYYYmmdd-HHMMSS>/
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
 import math
+import os
+import sys
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, BinaryIO, TextIO
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -82,25 +89,51 @@ class RunFiles:
 
 
 class EventLog:
-    """Append-only text log, flushed per line so that a crash loses nothing."""
+    """Append-only text log, flushed per line so that a crash loses nothing.
+
+    A write that fails (a full disk) never reaches the caller: the log says so once on
+    `echo` (or stderr), stops writing the file, and keeps echoing; `write_error` and
+    `lines_lost` tell the end-of-run summary that the file is incomplete.
+    """
 
     def __init__(self, path: str | Path, echo: TextIO | None = None) -> None:
         self.path = Path(path)
         self._fh = open(self.path, "a", encoding="utf-8")  # noqa: SIM115 (closed in close())
         self._echo = echo
         self.count = 0
+        self.write_error: str | None = None
+        self.lines_lost = 0
 
     def write(self, t_s: float, level: str, phase: str, text: str) -> None:
         line = f"{t_s:9.3f} {level:<5} [{phase}] {text}"
-        self._fh.write(line + "\n")
-        self._fh.flush()
+        if self.write_error is None:
+            try:
+                self._fh.write(line + "\n")
+                self._fh.flush()
+            except OSError as exc:
+                self._failed(exc)
+        if self.write_error is not None:
+            self.lines_lost += 1
         self.count += 1
         if self._echo is not None:
             print(f"flypend-gcs: {line.strip()}", file=self._echo, flush=True)
 
+    def _failed(self, exc: OSError) -> None:
+        self.write_error = f"{self.path}: {exc.strerror or exc}"
+        with contextlib.suppress(OSError):
+            self._fh.close()
+        print(
+            f"flypend-gcs: cannot write {self.write_error}; events from here on are only printed",
+            file=self._echo or sys.stderr,
+            flush=True,
+        )
+
     def close(self) -> None:
         if not self._fh.closed:
-            self._fh.close()
+            try:
+                self._fh.close()
+            except OSError as exc:
+                self._failed(exc)
 
 
 def read_events(path: str | Path) -> list[tuple[float, str, str, str]]:
@@ -154,9 +187,10 @@ class FrameRecorder:
         return self.store.column(name)
 
     def save(self, path: str | Path) -> None:
+        """Write frames.npz (whole or not at all: `atomic_write`); OSError if it fails."""
         a = self.array()
-        np.savez_compressed(path, **{name: a[:, i] for i, name in enumerate(FRAME_COLUMNS)})
-        self.store.load_spill()
+        with atomic_write(path) as fh:
+            np.savez_compressed(fh, **{name: a[:, i] for i, name in enumerate(FRAME_COLUMNS)})
 
 
 def timing_summary(
@@ -191,6 +225,25 @@ def timing_summary(
     return out
 
 
+@contextlib.contextmanager
+def atomic_write(path: str | Path) -> Iterator[BinaryIO]:
+    """A binary file that appears at `path` only once everything was written and synced;
+    on an error (a full disk) the partial file is removed and the OSError raised, so a
+    truncated file never stands where a complete one is expected."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".partial")
+    try:
+        with open(tmp, "wb") as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+
+
 def write_json(path: str | Path, data: dict[str, Any]) -> None:
     def clean(value: Any) -> Any:
         if isinstance(value, float) and not math.isfinite(value):
@@ -199,6 +252,6 @@ def write_json(path: str | Path, data: dict[str, Any]) -> None:
             return clean(value.item())
         return value
 
-    Path(path).write_text(
-        json.dumps({k: clean(v) for k, v in data.items()}, indent=2) + "\n", encoding="utf-8"
-    )
+    text = json.dumps({k: clean(v) for k, v in data.items()}, indent=2) + "\n"
+    with atomic_write(path) as fh:
+        fh.write(text.encode("utf-8"))

@@ -18,6 +18,7 @@ spill file left by a crashed run.
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -59,6 +60,9 @@ class FrameStore:
         self._fill = 0  # rows used in the live block
         self._spilled = 0  # rows in the spill file, all older than the kept ones
         self._spill_fh: BinaryIO | None = None
+        self._memory_only = False
+        # Set when a spill write failed (a full disk): the flight goes on in memory.
+        self.write_error: str | None = None
 
     # ------------------------------------------------------------------ writing
 
@@ -72,18 +76,35 @@ class FrameStore:
             self._block_full()
 
     def _block_full(self) -> None:
-        if self.spill_path is None:
+        if self.spill_path is None or self._memory_only:
             self._keep(self._block)
             self._block = np.empty_like(self._block)
         else:
-            if self._spill_fh is None:
-                # A new file for the first block, appended to after a close().
-                mode = "ab" if self._spilled else "wb"
-                self._spill_fh = open(self.spill_path, mode)  # noqa: SIM115 (closed in close())
-            self._block.tofile(self._spill_fh)
-            self._spill_fh.flush()
-            self._spilled += self.block_rows
+            try:
+                if self._spill_fh is None:
+                    # A new file for the first block, appended to after a close().
+                    mode = "ab" if self._spilled else "wb"
+                    self._spill_fh = open(self.spill_path, mode)  # noqa: SIM115 (closed in close())
+                self._block.tofile(self._spill_fh)
+                self._spill_fh.flush()
+            except OSError as exc:  # a full disk: keep the rows in memory from here on
+                self._spill_failed(exc)
+            else:
+                self._spilled += self.block_rows
         self._fill = 0
+
+    def _spill_failed(self, exc: OSError) -> None:
+        """The rows already spilled stay in the file (`_spilled` counts only whole blocks
+        written, so a torn block is never read); this block and all later ones are kept in
+        memory, as without a spill path. `write_error` says what happened."""
+        self.write_error = f"{self.spill_path}: {exc.strerror or exc}"
+        if self._spill_fh is not None:
+            with contextlib.suppress(OSError):
+                self._spill_fh.close()
+            self._spill_fh = None
+        self._keep(self._block)
+        self._block = np.empty_like(self._block)
+        self._memory_only = True
 
     def _keep(self, rows: np.ndarray) -> None:
         if len(rows):
@@ -154,8 +175,9 @@ class FrameStore:
 
     # ------------------------------------------------------------------ the end
 
-    def load_spill(self) -> None:
-        """Bring the spilled rows back into memory and delete the spill file.
+    def load_spill(self, *, delete: bool = True) -> None:
+        """Bring the spilled rows back into memory and delete the spill file (unless
+        `delete` is False: the file whose rows could not be saved elsewhere stays).
 
         From then on the store keeps all rows in memory (as without a spill path): the end
         of a flight, once its files are written, when its results are still wanted.
@@ -165,7 +187,8 @@ class FrameStore:
         spilled = self._read_spilled() if self._spilled else None
         self.close()
         path, self.spill_path = self.spill_path, None
-        path.unlink(missing_ok=True)
+        if delete:
+            path.unlink(missing_ok=True)
         if spilled is not None:
             self._kept = [spilled, *self._kept]
             self._kept_rows += len(spilled)

@@ -157,6 +157,7 @@ class MavLink:
             )
 
         self._tlog: io.BufferedWriter | None = None
+        self.tlog_error: str | None = None  # the first failed tlog write (a full disk)
         self._tlog_setpoints: list[tuple[float, bytes]] = []  # (wall time sent, frame)
         self.tlog_path = Path(tlog_path) if tlog_path is not None else None
         if self.tlog_path is not None:
@@ -310,7 +311,10 @@ class MavLink:
         )
         self.counters.heartbeats_sent += 1
         if self._tlog is not None:
-            self._tlog.flush()
+            try:
+                self._tlog.flush()
+            except OSError as exc:
+                self._tlog_failed(exc)
 
     def _dispatch(self, msg: Any, now_s: float) -> None:
         mtype = msg.get_type()
@@ -389,14 +393,31 @@ class MavLink:
         if self._tlog_setpoints:
             self._flush_setpoint_tlog()
         usec = int(time.time() * 1.0e6) & ~3
-        self._tlog.write(struct.pack(">Q", usec) + bytes(frame))
+        try:
+            self._tlog.write(struct.pack(">Q", usec) + bytes(frame))  # type: ignore[union-attr]
+        except (OSError, AttributeError) as exc:  # AttributeError: it failed just before
+            self._tlog_failed(exc)
 
     def _flush_setpoint_tlog(self) -> None:
         """Write the set-points sent since the last tlog write (stamped when sent)."""
         pending, self._tlog_setpoints = self._tlog_setpoints, []
-        write = self._tlog.write  # type: ignore[union-attr]
-        for sent_s, frame in pending:
-            write(struct.pack(">Q", int(sent_s * 1.0e6) & ~3) + frame)
+        try:
+            write = self._tlog.write  # type: ignore[union-attr]
+            for sent_s, frame in pending:
+                write(struct.pack(">Q", int(sent_s * 1.0e6) & ~3) + frame)
+        except (OSError, AttributeError) as exc:
+            self._tlog_failed(exc)
+
+    def _tlog_failed(self, exc: Exception) -> None:
+        """A tlog write failed (a full disk): the tlog stops there, the link goes on.
+        `tlog_error` tells the station, which warns and reports the file incomplete."""
+        if isinstance(exc, OSError) and self.tlog_error is None:
+            self.tlog_error = f"{self.tlog_path}: {exc.strerror or exc}"
+        tlog, self._tlog = self._tlog, None
+        self._tlog_setpoints = []
+        if tlog is not None:
+            with contextlib.suppress(OSError):
+                tlog.close()
 
     def _target(self) -> tuple[int, int]:
         if self.vehicle is None:
@@ -731,7 +752,11 @@ class MavLink:
         if self._tlog is not None:
             if self._tlog_setpoints:
                 self._flush_setpoint_tlog()
-            self._tlog.close()
+            try:
+                if self._tlog is not None:
+                    self._tlog.close()
+            except OSError as exc:
+                self._tlog_failed(exc)
             self._tlog = None
         if self.signed:
             with contextlib.suppress(OSError):

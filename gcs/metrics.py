@@ -148,9 +148,10 @@ class FlightLog:
         """The rows: `len(rows)`, `rows[i]` (a tuple in column order), `rows.array()`."""
         return self._store
 
-    def load_spill(self) -> None:
-        """Bring spilled rows back into memory and delete the spill file (end of a flight)."""
-        self._store.load_spill()
+    def load_spill(self, *, delete: bool = True) -> None:
+        """Bring spilled rows back into memory and delete the spill file (end of a flight;
+        `delete=False` leaves it where the rows could not be saved elsewhere)."""
+        self._store.load_spill(delete=delete)
         self.spill_path = None
 
     @property
