@@ -49,7 +49,13 @@ from gcs.frame_wait import FrameWait
 from gcs.link import ARDUCOPTER_MODE_GUIDED_NOGPS, PX4_MAIN_MODE_OFFBOARD
 from gcs.loop_scheduling import take_realtime_priority
 from gcs.metrics import FlightLog, compute_metrics, pendulum_tilt_from_rs
-from gcs.mission import MAV_CMD_USER_1, KnockSchedule, knock_command_params, start_position
+from gcs.mission import (
+    MAV_CMD_USER_1,
+    KnockSchedule,
+    knock_command_params,
+    mission_problem,
+    start_position,
+)
 from gcs.mocap_gate import GateLimits, MocapGate, RejectionLog, RoomBox
 from gcs.run_health import CounterWatch, anomalies, counters_of, describe
 from gcs.scenarios import Scenario
@@ -926,6 +932,9 @@ def fly(plan: FlightPlan) -> FlightResult:
     from motion_capture.receiver import ViconReceiver
 
     config, files, st = plan.config, plan.run_files, plan.config.station
+    problem = mission_problem(plan.mission, st.geofence, landed_height_m=st.landed_height_m)
+    if problem is not None:
+        raise StationError(problem)
     sim = link = receiver = telemetry = None
     try:
         link_conn = "udpin:127.0.0.1:0" if plan.sim is not None else st.link

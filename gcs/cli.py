@@ -155,6 +155,13 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any, bytes | None]:
         mission = load_mission(args.mission or ("paper" if args.sim else "hover"), args.duration)
     except (ConfigError, ValueError) as exc:
         raise UsageError(str(exc)) from None
+    from gcs.mission import mission_problem
+
+    problem = mission_problem(
+        mission, config.station.geofence, landed_height_m=config.station.landed_height_m
+    )
+    if problem is not None:
+        raise UsageError(problem)
     key = None
     if args.signing_key is not None:
         from gcs.signing import parse_signing_key

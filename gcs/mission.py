@@ -193,6 +193,44 @@ def with_duration(mission: Scenario, duration_s: float) -> Scenario:
     )
 
 
+# The reference is checked this often, and this far inside the geofence's walls and
+# ceiling (the supervisor's landing clamp keeps the same margin).
+CHECK_STEP_S = 0.01
+FENCE_MARGIN_M = 0.1
+
+
+def mission_problem(
+    mission: Scenario, geofence: Any, *, floor_z_m: float = 0.0, landed_height_m: float = 0.15
+) -> str | None:
+    """Why `mission` cannot be flown inside `geofence` above the floor, or None.
+
+    The whole reference is sampled: it must stay `FENCE_MARGIN_M` inside the fence's walls
+    and ceiling, and above the height that counts as landed (`landed_height_m` over the
+    floor), so a way-point under the floor or across the room is refused before take-off.
+    """
+    x_lo, x_hi = geofence.x_m[0] + FENCE_MARGIN_M, geofence.x_m[1] - FENCE_MARGIN_M
+    y_lo, y_hi = geofence.y_m[0] + FENCE_MARGIN_M, geofence.y_m[1] - FENCE_MARGIN_M
+    z_lo, z_hi = floor_z_m + landed_height_m, geofence.z_max_m - FENCE_MARGIN_M
+    n = math.ceil(mission.duration_s / CHECK_STEP_S)
+    for i in range(n + 1):
+        t_s = min(i * CHECK_STEP_S, mission.duration_s)
+        x, y, z = (float(v) for v in mission.reference.sample(t_s).pos_m)
+        where = f"mission {mission.name!r} passes ({x:.3g}, {y:.3g}, {z:.3g}) m at t = {t_s:.2f} s"
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            return f"{where}: not a position"
+        if z < z_lo:
+            return (
+                f"{where}: below {z_lo:g} m, the height that counts as landed"
+                f" ({landed_height_m:g} m over the floor at {floor_z_m:g} m)"
+            )
+        if not (x_lo <= x <= x_hi and y_lo <= y <= y_hi and z <= z_hi):
+            return (
+                f"{where}: outside the geofence less {FENCE_MARGIN_M:g} m"
+                f" (x {x_lo:g}..{x_hi:g}, y {y_lo:g}..{y_hi:g}, z up to {z_hi:g} m)"
+            )
+    return None
+
+
 def start_position(mission: Scenario) -> tuple[float, float, float]:
     """Where the mission begins: its reference at time 0."""
     pos = mission.reference.sample(0.0).pos_m

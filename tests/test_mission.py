@@ -137,3 +137,56 @@ def test_knock_command_params_one_command_per_axis():
     (y, z) = knock_command_params(Knock(3.0, 0.02, (0.0, -3.0, 4.0)))
     assert y[:3] == pytest.approx((-0.012, 1.0, 0.0))
     assert z[:3] == pytest.approx((0.016, 2.0, 0.0))
+
+
+@pytest.mark.parametrize(
+    ("pos_m", "needle"),
+    [
+        ((0.0, 0.0, -0.5), "below 0.15 m, the height that counts as landed"),
+        ((100.0, 0.0, 0.8), "outside the geofence"),
+        ((0.0, 2.95, 0.8), "outside the geofence"),
+        ((0.0, 0.0, 2.95), "outside the geofence"),
+    ],
+)
+def test_missions_outside_the_fence_or_into_the_floor_are_refused(tmp_path, pos_m, needle):
+    from gcs.mission import mission_problem
+    from gcs.station_config import Geofence
+
+    path = tmp_path / "bad.toml"
+    path.write_text(
+        "duration_s = 10.0\n[[waypoints]]\npos_m = [0.0, 0.0, 0.8]\n"
+        f"[[waypoints]]\nt_s = 2.0\npos_m = [{pos_m[0]}, {pos_m[1]}, {pos_m[2]}]\n"
+    )
+    problem = mission_problem(load_mission(str(path)), Geofence())
+    assert problem is not None and needle in problem
+    assert "\n" not in problem
+
+
+def test_every_named_scenario_fits_the_default_fence():
+    from gcs.mission import mission_problem
+    from gcs.scenarios import SCENARIO_NAMES
+    from gcs.station_config import Geofence
+
+    for name in SCENARIO_NAMES:
+        assert mission_problem(load_mission(name), Geofence()) is None, name
+
+
+def test_cli_refuses_a_mission_into_the_floor_in_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    path = tmp_path / "floor.toml"
+    path.write_text(
+        "duration_s = 10.0\n[[waypoints]]\npos_m = [0.0, 0.0, 0.8]\n"
+        "[[waypoints]]\nt_s = 2.0\npos_m = [0.0, 0.0, -0.5]\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-m", "gcs.cli", "--mission", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "below 0.15 m" in proc.stderr, proc.stderr
+    assert not (tmp_path / "runs").exists()
