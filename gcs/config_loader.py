@@ -30,6 +30,10 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"cannot read config {path}: {exc.strerror or exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config {path} is not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:  # a binary file: tomllib reads UTF-8 text only
+        raise ConfigError(
+            f"config {path} is not a TOML text file (not UTF-8 at byte {exc.start})"
+        ) from None
 
 
 def build(cls: type[T], table: dict[str, Any] | None, where: str = "", base: T | None = None) -> T:

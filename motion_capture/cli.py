@@ -3,6 +3,11 @@
     flypend-mocap listen [--bind HOST:PORT] [--source IP] [--count N] [--json]
     flypend-mocap emit [--dest HOST:PORT] [--rate HZ] [--count N] [--noise paper|off] ...
 
+`emit` without --dest sends to the ground station's default port (127.0.0.1:51001) and
+says so on stderr; it also warns when a local listener (a running station) holds the
+destination port. A station that already streams from its tracker ignores the emitter
+(one sender per flight, `motion_capture.receiver`) and counts its frames as foreign.
+
 `listen` prints each frame's objects, the measured rate and the receiver's counters, and
 a counters summary when it stops (Ctrl-C, or after N frames). With --json, stdout has one
 JSON object per frame and line, `{"frame": N, "t_recv": s, "objects": {NAME: {"pos_m":
@@ -14,10 +19,12 @@ pendulum) so the listener, or a ground station, can be tried without the simulat
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import math
 import os
 import select
+import socket
 import sys
 import time
 from collections import deque
@@ -28,6 +35,7 @@ from typing import NoReturn, TextIO
 import numpy as np
 
 from motion_capture import frames
+from motion_capture.addresses import resolve_udp
 from motion_capture.emitter import MocapNoise, MocapSampler, MocapStream, ViconEmitter
 from motion_capture.libmocap import KNOWN_SYSTEMS, LibMotionCaptureSource, MocapBackendError
 from motion_capture.receiver import (
@@ -130,8 +138,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     emit = sub.add_parser("emit", help="stream a test signal: a vehicle with its pendulum")
     emit.add_argument(
-        "--dest", default=f"127.0.0.1:{DEFAULT_PORT}", metavar="HOST:PORT",
-        help=f"where to send (default 127.0.0.1:{DEFAULT_PORT}; IPv6 as [::1]:PORT)",
+        "--dest", metavar="HOST:PORT",
+        help=f"where to send (default 127.0.0.1:{DEFAULT_PORT}, the ground station's mocap "
+        "port: a warning says so; IPv6 as [::1]:PORT)",
     )  # fmt: skip
     emit.add_argument("--bind", metavar="HOST:PORT", help="send from this address")
     emit.add_argument("--rate", type=_positive, default=100.0, metavar="HZ", help="default 100")
@@ -291,7 +300,43 @@ def test_signal(t_s: float, vehicle: str, pendulum: str) -> dict:
     return {vehicle: (pos, q), pendulum: (pivot + L * rod, q_p)}
 
 
+DEFAULT_DEST = f"127.0.0.1:{DEFAULT_PORT}"
+
+
+def _dest_warning(dest: str, explicit: bool) -> str | None:
+    """A warning when the test signal may reach a ground station as if it were the tracker."""
+    try:
+        endpoint = resolve_udp(dest)
+    except ValueError:
+        return None  # ViconEmitter reports the bad address
+    in_use = False
+    if endpoint.host in ("127.0.0.1", "::1", "localhost"):
+        probe = socket.socket(endpoint.family, socket.SOCK_DGRAM)
+        try:
+            probe.bind(endpoint.sockaddr)
+        except OSError as exc:
+            in_use = exc.errno == errno.EADDRINUSE
+        finally:
+            probe.close()
+    if in_use:
+        return (
+            f"warning: {dest} is in use by a listener (a ground station?): it will receive this"
+            " test signal unless it already streams from another sender"
+        )
+    if not explicit:
+        return (
+            f"warning: no --dest, sending to {dest}, the ground station's default mocap port;"
+            " a station started there would take this test signal for its tracker"
+        )
+    return None
+
+
 def emit(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    explicit = args.dest is not None
+    args.dest = args.dest if explicit else DEFAULT_DEST
+    warning = _dest_warning(args.dest, explicit)
+    if warning is not None:
+        print(f"{PROG}: {warning}", file=err, flush=True)
     sampler = MocapSampler(NOISE_CHOICES[args.noise], args.drop, args.occlusion, args.seed)
     stream = MocapStream(sampler, rate_hz=args.rate, latency_s=args.latency_ms / 1000.0)
     try:

@@ -150,7 +150,14 @@ class StreamTracker:
             source_host = source_host[7:]
         address = (source_host, source_port)
         if address != self.sender:
-            if not self._takes_over(frame, t_recv_s):
+            takes_over = self._takes_over(frame, t_recv_s)
+            if takes_over is None:
+                # Nothing locked yet and none of the wanted objects: passed on (the station
+                # names the objects a stream has when they are not the ones it wants).
+                c.decoded += 1
+                c.unknown_items += frame.unknown_items
+                return ReceivedFrame(frame, t_recv_s)
+            if not takes_over:
                 c.foreign += 1
                 if (
                     address not in self.foreign_senders
@@ -179,13 +186,14 @@ class StreamTracker:
         self._last_frame = number
         return ReceivedFrame(frame, t_recv_s)
 
-    def _takes_over(self, frame: ViconFrame, t_recv_s: float) -> bool:
-        """A frame from a new address: does its sender become (or replace) the stream?"""
+    def _takes_over(self, frame: ViconFrame, t_recv_s: float) -> bool | None:
+        """A frame from a new address: does its sender become (or replace) the stream?
+        None: no sender yet and none of the wanted objects in the frame."""
         if self.sender is not None and t_recv_s - self._sender_last_s < RELOCK_AFTER_S:
             return False
-        if self._objects is None:
+        if self._objects is None or any(name in self._objects for name in frame.objects):
             return True
-        return any(name in self._objects for name in frame.objects)
+        return None if self.sender is None else False
 
 
 class ViconReceiver:

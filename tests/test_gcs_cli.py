@@ -65,6 +65,14 @@ def test_bad_config_key_names_the_key(tmp_path):
     _one_line_usage_error(_gcs([], tmp_path), r"unknown config key 'station.link_rate'")
 
 
+def test_binary_config_file_names_the_file(tmp_path):
+    cfg = tmp_path / "cfg.toml"
+    cfg.write_bytes(b"\x00\xff\xfe binary")
+    proc = _gcs([], tmp_path)
+    _one_line_usage_error(proc, r"not a TOML text file")
+    assert str(cfg) in proc.stderr
+
+
 def test_missing_config_file(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "gcs.cli", "--config", str(tmp_path / "nope.toml")],

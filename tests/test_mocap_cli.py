@@ -165,6 +165,21 @@ def test_bad_flags_are_one_line_and_exit_2(argv, capsys):
     assert len(lines) == 1 and lines[0].startswith("flypend-mocap: error: ")
 
 
+def test_emit_says_when_it_defaults_to_the_station_s_port_or_the_port_is_taken(capsys):
+    assert main(["emit", "--count", "1", "--rate", "1000"]) == 0
+    err = capsys.readouterr().err
+    # (or, when something on this machine listens there, that it is in use)
+    assert "warning: no --dest, sending to 127.0.0.1:51001" in err or (
+        "warning: 127.0.0.1:51001 is in use" in err
+    )
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as station:
+        station.bind(("127.0.0.1", 0))
+        dest = f"127.0.0.1:{station.getsockname()[1]}"
+        assert main(["emit", "--count", "1", "--rate", "1000", "--dest", dest]) == 0
+    err = capsys.readouterr().err
+    assert f"warning: {dest} is in use by a listener" in err
+
+
 def test_a_port_in_use_is_one_line_and_exit_2(capsys):
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
         busy.bind(("127.0.0.1", 0))

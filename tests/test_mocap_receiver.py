@@ -12,7 +12,14 @@ import pytest
 
 from motion_capture import frames
 from motion_capture.emitter import MocapSampler, MocapStream, ViconEmitter
-from motion_capture.receiver import MocapSource, ReceivedFrame, StreamTracker, ViconReceiver
+from motion_capture.receiver import (
+    MAX_LOST_STEP,
+    RELOCK_AFTER_S,
+    MocapSource,
+    ReceivedFrame,
+    StreamTracker,
+    ViconReceiver,
+)
 from motion_capture.vicon_udp import ViconFrame, ViconObject, encode
 
 RAW6 = struct.Struct("<6d")
@@ -56,6 +63,69 @@ def test_gaps_restarts_duplicates_and_wraparound_are_counted():
         10, 11, 14, 15, 3, 4, 2**32 - 2, 2**32 - 1, 0, 2
     ]  # fmt: skip
     assert returned[-1].t_recv_s == float(len(numbers) - 1)
+
+
+def test_random_frame_numbers_are_restarts_not_billions_of_losses():
+    import random
+
+    rnd = random.Random(3)
+    tracker = StreamTracker()
+    for i in range(2000):
+        tracker.accept(frame(rnd.getrandbits(32)), "127.0.0.1", float(i))
+    c = tracker.counters
+    assert c.lost <= 10 * MAX_LOST_STEP  # a random step lands within the bound rarely
+    assert c.restarts > 1900
+
+
+def test_one_sender_is_the_stream_and_the_others_are_counted_foreign():
+    tracker = StreamTracker(objects=("quad", "pendulum"))
+    assert tracker.accept(frame(1), "10.0.0.5", 0.0, 40000) is not None
+    assert tracker.sender == ("10.0.0.5", 40000)
+    # The same names from another port, or another host: dropped and counted.
+    assert tracker.accept(frame(2), "10.0.0.5", 0.01, 40001) is None
+    assert tracker.accept(frame(3), "10.0.0.9", 0.02, 40000) is None
+    assert tracker.accept(frame(2), "10.0.0.5", 0.03, 40000) is not None
+    c = tracker.counters
+    assert (c.decoded, c.foreign, c.lost) == (2, 2, 0)
+    assert tracker.foreign_senders == [("10.0.0.5", 40001), ("10.0.0.9", 40000)]
+    # The stream's sender silent for RELOCK_AFTER_S: the next sender of the objects takes over.
+    late = 0.03 + RELOCK_AFTER_S + 0.01
+    assert tracker.accept(frame(900), "10.0.0.9", late, 40000) is not None
+    assert tracker.sender == ("10.0.0.9", 40000) and c.relocks == 1
+    assert tracker.accept(frame(3), "10.0.0.5", late + 0.01, 40000) is None
+
+
+def test_frames_without_the_objects_pass_before_the_lock_and_do_not_lock():
+    other = encode(ViconFrame(1, {"cf1": ViconObject("cf1", (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))}))
+    tracker = StreamTracker(objects=("quad",))
+    assert tracker.accept(other, "10.0.0.7", 0.0, 1) is not None
+    assert tracker.sender is None
+    assert tracker.accept(frame(5), "10.0.0.5", 0.01, 2) is not None
+    assert tracker.accept(other, "10.0.0.7", 0.02, 1) is None  # locked now: foreign
+
+
+def test_a_configured_sender_port_filters_before_the_lock():
+    tracker = StreamTracker(source="127.0.0.1:5000")
+    assert tracker.accept(frame(1), "127.0.0.1", 0.0, 5001) is None
+    assert tracker.accept(frame(2), "127.0.0.1", 0.0, 5000) is not None
+    assert tracker.counters.filtered == 1
+
+
+def test_malformed_datagrams_are_counted_by_the_rule_they_break():
+    good = frame(1)
+    nan = bytearray(good)
+    nan[5 + 3 + 24 : 5 + 3 + 32] = struct.pack("<d", math.nan)
+    short_item = bytearray(good)
+    short_item[6:8] = struct.pack("<H", 10)
+    bad_name = bytearray(good)
+    bad_name[8] = 0xFF
+    tracker = StreamTracker()
+    for data in (b"\x01", good[:40], bytes(nan), bytes(short_item), bytes(bad_name)):
+        assert tracker.accept(data, "127.0.0.1", 0.0) is None
+    c = tracker.counters
+    kinds = (c.malformed_short, c.malformed_overrun, c.malformed_non_finite)
+    assert kinds == (1, 1, 1)
+    assert (c.malformed_item_size, c.malformed_name, c.malformed) == (1, 1, 5)
 
 
 def test_malformed_between_valid_datagrams_is_counted_and_skipped():

@@ -107,6 +107,10 @@ def test_config_file_sets_the_same_knobs_and_flags_win(tmp_path):
         ["--start", "air"],
         ["--autopilot", "inav"],
         ["--mavlink", "off", "--mavlink", "udpout:127.0.0.1:1"],
+        ["--mavlink", "udpout:127.0.0.1:99999"],
+        ["--mavlink", "udpout:127.0.0.1:0"],
+        ["--mavlink", "udpin:127.0.0.1:http"],
+        ["--mavlink", "tcp::5760"],
         ["--config", "/no/such/file.toml"],
         ["--bogus"],
     ],
@@ -130,6 +134,19 @@ def test_config_unknown_key_or_bad_type_exit_2(tmp_path, capsys):
     bad.write_text("speed = [\n")
     assert main(["--config", str(bad)]) == 2
     assert "not valid TOML" in capsys.readouterr().err
+    bad.write_bytes(b"\x00\xff\xfe binary")
+    assert main(["--config", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and "not a TOML text file" in err and err.count("\n") == 1
+
+
+def test_a_port_out_of_range_fails_before_the_ready_line(capsys):
+    assert main(["--mavlink", "udpout:127.0.0.1:99999", "--mocap-out", "off"]) == 2
+    captured = capsys.readouterr()
+    assert "ready" not in captured.out
+    assert captured.err == (
+        "flypend-sim: error: --mavlink 'udpout:127.0.0.1:99999': port 99999 is not in 1..65535\n"
+    )
 
 
 def test_unopenable_endpoint_is_one_line_exit_2():

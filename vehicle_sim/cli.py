@@ -120,6 +120,10 @@ def _read_config(path: str) -> dict[str, Any]:
         raise UsageError(f"cannot read config {path!r}: {exc.strerror}") from None
     except tomllib.TOMLDecodeError as exc:
         raise UsageError(f"config {path!r} is not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise UsageError(
+            f"config {path!r} is not a TOML text file (not UTF-8 at byte {exc.start})"
+        ) from None
     for key in table:
         if key not in CONFIG_KEYS:
             raise UsageError(
@@ -144,6 +148,28 @@ def _typed(value: Any, key: str, kind: type) -> Any:
     if kind is str and isinstance(value, str):
         return value
     raise UsageError(f"config key {key!r} must be a {kind.__name__}, got {value!r}")
+
+
+_NET_SCHEMES = ("udpin", "udpout", "udp", "udpbcast", "tcp", "tcpin")
+_LISTENING = ("udpin", "udp", "tcpin")
+
+
+def _check_mavlink_url(url: str) -> None:
+    """A network endpoint's port must be one a socket can use (pymavlink would fail later,
+    after the ready line, on the first send)."""
+    scheme, sep, rest = url.strip().partition(":")
+    if not sep or scheme.lower() not in _NET_SCHEMES:
+        return  # a serial device or a pymavlink form checked when it is opened
+    host, sep, port_text = rest.rpartition(":")
+    if not sep or not host:
+        raise UsageError(f"--mavlink {url!r}: expected {scheme}:HOST:PORT")
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise UsageError(f"--mavlink {url!r}: port {port_text!r} is not a number") from None
+    lowest = 0 if scheme.lower() in _LISTENING else 1
+    if not lowest <= port <= 65535:
+        raise UsageError(f"--mavlink {url!r}: port {port} is not in {lowest}..65535")
 
 
 def options_from_args(argv: Sequence[str] | None):
@@ -171,6 +197,7 @@ def options_from_args(argv: Sequence[str] | None):
     for url in mavlink:
         if not url.strip():
             raise UsageError("--mavlink needs a connection string such as udpout:HOST:PORT")
+        _check_mavlink_url(url)
     mocap_out = pick("mocap_out", str, DEFAULT_MOCAP_OUT)
     if mocap_out == "off":
         mocap_out = None
