@@ -247,6 +247,23 @@ def test_lost_pendulum_samples_hold_the_middle_loop():
     assert held.pitch_rad == pytest.approx(cmd.pitch_rad, abs=0.02)
 
 
+def test_pendulum_gaps_while_balancing_never_leave_a_nan_in_the_observers():
+    """Frames without the pendulum (occluded, or refused by the station's gate) while
+    balancing, some when the outer loop is due: every command and estimate stays finite."""
+    ctrl = CascadeADRC()
+    ctrl.set_balancing(True)
+    for k in range(300):
+        lost = k > 50 and k % 7 in (0, 3)
+        if lost:
+            meas = Measurement(0.01 * k, [0, 0, 0.8], [1, 0, 0, 0], math.nan, math.nan, False)
+        else:
+            meas = Measurement(0.01 * k, [0, 0, 0.8], [1, 0, 0, 0], 0.002, -0.001)
+        cmd = ctrl.update(meas, HOVER)
+        assert math.isfinite(cmd.roll_rad) and math.isfinite(cmd.pitch_rad), k
+    assert ctrl.balancing
+    assert all(math.isfinite(v) for v in ctrl.estimates().values() if isinstance(v, float))
+
+
 # --- rates, determinism, telemetry --------------------------------------------------------
 
 

@@ -261,7 +261,9 @@ class CascadeADRC(DeferredDelayFit):
                 self._yh.update(t, y)
                 self._v = hover_tilt(ref, (self._xh, self._yh), c)
 
-        if self._balancing and self._outer_gate.due(t):
+        # A frame without the pendulum (occluded, or refused by the station's plausibility
+        # gate) holds the outer loop: its observers take (r, s) and a NaN would stay in them.
+        if self._balancing and pendulum_ok and self._outer_gate.due(t):
             self._outer_step(t, x, y, r_obs, s_obs, ref)
 
         middle_due = self._middle_gate.due(t) if pendulum_ok else False
