@@ -237,7 +237,8 @@ class MocapFuzzer:
             x, y, z = obj.trans_mm
             choice = rnd.randrange(3)
             if choice == 0:
-                pos = (rnd.choice((1e308, -1e308)), rnd.uniform(-1e308, 1e308), 1e308)
+                # (uniform(-1e308, 1e308) would overflow to inf: b - a is not finite)
+                pos = (rnd.choice((1e308, -1e308)), 1e308 * rnd.uniform(-1.0, 1.0), 1e308)
             elif choice == 1:
                 pos = tuple(rnd.uniform(-1e6, 1e6) for _ in range(3))
             else:

@@ -333,9 +333,6 @@ class GroundStation:
         """Once a second: counters that grew, new foreign mocap senders, failed writes."""
         for line in self._watch.changes(t_s):
             self._event(t_s, "warn", line)
-        line = self._rejections.flush(t_s)
-        if line is not None:
-            self._event(t_s, "warn", line)
         tracker = getattr(self.mocap, "tracker", None)
         foreign = getattr(tracker, "foreign_senders", ())
         if len(foreign) > self._foreign_reported:
@@ -565,6 +562,9 @@ class GroundStation:
             and meas is not None
             and ref is not None
             and self._mission_time_s < self.mission.duration_s
+            # A frame without the pendulum (occluded, or refused by the gate) measured
+            # nothing of it: the metrics are of the frames that did.
+            and (meas.pendulum_valid or not self.require_pendulum)
         ):
             tilt = (
                 pendulum_tilt_from_rs(r, s, self.config.control.pendulum_length_m)
@@ -826,9 +826,6 @@ class GroundStation:
 
     def _log_counters(self, t_s: float) -> None:
         """One events.log line per group of counters with anything unusual in it."""
-        line = self._rejections.flush(t_s, force=True)
-        if line is not None:
-            self._event(t_s, "warn", line)
         groups = {
             "mocap receiver": getattr(self.mocap, "counters", None),
             "mocap gate": self.gate.counters,

@@ -312,35 +312,23 @@ class MocapGate:
 
 
 class RejectionLog:
-    """Rate-limits what the station writes about rejected frames: the first rejection at
-    once, then at most one summary line per `interval_s` while rejections continue."""
+    """Rate-limits the lines the station writes about rejected frames: one line with the
+    numbers of the rejection for each reason at most every `interval_s` (the counters
+    say how many there were, once a second, `gcs.run_health.CounterWatch`)."""
 
-    def __init__(self, interval_s: float = 1.0) -> None:
+    def __init__(self, interval_s: float = 10.0) -> None:
         self.interval_s = interval_s
-        self._last_s: float | None = None
-        self._pending: dict[str, int] = {}
+        self._last_s: dict[str, float] = {}
+        self._since: dict[str, int] = {}
 
     def note(self, t_s: float, verdict: Verdict) -> str | None:
-        """The line to log for this rejection now, or None (it is kept for the next one)."""
+        """The line to log for this rejection now, or None (rate-limited)."""
         reason = verdict.reason or "rejected"
-        if self._last_s is None:
-            self._last_s = t_s
-            return (
-                f"mocap frame rejected ({reason.replace('_', ' ')}): {verdict.detail};"
-                f" further rejections summarised at most every {self.interval_s:g} s"
-            )
-        self._pending[reason] = self._pending.get(reason, 0) + 1
-        return self.flush(t_s)
-
-    def flush(self, t_s: float, *, force: bool = False) -> str | None:
-        """The summary of the rejections not reported yet, if one is due (or `force`)."""
-        if not self._pending or self._last_s is None:
+        last = self._last_s.get(reason)
+        if last is not None and t_s - last < self.interval_s:
+            self._since[reason] = self._since.get(reason, 0) + 1
             return None
-        if not force and t_s - self._last_s < self.interval_s:
-            return None
-        total = sum(self._pending.values())
-        parts = ", ".join(f"{k.replace('_', ' ')} {n}" for k, n in sorted(self._pending.items()))
-        line = f"{total} more mocap frames rejected in {t_s - self._last_s:.1f} s ({parts})"
-        self._pending.clear()
-        self._last_s = t_s
-        return line
+        self._last_s[reason] = t_s
+        skipped = self._since.pop(reason, 0)
+        more = f" ({skipped} more since the last such line)" if skipped else ""
+        return f"mocap frame rejected ({reason.replace('_', ' ')}): {verdict.detail}{more}"

@@ -199,17 +199,16 @@ def test_after_any_burst_and_gap_the_vehicle_is_reacquired(burst, gap_s):
     assert accepted[-1] and all(accepted[6:])
 
 
-def test_rejection_log_is_rate_limited():
-    log = RejectionLog(interval_s=1.0)
+def test_rejection_log_is_rate_limited_per_reason():
+    log = RejectionLog(interval_s=10.0)
     gate = _gate()
-    _hover(gate, 10)
-    bad = gate.check(0.2, (1e308, 0.0, 0.0), LEVEL, None)
-    lines = [log.note(0.2 + i * 0.01, bad) for i in range(300)]
+    t = _hover(gate, 10)
+    far = gate.check(t, (1e308, 0.0, 0.0), LEVEL, None)
+    jump = gate.check(t, (0.5, 0.0, 0.8), LEVEL, None)
+    lines = [log.note(t + i * 0.01, far if i % 2 else jump) for i in range(2000)]
     said = [line for line in lines if line is not None]
-    assert len(said) == 3  # the first at once, then one a second
-    assert said[0].startswith("mocap frame rejected (out of bounds)")
-    assert "more mocap frames rejected" in said[1]
-    assert log.note(3.5, bad) is not None  # a second since the last line
-    assert log.note(3.6, bad) is None
-    assert log.flush(3.7) is None
-    assert log.flush(3.7, force=True) == "1 more mocap frames rejected in 0.2 s (out of bounds 1)"
+    # 20 s of rejections of two kinds: one line per kind every 10 s
+    assert len(said) == 4
+    assert said[0].startswith("mocap frame rejected (position jumps): vehicle moved 0.5 m")
+    assert said[1].startswith("mocap frame rejected (out of bounds): vehicle at (1e+308")
+    assert "(499 more since the last such line)" in said[2]
