@@ -187,10 +187,12 @@ class FrameRecorder:
         return self.store.column(name)
 
     def save(self, path: str | Path) -> None:
-        """Write frames.npz (whole or not at all: `atomic_write`); OSError if it fails."""
+        """Write frames.npz (whole or not at all: `atomic_write`), then delete the spill file;
+        OSError if the write fails (the spill file stays)."""
         a = self.array()
         with atomic_write(path) as fh:
             np.savez_compressed(fh, **{name: a[:, i] for i, name in enumerate(FRAME_COLUMNS)})
+        self.store.load_spill()
 
 
 def timing_summary(
