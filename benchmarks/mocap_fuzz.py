@@ -1,11 +1,12 @@
 """Fuzz campaign: hostile mocap datagrams during a real-time `flypend-gcs --sim` hover flight.
 
-    python -m benchmarks.mocap_fuzz [--datagrams 200000] [--duration 60] [--seed 1] [--json]
+    python -m benchmarks.mocap_fuzz [--datagrams 100000] [--duration 60] [--seed 1] [--json]
 
 The simulator streams its poses to a relay, which forwards them to the station from one
-socket: that socket is the sender the station locks onto. From the same socket the
-fuzzer sends, spread over the flight and in random order, `--datagrams` datagrams of these
-classes, each made from the newest genuine frame:
+socket: that socket is the sender the station locks onto. The relay and the fuzzer run in
+their own process, so that they take nothing from the station's interpreter. From the
+same socket the fuzzer sends, spread over the flight and in random order, `--datagrams`
+datagrams of these classes, each made from the newest genuine frame:
 
 - `random`: random bytes (0-1500 of them) that do not decode;
 - `truncated`: a genuine frame cut inside its items;
@@ -22,11 +23,11 @@ Each malformed datagram is classified with the decoder before it is sent (the ru
 breaks), so the station's counters in the run's health.json can be compared with what was
 sent: `malformed_<kind>` with the classes' kinds, `foreign` with the second sender,
 `mocap_gate.implausible` and `pendulum_implausible` with `absurd` (fewer: the receiver
-hands the station only the newest frame of each poll, so an absurd frame that arrives with
-another is counted by the receiver and never judged). The flight must stay balanced and
-exit 0. Prints the table (or with --json one JSON object); exit 0 when the flight was
-balanced with exit status 0, else 1. Not part of CI (tests/test_mocap_fuzz_flight.py runs
-20,000 datagrams in one short flight).
+hands the station only the newest frame of each poll, so an absurd frame that arrives
+with a newer one is counted as `superseded` and never judged). The flight must stay
+balanced and exit 0. Prints the table (or with --json one JSON object); exit 0 when the
+flight was balanced with exit status 0, else 1. Not part of CI
+(tests/test_mocap_fuzz_flight.py runs 20,000 datagrams in one short flight).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import multiprocessing
 import random
 import select
 import socket
@@ -249,6 +251,50 @@ class MocapFuzzer:
         return encode(ViconFrame(rnd.getrandbits(32), objects))
 
 
+class FuzzProcess:
+    """A `MocapFuzzer` in its own process: its relay and its datagram generation must not
+    share the station's interpreter (and its GIL) when the station flies in this one."""
+
+    def __init__(self, n_datagrams: int, spread_s: float, *, seed: int = 1) -> None:
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(
+            target=_serve, args=(child, n_datagrams, spread_s, seed), daemon=True
+        )
+        self._proc.start()
+        if not self._conn.poll(30.0):
+            raise RuntimeError("the fuzzer process did not start")
+        self.relay_address: str = self._conn.recv()
+
+    def attach(self, station: Any, _sim: Any = None) -> None:
+        """`FlightPlan.on_start`: forward to the station's mocap port from now on."""
+        host, port = station.mocap.address[:2]
+        self._conn.send(("dest", ("127.0.0.1" if host in ("0.0.0.0", "") else host, port)))
+
+    def stop(self) -> dict[str, Any]:
+        """Stop relaying and fuzzing; what was sent (`FuzzTally.as_dict`)."""
+        self._conn.send(("stop", None))
+        tally = self._conn.recv() if self._conn.poll(10.0) else {}
+        self._proc.join(timeout=5.0)
+        if self._proc.is_alive():
+            self._proc.kill()
+        return tally
+
+
+def _serve(conn: Any, n_datagrams: int, spread_s: float, seed: int) -> None:
+    fuzzer = MocapFuzzer(n_datagrams, spread_s, seed=seed)
+    conn.send(fuzzer.relay_address)
+    fuzzer.start()
+    while True:
+        kind, value = conn.recv()
+        if kind == "dest":
+            fuzzer._dest = value
+        else:
+            fuzzer.stop()
+            conn.send(fuzzer.tally.as_dict())
+            return
+
+
 def _malformed_kind(data: bytes) -> str | None:
     try:
         decode(data)
@@ -288,7 +334,7 @@ def run_campaign(
     from gcs.mission import load_mission
 
     # The flight lasts the mission plus ~2 s before it and ~4 s after (hover, land).
-    fuzzer = MocapFuzzer(n_datagrams, duration_s + 4.0, seed=seed)
+    fuzzer = FuzzProcess(n_datagrams, duration_s + 4.0, seed=seed)
     plan = FlightPlan(
         config=config,
         mission=load_mission("hover", duration_s),
@@ -298,19 +344,18 @@ def run_campaign(
         on_start=fuzzer.attach,
         max_wall_s=max_wall_s if max_wall_s is not None else duration_s + 90.0,
     )
-    fuzzer.start()
     t0 = time.monotonic()
     try:
         result = fly(plan)
     finally:
-        fuzzer.stop()
+        tally = fuzzer.stop()
     wall_s = time.monotonic() - t0
     folder = plan.run_files.folder
     health = json.loads((folder / "health.json").read_text())
     events = (folder / "events.log").read_text().splitlines()
     out = {
-        "datagrams_sent": sum(fuzzer.tally.sent.values()),
-        "fuzz": fuzzer.tally.as_dict(),
+        "datagrams_sent": sum(tally.get("sent", {}).values()),
+        "fuzz": tally,
         "exit_code": result.exit_code,
         "balanced": bool(result.metrics and result.metrics.get("balanced")),
         "failsafes": list(result.failsafes),
@@ -342,6 +387,7 @@ def _print_table(fig: dict[str, Any]) -> None:
     print(f"{'foreign':<28} {rx['foreign']:>8} {sent.get('second_sender', 0):>9}")
     judged = gate["implausible"] + gate["pendulum_implausible"]
     print(f"{'gate implausible+pendulum':<28} {judged:>8} {sent.get('absurd', 0):>9} (at most)")
+    print(f"{'superseded (any frame)':<28} {rx['superseded']:>8}")
     m = fig["metrics"] or {}
     print(
         f"exit {fig['exit_code']}, balanced {fig['balanced']}, failsafes "
@@ -352,7 +398,7 @@ def _print_table(fig: dict[str, Any]) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.mocap_fuzz", description=__doc__)
-    p.add_argument("--datagrams", type=int, default=200_000)
+    p.add_argument("--datagrams", type=int, default=100_000)
     p.add_argument("--duration", type=float, default=60.0, help="hover mission seconds")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--keep", metavar="DIR", help="keep the run folder under DIR")

@@ -15,7 +15,16 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 NORMAL_COUNTERS = frozenset(
-    {"received", "decoded", "sent", "heartbeats_sent", "setpoints_sent", "accepted", "acquiring"}
+    {
+        "received",
+        "decoded",
+        "sent",
+        "heartbeats_sent",
+        "setpoints_sent",
+        "accepted",
+        "acquiring",
+        "superseded",  # frames that came in bursts: the station used the newest
+    }
 )
 
 

@@ -66,6 +66,8 @@ class ReceiverCounters:
     unknown_items: int = 0
     socket_errors: int = 0
     relocks: int = 0
+    # Valid frames not handed on because a newer one came in the same poll.
+    superseded: int = 0
     malformed_short: int = 0
     malformed_overrun: int = 0
     malformed_item_size: int = 0
@@ -263,6 +265,7 @@ class ViconReceiver:
         view = self._view
         accept = self._tracker.accept
         clock = self._clock
+        valid = 0
         for _ in range(self._max_per_poll):
             try:
                 size, addr = recv_into(self._buffer)
@@ -274,6 +277,9 @@ class ViconReceiver:
             got = accept(view[:size], addr[0], clock(), addr[1])
             if got is not None:
                 newest = got
+                valid += 1
+        if valid > 1:
+            self._tracker.counters.superseded += valid - 1
         return newest
 
     def close(self) -> None:

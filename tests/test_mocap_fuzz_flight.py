@@ -42,10 +42,12 @@ def test_fuzzed_hover_stays_balanced_and_counts_every_class(tmp_path):
     assert _within(rx["malformed"], sum(expected.values()))
     assert _within(rx["foreign"], sent["second_sender"])
     assert health["mocap_foreign_senders"] and health["mocap_sender"]
-    # Absurd frames reach the gate unless another frame came in the same poll (the
-    # receiver hands on the newest only): most of them are judged, none accepted.
+    # Absurd frames reach the gate unless a newer frame came in the same poll (the
+    # receiver hands on the newest only and counts the others as superseded): each one is
+    # judged or superseded, and none is accepted as the track.
     judged = gate["implausible"] + gate["pendulum_implausible"]
-    assert 0.5 * sent["absurd"] <= judged <= sent["absurd"]
+    assert 0.25 * sent["absurd"] <= judged <= sent["absurd"]
+    assert judged + rx["superseded"] >= (1.0 - KERNEL_DROP_ALLOWANCE) * sent["absurd"]
     assert gate["out_of_bounds"] > 0 and gate["position_jumps"] > 0
     assert gate["pendulum_implausible"] > 0
 
