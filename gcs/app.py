@@ -56,7 +56,7 @@ from gcs.mission import (
     mission_problem,
     start_position,
 )
-from gcs.mocap_gate import GateLimits, MocapGate, RejectionLog, RoomBox
+from gcs.mocap_gate import FrameNumberGuard, GateLimits, MocapGate, RejectionLog, RoomBox
 from gcs.run_health import CounterWatch, anomalies, counters_of, describe
 from gcs.scenarios import Scenario
 from gcs.supervisor import Action, Event, LinkState, Output, Phase, Supervisor
@@ -171,6 +171,7 @@ class GroundStation:
             cfg.control.pendulum_length_m,
         )
         self._rejections = RejectionLog()
+        self._numbers = FrameNumberGuard(self.gate.counters)
         self._watch = CounterWatch(
             {
                 "mocap receiver": lambda: getattr(self.mocap, "counters", None),
@@ -387,6 +388,18 @@ class GroundStation:
             obs = self._gated(t_s, obs)
             if obs is None:
                 return False
+        if clock is not None and not self._numbers.check(
+            t_recv, number, clock.would_restart(number)
+        ):
+            if self._numbers.counters.frame_number_jumps == 1:
+                self._event(
+                    t_s,
+                    "warn",
+                    f"mocap frame {number} refused: its number breaks the stream's"
+                    f" (after {clock.last_number}); a restart needs"
+                    f" {self._numbers.confirm_frames} frames that agree",
+                )
+            return False
         if clock is not None:
             t_s = clock.stamp(number, t_recv) - self._t0_s
             self._lag_s = clock.lag_s

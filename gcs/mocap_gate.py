@@ -91,7 +91,9 @@ class RoomBox:
 @dataclass
 class GateCounters:
     """Frames the gate has judged. A vehicle frame is accepted, held while acquiring, or
-    rejected for one reason (implausible = the sum of the four reasons)."""
+    rejected for one reason (implausible = out_of_bounds + position_jumps +
+    attitude_jumps + bad_quaternions); `frame_number_jumps` counts the frames the
+    `FrameNumberGuard` refused after that."""
 
     accepted: int = 0
     acquiring: int = 0
@@ -101,6 +103,10 @@ class GateCounters:
     attitude_jumps: int = 0
     bad_quaternions: int = 0
     reacquired: int = 0
+    # Frames whose number would have started the frame clock over mid-stream (refused
+    # until `FrameNumberGuard.confirm_frames` frames agree on the new numbering).
+    frame_number_jumps: int = 0
+    frame_clock_restarts: int = 0
     pendulum_implausible: int = 0
 
     def as_dict(self) -> dict[str, int]:
@@ -309,6 +315,43 @@ class MocapGate:
                 chain.clear()
         chain.append((t_s, rs, None))
         return None if len(chain) > lim.acquire_frames else "acquiring"
+
+
+class FrameNumberGuard:
+    """Keeps one forged or corrupted frame number from starting the station's frame clock
+    over (`motion_capture.frame_clock`): in a live stream, a frame whose number would
+    restart the clock is refused until `confirm_frames` consecutive frames continue its
+    numbering (a tracker that really restarted). After `live_s` without a frame the next
+    number is taken as it comes."""
+
+    def __init__(self, counters: GateCounters, confirm_frames: int = 5, live_s: float = 0.5):
+        self.counters = counters
+        self.confirm_frames = confirm_frames
+        self.live_s = live_s
+        self._last_ok_s: float | None = None
+        self._candidate: tuple[int, int] | None = None  # (last number, frames agreeing)
+
+    def check(self, t_recv_s: float, number: int, would_restart: bool) -> bool:
+        """True when the frame may be stamped (and the clock restarted, if it says so)."""
+        live = self._last_ok_s is not None and t_recv_s - self._last_ok_s <= self.live_s
+        if not would_restart or not live:
+            if would_restart:
+                self.counters.frame_clock_restarts += 1
+            self._candidate = None
+            self._last_ok_s = t_recv_s
+            return True
+        cand = self._candidate
+        if cand is not None and 0 < (number - cand[0]) & 0xFFFFFFFF <= 10:
+            self._candidate = (number, cand[1] + 1)
+        else:
+            self._candidate = (number, 1)
+        if self._candidate[1] > self.confirm_frames:
+            self._candidate = None
+            self._last_ok_s = t_recv_s
+            self.counters.frame_clock_restarts += 1
+            return True
+        self.counters.frame_number_jumps += 1
+        return False
 
 
 class RejectionLog:

@@ -79,6 +79,14 @@ class FrameClock:
         self.lag_s = t_recv_s - stamp
         return stamp
 
+    def would_restart(self, frame_number: int) -> bool:
+        """Would this frame number start the clock over (back, repeated, or a jump)?"""
+        last = self._last_number
+        if last is None:
+            return False
+        step = (frame_number - last) & _U32
+        return step == 0 or step >= _HALF_RANGE or step * self.period_s > self.max_gap_s
+
     def peek(self, frame_number: int, t_recv_s: float) -> float:
         """The stamp `stamp` would give, without taking the frame into the clock: a frame
         that may be refused (`gcs.mocap_gate`) must not move the clock first."""
@@ -89,6 +97,10 @@ class FrameClock:
         if step == 0 or step >= _HALF_RANGE or step * self.period_s > self.max_gap_s:
             return t_recv_s
         return min(self._offset_s + (self._count + step) * self.period_s, t_recv_s)
+
+    @property
+    def last_number(self) -> int | None:
+        return self._last_number
 
     @property
     def measured_period_s(self) -> float | None:

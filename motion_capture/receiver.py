@@ -24,6 +24,7 @@ duplicate (counted and dropped).
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import time
 from collections.abc import Callable, Collection
@@ -46,6 +47,7 @@ _U32 = 0xFFFFFFFF
 # A forward step of more frames than this is a restart, not a loss: 10 s at 100 Hz.
 MAX_LOST_STEP = 1000
 RELOCK_AFTER_S = 2.0
+RCVBUF_BYTES = 1 << 20
 # Distinct foreign senders remembered (for the station's warning), the rest only counted.
 MAX_FOREIGN_ADDRESSES = 16
 
@@ -222,6 +224,10 @@ class ViconReceiver:
         try:
             if endpoint.family == socket.AF_INET6 and endpoint.host in ("::", "::0"):
                 sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY, 0)
+            # Room for bursts (a loop that stalls a moment, a flood of junk around the
+            # stream) before the kernel drops datagrams; the kernel may grant less.
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
             sock.bind(endpoint.sockaddr)
             sock.setblocking(False)
         except OSError:

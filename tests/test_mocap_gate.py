@@ -212,3 +212,35 @@ def test_rejection_log_is_rate_limited_per_reason():
     assert said[0].startswith("mocap frame rejected (position jumps): vehicle moved 0.5 m")
     assert said[1].startswith("mocap frame rejected (out of bounds): vehicle at (1e+308")
     assert "(499 more since the last such line)" in said[2]
+
+
+def test_a_forged_frame_number_cannot_restart_the_frame_clock_but_a_real_restart_can():
+    from gcs.mocap_gate import FrameNumberGuard, GateCounters
+    from motion_capture.frame_clock import FrameClock
+
+    clock, counters = FrameClock(DT_S), GateCounters()
+    guard = FrameNumberGuard(counters)
+
+    def feed(number, t):
+        if guard.check(t, number, clock.would_restart(number)):
+            clock.stamp(number, t)
+            return True
+        return False
+
+    t = 0.0
+    for n in range(100, 150):
+        assert feed(n, t)
+        t += DT_S
+    # Random numbers between genuine frames: all refused, the clock keeps its numbering.
+    import random
+
+    rnd = random.Random(2)
+    for n in range(150, 250):
+        assert not feed(rnd.getrandbits(32), t)
+        assert feed(n, t + 0.001)
+        t += DT_S
+    assert counters.frame_number_jumps == 100 and clock.restarts == 0
+    # The tracker restarts at 7: five frames refused, the sixth restarts the clock.
+    got = [feed(7 + k, t + k * DT_S) for k in range(8)]
+    assert got == [False] * 5 + [True] * 3
+    assert clock.restarts == 1 and counters.frame_clock_restarts == 1
