@@ -21,10 +21,12 @@ A rejected vehicle pose rejects the whole frame (the station handles it as a dro
 not seen in that frame. Nothing rejected ever becomes the reference of the next check.
 
 Re-acquisition: a track whose last accepted frame is older than `stale_after_s` (a gap,
-or a real jump the prediction refused) starts over: `acquire_frames` consecutive frames
-inside the bounds, each consistent with the one before it by the speed and rate limits,
-must agree before the next one is accepted. A burst of absurd frames never agrees with
-itself; a vehicle that is really there does within a few frames, so no gap locks the
+or a real jump the prediction refused) starts over: `acquire_frames` frames inside the
+bounds, each consistent with the one before it in its chain by the speed and rate limits,
+must agree before the next one of that chain is accepted. Frames that agree with no chain
+start one of their own (up to `MAX_CHAINS`), so junk between the genuine frames never
+breaks the genuine chain, and a burst of absurd frames never agrees with itself; a
+vehicle that is really there is confirmed within a few frames, so no gap locks the
 station out. The first frames of a flight are acquired the same way.
 
 Pure: times come in (station seconds), nothing reads a clock.
@@ -37,6 +39,8 @@ from dataclasses import asdict, dataclass
 
 # Below this, two frames are treated as this far apart (a burst stamped by arrival).
 MIN_DT_S = 1e-3
+# Candidate chains kept while a track is being confirmed (the shortest go first).
+MAX_CHAINS = 8
 # Velocity from two accepted frames closer than this is mostly tracker noise: kept as before.
 MIN_VELOCITY_BASELINE_S = 5e-3
 
@@ -126,15 +130,16 @@ class Verdict:
 
 
 class _Track:
-    """The last accepted value of one quantity, and the chain of candidates when stale."""
+    """The last accepted value of one quantity, and the candidate chains when stale."""
 
-    __slots__ = ("chain", "t_s", "value", "velocity")
+    __slots__ = ("chains", "t_s", "value", "velocity")
 
     def __init__(self) -> None:
         self.t_s: float | None = None
         self.value: tuple[float, ...] | None = None
         self.velocity: tuple[float, ...] | None = None
-        self.chain: list[tuple[float, tuple[float, ...], tuple[float, ...] | None]] = []
+        # Each chain: consecutive candidates that agree with each other, oldest first.
+        self.chains: list[list[tuple[float, tuple[float, ...], tuple[float, ...] | None]]] = []
 
     def fresh(self, t_s: float, stale_after_s: float) -> bool:
         return self.t_s is not None and 0.0 <= t_s - self.t_s <= stale_after_s
@@ -152,7 +157,31 @@ class _Track:
             self.velocity = None
         self.t_s = t_s
         self.value = value
-        self.chain.clear()
+        self.chains.clear()
+
+    def extend_chain(
+        self,
+        t_s: float,
+        value: tuple[float, ...],
+        extra: tuple[float, ...] | None,
+        agrees,
+        stale_after_s: float,
+    ) -> int:
+        """Add a candidate to the newest chain it agrees with (`agrees(last, t, value,
+        extra)`), or start a chain; the length of its chain. Junk between the genuine
+        frames starts chains of its own and so never breaks the genuine one."""
+        chains = [c for c in self.chains if 0.0 <= t_s - c[-1][0] <= stale_after_s]
+        for chain in reversed(chains):
+            if agrees(chain[-1], t_s, value, extra):
+                chain.append((t_s, value, extra))
+                self.chains = chains
+                return len(chain)
+        chains.append([(t_s, value, extra)])
+        if len(chains) > MAX_CHAINS:
+            chains.sort(key=len)
+            del chains[0]
+        self.chains = chains
+        return 1
 
 
 def _distance(a: tuple[float, ...], b: tuple[float, ...]) -> float:
@@ -269,23 +298,21 @@ class MocapGate:
         self, t_s: float, pos: tuple[float, ...], quat: tuple[float, ...]
     ) -> tuple[str | None, str]:
         lim = self.limits
-        chain = self._vehicle.chain
-        if chain:
-            t_prev, p_prev, q_prev = chain[-1]
-            dt = max(t_s - t_prev, MIN_DT_S)
-            agrees = (
-                0.0 <= t_s - t_prev <= lim.stale_after_s
-                and _distance(pos, p_prev) <= lim.max_speed_m_s * dt + lim.position_tolerance_m
+
+        def agrees(last, t, p, q) -> bool:
+            t_prev, p_prev, q_prev = last
+            dt = max(t - t_prev, MIN_DT_S)
+            return (
+                _distance(p, p_prev) <= lim.max_speed_m_s * dt + lim.position_tolerance_m
                 and q_prev is not None
-                and _rotation_angle(quat, q_prev)
+                and _rotation_angle(q, q_prev)
                 <= lim.max_rate_rad_s * dt + lim.attitude_tolerance_rad
             )
-            if not agrees:
-                chain.clear()
-        chain.append((t_s, pos, quat))
-        if len(chain) > lim.acquire_frames:
+
+        n = self._vehicle.extend_chain(t_s, pos, quat, agrees, lim.stale_after_s)
+        if n > lim.acquire_frames:
             return None, ""
-        return "acquiring", f"confirming a new track ({len(chain)} of {lim.acquire_frames + 1})"
+        return "acquiring", f"confirming a new track ({n} of {lim.acquire_frames + 1})"
 
     # -------------------------------------------------------------- the pendulum
 
@@ -303,18 +330,15 @@ class MocapGate:
             ):
                 return "jump"
             return None
-        chain = track.chain
-        if chain:
-            t_prev, rs_prev, _ = chain[-1]
-            dt = max(t_s - t_prev, MIN_DT_S)
-            if not (
-                0.0 <= t_s - t_prev <= lim.stale_after_s
-                and _distance(rs, rs_prev)
-                <= lim.max_pendulum_speed_m_s * dt + lim.position_tolerance_m
-            ):
-                chain.clear()
-        chain.append((t_s, rs, None))
-        return None if len(chain) > lim.acquire_frames else "acquiring"
+
+        def agrees(last, t, v, _extra) -> bool:
+            dt = max(t - last[0], MIN_DT_S)
+            return _distance(v, last[1]) <= lim.max_pendulum_speed_m_s * dt + (
+                lim.position_tolerance_m
+            )
+
+        n = track.extend_chain(t_s, rs, None, agrees, lim.stale_after_s)
+        return None if n > lim.acquire_frames else "acquiring"
 
 
 class FrameNumberGuard:

@@ -244,3 +244,21 @@ def test_a_forged_frame_number_cannot_restart_the_frame_clock_but_a_real_restart
     got = [feed(7 + k, t + k * DT_S) for k in range(8)]
     assert got == [False] * 5 + [True] * 3
     assert clock.restarts == 1 and counters.frame_clock_restarts == 1
+
+
+def test_reacquisition_is_not_held_off_by_junk_between_the_genuine_frames():
+    """After a gap, in-room junk between every genuine frame: the genuine track is
+    confirmed within its six frames all the same (junk starts chains of its own)."""
+    import random
+
+    rnd = random.Random(11)
+    gate = _gate()
+    t = _hover(gate, 20) + 0.5  # a gap: the track is stale
+    accepted_at = None
+    for i in range(40):
+        junk = (rnd.uniform(-3.5, 3.5), rnd.uniform(-3.5, 3.5), rnd.uniform(0.0, 3.5))
+        assert not gate.check(t + 0.003, junk, LEVEL, None).accepted or accepted_at is not None
+        if gate.check(t + 0.006, HOVER, LEVEL, None).accepted and accepted_at is None:
+            accepted_at = i
+        t += DT_S
+    assert accepted_at == 5
