@@ -18,21 +18,27 @@ datagrams of these classes, each made from the newest genuine frame:
   5 m from its pivot (1 in 5);
 
 and from a second socket `second_sender`: the genuine frames again, both objects 5 cm off.
+`absurd` frames carry random frame numbers, so the station refuses them for their number
+before their contents (`mocap_gate.frame_number_jumps`). To reach the pose checks the
+relay also corrupts genuine frames in transit (`corrupted`: about one frame in 12, never
+two in a row, at most one per 20 fuzz datagrams), keeping their numbers, with the same
+absurd contents.
 
 Each malformed datagram is classified with the decoder before it is sent (the rule it
 breaks), so the station's counters in the run's health.json can be compared with what was
 sent: `malformed_<kind>` with the classes' kinds, `foreign` with the second sender,
-`mocap_gate.implausible` and `pendulum_implausible` with `absurd` (fewer: the receiver
-hands the station only the newest frame of each poll, so an absurd frame that arrives
-with a newer one is counted as `superseded` and never judged). The flight must stay
-balanced and exit 0. Prints the table (or with --json one JSON object); exit 0 when the
-flight was balanced with exit status 0, else 1. Not part of CI
+`frame_number_jumps` with `absurd`, `implausible` and `pendulum_implausible` with
+`corrupted` (fewer: the receiver hands the station only the newest frame of each poll,
+so a frame that arrives with a newer one is counted as `superseded` and never judged).
+The flight must stay balanced and exit 0. Prints the table (or with --json one JSON
+object); exit 0 when the flight was balanced with exit status 0, else 1. Not part of CI
 (tests/test_mocap_fuzz_flight.py runs 20,000 datagrams in one short flight).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import multiprocessing
@@ -71,6 +77,7 @@ _ITEM = 75  # 3-byte item header + 72-byte object payload
 _NON_FINITE = (math.nan, math.inf, -math.inf)
 # Genuine frames forwarded before the fuzzing starts: the station has locked onto the relay.
 WARM_UP_FRAMES = 100
+CORRUPT_PROBABILITY = 0.08
 
 
 @dataclass
@@ -116,6 +123,10 @@ class MocapFuzzer:
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._lock = threading.Lock()
+        self._corrupt_rnd = random.Random(seed + 1)
+        self._corrupted_last = False
+        # In-place corruption replaces genuine frames: at most one in ~12, never two in a row.
+        self.max_corrupted = n_datagrams // 20
 
     @property
     def relay_port(self) -> int:
@@ -161,10 +172,24 @@ class MocapFuzzer:
             dest = self._dest
             if dest is None:
                 continue
+            genuine = data
+            corrupt = (
+                self.tally.forwarded >= WARM_UP_FRAMES
+                and not self._corrupted_last
+                and self.tally.sent["corrupted"] < self.max_corrupted
+                and self._corrupt_rnd.random() < CORRUPT_PROBABILITY
+            )
+            if corrupt:
+                with contextlib.suppress(MalformedDatagram):
+                    frame = decode(data)
+                    data = self._absurd(frame, frame.frame_number)
             with self._lock:
                 relay.sendto(data, dest)
+            self._corrupted_last = data is not genuine
+            if self._corrupted_last:
+                self.tally.sent["corrupted"] += 1
             self.tally.forwarded += 1
-            self._latest = data
+            self._latest = genuine
 
     def _fuzz(self) -> None:
         while self.tally.forwarded < WARM_UP_FRAMES and not self._stop.is_set():
@@ -222,14 +247,19 @@ class MocapFuzzer:
             struct.pack_into("<d", data, item + 27 + 8 * rnd.randrange(6), rnd.choice(_NON_FINITE))
             return bytes(data)
         frame = decode(genuine)
-        vehicle, pendulum = self._names
         objects = dict(frame.objects)
         if kind == "second_sender":
             for name, obj in objects.items():
                 x, y, z = obj.trans_mm
                 objects[name] = ViconObject(name, (x + 50.0, y, z), obj.rot_rad)
             return encode(ViconFrame(frame.frame_number, objects))
-        # absurd
+        return self._absurd(frame, rnd.getrandbits(32))
+
+    def _absurd(self, frame: ViconFrame, number: int) -> bytes:
+        """`frame` with the vehicle put somewhere it cannot be, or the pendulum 5 m off."""
+        rnd = self._rnd
+        vehicle, pendulum = self._names
+        objects = dict(frame.objects)
         if pendulum in objects and rnd.random() < 0.2:
             obj = objects[pendulum]
             x, y, z = obj.trans_mm
@@ -248,7 +278,7 @@ class MocapFuzzer:
                 dist = rnd.uniform(1000.0, 2000.0)
                 pos = (x + dist * math.cos(angle), y + dist * math.sin(angle), z)
             objects[vehicle] = ViconObject(vehicle, pos, obj.rot_rad)
-        return encode(ViconFrame(rnd.getrandbits(32), objects))
+        return encode(ViconFrame(number, objects))
 
 
 class FuzzProcess:
@@ -379,14 +409,18 @@ def _print_table(fig: dict[str, Any]) -> None:
     gate = fig["health"]["mocap_gate"]
     print(f"fuzz: {fig['datagrams_sent']} datagrams during a {fig['wall_s']:.0f} s flight")
     print(f"{'class':<16} {'sent':>7}")
-    for name in CLASSES:
+    for name in (*CLASSES, "corrupted"):
         print(f"{name:<16} {sent.get(name, 0):>7}")
     print(f"{'station counter':<28} {'counted':>8} {'expected':>9}")
     for kind, n in sorted(kinds.items()):
         print(f"{'malformed_' + kind:<28} {rx.get('malformed_' + kind, 0):>8} {n:>9}")
     print(f"{'foreign':<28} {rx['foreign']:>8} {sent.get('second_sender', 0):>9}")
+    print(
+        f"{'gate frame_number_jumps':<28} {gate['frame_number_jumps']:>8}"
+        f" {sent.get('absurd', 0):>9} (at most)"
+    )
     judged = gate["implausible"] + gate["pendulum_implausible"]
-    print(f"{'gate implausible+pendulum':<28} {judged:>8} {sent.get('absurd', 0):>9} (at most)")
+    print(f"{'gate implausible+pendulum':<28} {judged:>8} {sent.get('corrupted', 0):>9} (at most)")
     print(f"{'superseded (any frame)':<28} {rx['superseded']:>8}")
     m = fig["metrics"] or {}
     print(

@@ -383,11 +383,7 @@ class GroundStation:
         self._frames_seen += 1
         if not self._objects_ok:
             self._check_objects(objects, t_s)
-        obs = observe(objects, self.config.mocap)
-        if obs is not None:
-            obs = self._gated(t_s, obs)
-            if obs is None:
-                return False
+        # The frame's time first (its number), then its contents against that time.
         if clock is not None and not self._numbers.check(
             t_recv, number, clock.would_restart(number)
         ):
@@ -400,6 +396,11 @@ class GroundStation:
                     f" {self._numbers.confirm_frames} frames that agree",
                 )
             return False
+        obs = observe(objects, self.config.mocap)
+        if obs is not None:
+            obs = self._gated(t_s, obs)
+            if obs is None:
+                return False
         if clock is not None:
             t_s = clock.stamp(number, t_recv) - self._t0_s
             self._lag_s = clock.lag_s

@@ -29,7 +29,7 @@ def test_fuzzed_hover_stays_balanced_and_counts_every_class(tmp_path):
     fig = run_campaign(N_DATAGRAMS, 10.0, seed=4, runs_dir=tmp_path, max_wall_s=80.0)
     assert fig["exit_code"] == 0, fig["failsafes"]
     assert fig["balanced"] and not fig["failsafes"]
-    assert fig["datagrams_sent"] == N_DATAGRAMS
+    assert fig["datagrams_sent"] - fig["fuzz"]["sent"]["corrupted"] == N_DATAGRAMS
 
     folder = Path(fig["run_folder"])
     health = json.loads((folder / "health.json").read_text())
@@ -42,17 +42,21 @@ def test_fuzzed_hover_stays_balanced_and_counts_every_class(tmp_path):
     assert _within(rx["malformed"], sum(expected.values()))
     assert _within(rx["foreign"], sent["second_sender"])
     assert health["mocap_foreign_senders"] and health["mocap_sender"]
-    # Absurd frames reach the gate unless a newer frame came in the same poll (the
-    # receiver hands on the newest only and counts the others as superseded): each one is
-    # judged or superseded, and none is accepted as the track.
+    # Frames that reach the station one per poll (the receiver hands on the newest and
+    # counts the others as superseded): each absurd one is refused for its frame number,
+    # each corrupted one for its contents, and none becomes the track.
+    superseded = rx["superseded"]
+    absurd, corrupted = sent["absurd"], sent["corrupted"]
+    assert gate["frame_number_jumps"] <= absurd
+    assert gate["frame_number_jumps"] + superseded >= (1.0 - KERNEL_DROP_ALLOWANCE) * absurd
     judged = gate["implausible"] + gate["pendulum_implausible"]
-    assert 0.25 * sent["absurd"] <= judged <= sent["absurd"]
-    assert judged + rx["superseded"] >= (1.0 - KERNEL_DROP_ALLOWANCE) * sent["absurd"]
+    assert corrupted >= 100 and 0.5 * corrupted <= judged <= corrupted
     assert gate["out_of_bounds"] > 0 and gate["position_jumps"] > 0
     assert gate["pendulum_implausible"] > 0
 
     events = (folder / "events.log").read_text()
     assert "mocap frames from another sender ignored" in events
+    assert "its number breaks the stream's" in events
     assert "mocap frame rejected (out of bounds): vehicle at (" in events
     assert "mocap receiver counters: " in events and "malformed_overrun" in events
     assert not re.search(r"\d{20}", events)  # no 300-digit coordinates anywhere
