@@ -63,7 +63,7 @@ COMMENTS = {
     "station": "The ground station (gcs/station_config.py): link, failsafes, telemetry.",
     "station.link": "pymavlink connection string; --link",
     "station.mocap_bind": "where the Vicon UDP stream arrives; --mocap",
-    "station.mocap_source": 'accept mocap only from this IP ("" = any); --mocap-source',
+    "station.mocap_source": 'the mocap sender, IP or IP:PORT ("" = the first); --mocap-source',
     "station.link_rate_hz": "SET_ATTITUDE_TARGET rate",
     "station.odometry_rate_hz": "forward the pose as ODOMETRY (0 = off; 30-50 for EKF2/3)",
     "station.hover_thrust_norm": "when set, replaces control.altitude.hover_thrust_norm",
