@@ -176,12 +176,15 @@ def frame_json(received: ReceivedFrame) -> str:
     )
 
 
+_ALWAYS_SHOWN = ("received", "decoded", "malformed", "filtered", "foreign", "lost", "restarts")
+
+
 def counters_line(c: ReceiverCounters) -> str:
-    return (
-        f"received {c.received}  decoded {c.decoded}  malformed {c.malformed}  "
-        f"filtered {c.filtered}  lost {c.lost}  restarts {c.restarts}  "
-        f"duplicates {c.duplicates}  unknown_items {c.unknown_items}"
-    )
+    """The main counters always, every other one (malformed by rule, ...) when non-zero."""
+    values = c.as_dict()
+    shown = [f"{k} {values[k]}" for k in _ALWAYS_SHOWN]
+    shown += [f"{k} {v}" for k, v in values.items() if k not in _ALWAYS_SHOWN and v]
+    return "  ".join(shown)
 
 
 def frame_text(received: ReceivedFrame, rate_hz: float | None, c: ReceiverCounters) -> str:
