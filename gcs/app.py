@@ -4,7 +4,9 @@ One thread runs the loop; it sleeps in `select` on the mocap socket and the MAVL
 (with a timeout, so that the failsafes and the 50 Hz command stream run even when the
 mocap stalls), or with `busy_poll_ms` polls them awake just before each expected frame
 (`frame_wait.py`); with `realtime_priority` set it runs on SCHED_FIFO (`loop_scheduling.py`).
-Each mocap frame is turned into a `Measurement` stamped with the time it was taken
+Each mocap frame first passes the plausibility gate (`gcs.mocap_gate`: its frame number,
+then its pose against physical bounds and the recent frames; a refused frame is a dropout),
+then is turned into a `Measurement` stamped with the time it was taken
 (`motion_capture.frame_clock`, from its frame number; or its arrival time with
 `mocap_time_base = "arrival"`), fed to the controller (which schedules its middle and
 outer loops by those time stamps and compensates the latency), and at the link rate the
@@ -12,6 +14,11 @@ newest command is written; the controller's bookkeeping that the command does no
 (`complete_sample`) runs after that. The station's own time (mission, failsafes, events)
 follows the frames' (`_station_time`). Telemetry goes to
 `gcs.telemetry.Telemetry`'s worker process, off the control path.
+
+Once a second the counters that grew (malformed datagrams, foreign senders, refused
+frames, link errors: `gcs.run_health`) go to the event log, and at the end all of them to
+health.json and the summary. A write that fails (a full disk) never reaches the loop: the
+flight goes on and the incomplete files are named (exit 3).
 
 Per frame the loop records the compute time (datagram received -> command ready and, on
 frames that send one, written), the frame age (time since the newest datagram when a
