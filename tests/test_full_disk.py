@@ -122,19 +122,26 @@ def test_tlog_write_error_stops_the_tlog_not_the_link(tmp_path):
 pytest_flights = pytest.mark.realtime
 
 
-def _config(tmp_path: Path, runs: Path) -> Path:
+def _config(tmp_path: Path, runs: Path, rerun: str = "off") -> Path:
     cfg = tmp_path / "flypend.toml"
-    cfg.write_text(f'[station]\nruns_dir = "{runs}"\nrerun = "off"\n')
+    cfg.write_text(f'[station]\nruns_dir = "{runs}"\nrerun = "{rerun}"\n')
     return cfg
 
 
-def _fly_cli(tmp_path: Path, runs: Path, *, file_size_limit: int | None = None, duration=6.0):
+def _fly_cli(
+    tmp_path: Path,
+    runs: Path,
+    *,
+    file_size_limit: int | None = None,
+    duration=6.0,
+    rerun: str = "off",
+):
     def limit() -> None:
         if file_size_limit is not None:
             resource.setrlimit(resource.RLIMIT_FSIZE, (file_size_limit, file_size_limit))
 
     cmd = [sys.executable, "-m", "gcs.cli", "--sim", "--mission", "hover"]
-    cmd += ["--duration", str(duration), "--config", str(_config(tmp_path, runs))]
+    cmd += ["--duration", str(duration), "--config", str(_config(tmp_path, runs, rerun))]
     return subprocess.run(
         cmd, capture_output=True, text=True, timeout=120, preexec_fn=limit, cwd=tmp_path
     )
@@ -262,14 +269,18 @@ def _mount_tmpfs(path: Path, size: str) -> bool:
 @pytest_flights
 def test_a_run_folder_on_a_small_tmpfs_that_fills_mid_flight(tmp_path):
     runs = tmp_path / "small"
-    if not _mount_tmpfs(runs, "96k"):
+    if not _mount_tmpfs(runs, "256k"):
         pytest.skip("needs root to mount a small tmpfs")
     try:
-        proc = _fly_cli(tmp_path, runs)
+        proc = _fly_cli(tmp_path, runs, rerun="save")  # the recording fills the disk too
         _landed_normally(proc.stderr)
         assert proc.returncode == 3, proc.stdout + proc.stderr[-2000:]
         incomplete = _incomplete_listed(proc.stdout)
         assert "flight.tlog" in incomplete and "frames.npz" in incomplete
+        # A recording cut short by the full disk is never reported as saved.
+        assert "flight.rrd" in incomplete
+        assert re.search(r"^recording: \S+flight.rrd is incomplete", proc.stdout, re.M)
+        assert "recording: rerun" not in proc.stdout
         assert any("No space left" in why for why in incomplete.values())
         (folder,) = runs.iterdir()
         _check_unlisted_files_are_whole(folder, incomplete)
