@@ -383,6 +383,7 @@ def run_campaign(
     folder = plan.run_files.folder
     health = json.loads((folder / "health.json").read_text())
     events = (folder / "events.log").read_text().splitlines()
+    timing = json.loads((folder / "timing.json").read_text())
     out = {
         "datagrams_sent": sum(tally.get("sent", {}).values()),
         "fuzz": tally,
@@ -391,6 +392,7 @@ def run_campaign(
         "failsafes": list(result.failsafes),
         "metrics": result.metrics,
         "health": health,
+        "timing": timing,
         "events_lines": len(events),
         "events_warnings": [line for line in events if " warn " in line][:40],
         "wall_s": wall_s,
@@ -422,6 +424,11 @@ def _print_table(fig: dict[str, Any]) -> None:
     judged = gate["implausible"] + gate["pendulum_implausible"]
     print(f"{'gate implausible+pendulum':<28} {judged:>8} {sent.get('corrupted', 0):>9} (at most)")
     print(f"{'superseded (any frame)':<28} {rx['superseded']:>8}")
+    t = fig["timing"]
+    print(
+        f"loop: {t.get('frames')} frames, compute median {t.get('compute_median_ms', 0):.3f} ms,"
+        f" p99 {t.get('compute_p99_ms', 0):.3f} ms, max {t.get('compute_max_ms', 0):.1f} ms"
+    )
     m = fig["metrics"] or {}
     print(
         f"exit {fig['exit_code']}, balanced {fig['balanced']}, failsafes "

@@ -329,7 +329,7 @@ class GroundStation:
             c = getattr(self.mocap, "counters", None)
             detail = (
                 f" (datagrams received {c.received}, malformed {c.malformed}, "
-                f"from other senders {c.filtered})"
+                f"from other senders {c.filtered + getattr(c, 'foreign', 0)})"
                 if c is not None
                 else ""
             )
