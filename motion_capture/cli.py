@@ -1,6 +1,6 @@
 """`flypend-mocap`: look at a Vicon UDP object stream, like tcpdump for the lab set-up.
 
-    flypend-mocap listen [--bind HOST:PORT] [--source IP] [--count N] [--json]
+    flypend-mocap listen [--bind HOST:PORT] [--source IP[:PORT]] [--count N] [--json]
     flypend-mocap emit [--dest HOST:PORT] [--rate HZ] [--count N] [--noise paper|off] ...
 
 `emit` without --dest sends to the ground station's default port (127.0.0.1:51001) and
@@ -8,7 +8,9 @@ says so on stderr; it also warns when a local listener (a running station) holds
 destination port. A station that already streams from its tracker ignores the emitter
 (one sender per flight, `motion_capture.receiver`) and counts its frames as foreign.
 
-`listen` prints each frame's objects, the measured rate and the receiver's counters, and
+`listen` locks onto the first sender it hears (IP and port, `motion_capture.receiver`;
+`--source IP[:PORT]` picks one) and counts the others as foreign. It prints each frame's
+objects, the measured rate and the receiver's counters, and
 a counters summary when it stops (Ctrl-C, or after N frames). With --json, stdout has one
 JSON object per frame and line, `{"frame": N, "t_recv": s, "objects": {NAME: {"pos_m":
 [x, y, z], "quat_wxyz": [w, x, y, z]}}}` (t_recv on the monotonic clock), and the summary
@@ -117,7 +119,9 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"where to listen (default {DEFAULT_BIND}; IPv6 as [::1]:{DEFAULT_PORT})",
     )  # fmt: skip
     listen.add_argument(
-        "--source", metavar="IP", help="accept datagrams only from this address (others counted)"
+        "--source",
+        metavar="IP[:PORT]",
+        help="accept datagrams only from this sender (others counted)",
     )
     listen.add_argument(
         "--count", type=_positive_int, metavar="N", help="stop after N frames (default: Ctrl-C)"
