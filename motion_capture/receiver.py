@@ -48,6 +48,7 @@ _U32 = 0xFFFFFFFF
 MAX_LOST_STEP = 1000
 RELOCK_AFTER_S = 2.0
 RCVBUF_BYTES = 1 << 20
+RESYNC_S = 0.5
 # Distinct foreign senders remembered (for the station's warning), the rest only counted.
 MAX_FOREIGN_ADDRESSES = 16
 
@@ -238,6 +239,8 @@ class ViconReceiver:
         self._buffer = bytearray(MAX_DATAGRAM_BYTES)
         self._view = memoryview(self._buffer)
         self._max_per_poll = max_datagrams_per_poll
+        self._last_number: int | None = None  # of the frame `poll` handed on last
+        self._last_in_sequence_s = 0.0
         self._clock = clock
 
     @property
@@ -265,12 +268,16 @@ class ViconReceiver:
         return self._sock.fileno()
 
     def poll(self) -> ReceivedFrame | None:
-        """Drain the socket; the newest valid frame received since the last poll, or None."""
+        """Drain the socket; the newest valid frame received since the last poll that
+        continues the numbering of the frame handed on before (or, when none does, the
+        newest valid one), or None."""
         newest = None
         recv_into = self._sock.recvfrom_into
         view = self._view
         accept = self._tracker.accept
         clock = self._clock
+        in_sequence = None
+        last = self._last_number
         valid = 0
         for _ in range(self._max_per_poll):
             try:
@@ -284,8 +291,25 @@ class ViconReceiver:
             if got is not None:
                 newest = got
                 valid += 1
+                if last is not None and 0 < (got.frame.frame_number - last) & _U32 <= (
+                    MAX_LOST_STEP
+                ):
+                    in_sequence = got
         if valid > 1:
             self._tracker.counters.superseded += valid - 1
+        # The newest frame that continues the numbering handed on before: a frame with a
+        # stray number (corrupted, forged) cannot displace the stream's own in a poll.
+        # The numbering follows a frame out of sequence only once nothing in sequence has
+        # come for RESYNC_S (a tracker that restarted), never one stray frame.
+        if in_sequence is not None:
+            self._last_number = in_sequence.frame.frame_number
+            self._last_in_sequence_s = in_sequence.t_recv_s
+            return in_sequence
+        if newest is not None and (
+            last is None or newest.t_recv_s - self._last_in_sequence_s > RESYNC_S
+        ):
+            self._last_number = newest.frame.frame_number
+            self._last_in_sequence_s = newest.t_recv_s
         return newest
 
     def close(self) -> None:

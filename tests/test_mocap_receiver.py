@@ -6,6 +6,7 @@ import math
 import select
 import socket
 import struct
+import time
 
 import numpy as np
 import pytest
@@ -300,3 +301,33 @@ def test_dual_stack_bind_accepts_ipv4_and_filters_by_its_mapped_address():
                     break
         assert got is not None and got.frame.frame_number == 7
         assert (rx.counters.decoded, rx.counters.filtered) == (1, 1)
+
+
+def test_a_stray_frame_number_cannot_displace_the_stream_s_frame_in_a_poll():
+    """Genuine frame n+1 and then a forged frame with a random number in the same poll:
+    the genuine one is handed on; a real restart is followed once the old numbering has
+    been silent for RESYNC_S."""
+    from motion_capture.receiver import RESYNC_S
+
+    with ViconReceiver("127.0.0.1:0") as rx, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+        dest = rx.address[:2]
+        tx.sendto(frame(100), dest)
+        assert wait_poll(rx).frame.frame_number == 100
+        for n in range(101, 111):
+            tx.sendto(frame(n), dest)
+            tx.sendto(frame(3_000_000_000 + n), dest)
+            select.select([rx], [], [], 1.0)
+            time.sleep(0.005)
+            assert rx.poll().frame.frame_number == n
+        assert rx.counters.superseded >= 10
+        # The tracker restarts at 7: handed on (newest), and followed after RESYNC_S.
+        tx.sendto(frame(7), dest)
+        assert wait_poll(rx).frame.frame_number == 7
+        time.sleep(RESYNC_S + 0.05)
+        tx.sendto(frame(8), dest)
+        assert wait_poll(rx).frame.frame_number == 8
+        tx.sendto(frame(9), dest)
+        tx.sendto(frame(3_000_000_200), dest)  # a stray number after the new numbering
+        select.select([rx], [], [], 1.0)
+        time.sleep(0.005)
+        assert rx.poll().frame.frame_number == 9
