@@ -8,7 +8,7 @@ before anything else sees it:
 
 - **bounds**: the vehicle inside the geofence box grown by `room_margin_m` on every side
   (and below the floor by as much); its quaternion of unit norm; the pendulum's offset
-  (r, s) from the pivot no longer than `pendulum_reach` (1.5 rod lengths plus the
+  (r, s) from the pivot no longer than `pendulum_reach_m` (1.5 rod lengths plus the
   tolerance);
 - **prediction**: the vehicle within `max_speed_m_s * dt + position_tolerance_m` of the last
   accepted position, and within `max_accel_m_s2 * dt**2 / 2 + position_tolerance_m` of
@@ -28,6 +28,10 @@ start one of their own (up to `MAX_CHAINS`), so junk between the genuine frames 
 breaks the genuine chain, and a burst of absurd frames never agrees with itself; a
 vehicle that is really there is confirmed within a few frames, so no gap locks the
 station out. The first frames of a flight are acquired the same way.
+
+Before the pose, the station checks the frame's number (`FrameNumberGuard`): a number
+that would start the frame clock over mid-stream is refused until five frames agree, so
+the time a frame is judged against is the stream's own.
 
 Pure: times come in (station seconds), nothing reads a clock.
 """
