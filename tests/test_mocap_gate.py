@@ -189,14 +189,29 @@ def test_any_junk_between_genuine_frames_leaves_the_track_intact(junk):
     gap_s=st.floats(0.0, 2.0),
 )
 def test_after_any_burst_and_gap_the_vehicle_is_reacquired(burst, gap_s):
+    """No lock-out: whatever came before, the genuine vehicle is accepted again within the
+    stale time and the confirmation frames. (A burst that is itself a consistent, plausible
+    track, say a still object on the floor, is taken for the vehicle while it lasts: the
+    gate cannot tell it from one; the sender lock and the frame-number guard are for that.)"""
     gate = _gate()
     t = _hover(gate, 20)
     for pos in burst:
         gate.check(t, pos, LEVEL, None)
         t += DT_S
     t += gap_s
+    accepted = [gate.check(t + i * DT_S, HOVER, LEVEL, None).accepted for i in range(30)]
+    limit = round(gate.limits.stale_after_s / DT_S) + gate.limits.acquire_frames + 1
+    assert all(accepted[limit:])
+
+
+def test_after_a_burst_that_is_not_a_track_the_vehicle_is_back_at_once():
+    gate = _gate()
+    t = _hover(gate, 20)
+    for k in range(20):  # 50 ms alternating between two places: never a consistent track
+        gate.check(t, (1.0, 0.0, 0.8) if k % 2 else (-1.0, 0.0, 0.8), LEVEL, None)
+        t += DT_S / 4
     accepted = [gate.check(t + i * DT_S, HOVER, LEVEL, None).accepted for i in range(12)]
-    assert accepted[-1] and all(accepted[6:])
+    assert all(accepted)
 
 
 def test_rejection_log_is_rate_limited_per_reason():
