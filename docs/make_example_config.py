@@ -64,7 +64,7 @@ COMMENTS = {
     "station.link": "pymavlink connection string; --link",
     "station.vehicle_sysid": "the first autopilot heard is the vehicle; set: only this id",
     "station.mocap_bind": "where the Vicon UDP stream arrives; --mocap",
-    "station.mocap_source": 'accept mocap only from this IP ("" = any); --mocap-source',
+    "station.mocap_source": 'the mocap sender, IP or IP:PORT ("" = the first); --mocap-source',
     "station.link_rate_hz": "SET_ATTITUDE_TARGET rate",
     "station.odometry_rate_hz": "forward the pose as ODOMETRY (0 = off; 30-50 for EKF2/3)",
     "station.hover_thrust_norm": "when set, replaces control.altitude.hover_thrust_norm",

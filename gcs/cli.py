@@ -1,12 +1,14 @@
 """`flypend-gcs`: the ground station.
 
-    flypend-gcs [--link STR] [--vehicle-sysid N] [--mocap HOST:PORT] [--mocap-source IP]
+    flypend-gcs [--link STR] [--vehicle-sysid N] [--mocap HOST:PORT] [--mocap-source IP[:PORT]]
                 [--vehicle-object NAME] [--pendulum-object NAME] [--controller adrc|lqr]
                 [--mission NAME|FILE] [--config FILE] [--rerun MODE] [--signing-key KEY]
                 [--duration S] [--no-pendulum] [--sim [--latency PROFILE] [--seed N]]
 
 Exit status: 0 the mission was flown and landed (with the pendulum balanced), 1 a
-failsafe, a fall or an abort, 2 bad usage, 130 interrupted (Ctrl-C: lands first).
+failsafe, a fall or an abort, 2 bad usage, 3 flown and landed but some run files could
+not be written whole (a full disk: the summary lists them), 130 interrupted (Ctrl-C:
+lands first).
 """
 
 from __future__ import annotations
@@ -50,7 +52,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="HOST:PORT",
         help="where to receive the Vicon UDP stream (default 0.0.0.0:51001)",
     )
-    p.add_argument("--mocap-source", metavar="IP", help="accept mocap datagrams only from this IP")
+    p.add_argument(
+        "--mocap-source",
+        metavar="IP[:PORT]",
+        help="accept mocap datagrams only from this sender (default: the first sender of the "
+        "vehicle or pendulum object, locked onto for the flight; others are counted)",
+    )
     p.add_argument(
         "--vehicle-sysid",
         type=int,
@@ -164,6 +171,13 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any, bytes | None]:
         mission = load_mission(args.mission or ("paper" if args.sim else "hover"), args.duration)
     except (ConfigError, ValueError) as exc:
         raise UsageError(str(exc)) from None
+    from gcs.mission import mission_problem
+
+    problem = mission_problem(
+        mission, config.station.geofence, landed_height_m=config.station.landed_height_m
+    )
+    if problem is not None:
+        raise UsageError(problem)
     key = None
     if args.signing_key is not None:
         from gcs.signing import parse_signing_key
@@ -215,7 +229,11 @@ def run(argv: Sequence[str] | None = None) -> int:
         return 1
     _print_summary(result, mission, run_files)
     if plan.telemetry_sink.startswith("save="):
-        print(f"recording: rerun {plan.telemetry_sink.removeprefix('save=')}")
+        rrd = Path(plan.telemetry_sink.removeprefix("save="))
+        if rrd.name in result.incomplete_files:
+            print(f"recording: {rrd} is incomplete ({result.incomplete_files[rrd.name]})")
+        else:
+            print(f"recording: rerun {rrd}")
     return result.exit_code
 
 
@@ -237,6 +255,21 @@ def _print_summary(result: Any, mission: Any, run_files: Any) -> None:
             print(f"  {key:<18} {_fmt(value)}")
     else:
         print(f"no metrics: mission {mission.name!r} did not start")
+    from gcs.run_health import describe
+
+    for group in ("mocap_receiver", "mocap_gate", "link"):
+        counters = result.health.get(group)
+        if counters:
+            print(f"{group.replace('_', ' ')}: {describe(counters)}")
+    sender = result.health.get("mocap_sender")
+    foreign = result.health.get("mocap_foreign_senders")
+    if sender or foreign:
+        others = f"; ignored: {', '.join(foreign)}" if foreign else ""
+        print(f"mocap sender: {sender or 'none'}{others}")
+    if result.incomplete_files:
+        print("INCOMPLETE run files (the flight went on; these are cut short or missing):")
+        for name, why in result.incomplete_files.items():
+            print(f"  {name:<18} {why}")
     t = result.timing
     if t.get("frames"):
         print(

@@ -1,10 +1,17 @@
 """`flypend-mocap`: look at a Vicon UDP object stream, like tcpdump for the lab set-up.
 
-    flypend-mocap listen [--bind HOST:PORT] [--source IP] [--count N] [--json]
+    flypend-mocap listen [--bind HOST:PORT] [--source IP[:PORT]] [--count N] [--json]
     flypend-mocap emit [--dest HOST:PORT] [--rate HZ] [--count N] [--noise paper|off] ...
     flypend-mocap sitl-truth --mavlink CONN [--dest HOST:PORT] [--rate HZ] [--object NAME]
 
-`listen` prints each frame's objects, the measured rate and the receiver's counters, and
+`emit` without --dest sends to the ground station's default port (127.0.0.1:51001) and
+says so on stderr; it also warns when a local listener (a running station) holds the
+destination port. A station that already streams from its tracker ignores the emitter
+(one sender per flight, `motion_capture.receiver`) and counts its frames as foreign.
+
+`listen` locks onto the first sender it hears (IP and port, `motion_capture.receiver`;
+`--source IP[:PORT]` picks one) and counts the others as foreign. It prints each frame's
+objects, the measured rate and the receiver's counters, and
 a counters summary when it stops (Ctrl-C, or after N frames). With --json, stdout has one
 JSON object per frame and line, `{"frame": N, "t_recv": s, "objects": {NAME: {"pos_m":
 [x, y, z], "quat_wxyz": [w, x, y, z]}}}` (t_recv on the monotonic clock), and the summary
@@ -18,10 +25,12 @@ station does not use), so the station can fly real firmware without a lab.
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import math
 import os
 import select
+import socket
 import sys
 import time
 from collections import deque
@@ -32,7 +41,7 @@ from typing import NoReturn, TextIO
 import numpy as np
 
 from motion_capture import frames
-from motion_capture.addresses import parse_host_port
+from motion_capture.addresses import parse_host_port, resolve_udp
 from motion_capture.emitter import MocapNoise, MocapSampler, MocapStream, ViconEmitter
 from motion_capture.libmocap import KNOWN_SYSTEMS, LibMotionCaptureSource, MocapBackendError
 from motion_capture.receiver import (
@@ -116,7 +125,9 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"where to listen (default {DEFAULT_BIND}; IPv6 as [::1]:{DEFAULT_PORT})",
     )  # fmt: skip
     listen.add_argument(
-        "--source", metavar="IP", help="accept datagrams only from this address (others counted)"
+        "--source",
+        metavar="IP[:PORT]",
+        help="accept datagrams only from this sender (others counted)",
     )
     listen.add_argument(
         "--count", type=_positive_int, metavar="N", help="stop after N frames (default: Ctrl-C)"
@@ -137,8 +148,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     emit = sub.add_parser("emit", help="stream a test signal: a vehicle with its pendulum")
     emit.add_argument(
-        "--dest", default=f"127.0.0.1:{DEFAULT_PORT}", metavar="HOST:PORT",
-        help=f"where to send (default 127.0.0.1:{DEFAULT_PORT}; IPv6 as [::1]:PORT)",
+        "--dest", metavar="HOST:PORT",
+        help=f"where to send (default 127.0.0.1:{DEFAULT_PORT}, the ground station's mocap "
+        "port: a warning says so; IPv6 as [::1]:PORT)",
     )  # fmt: skip
     emit.add_argument("--bind", metavar="HOST:PORT", help="send from this address")
     emit.add_argument("--rate", type=_positive, default=100.0, metavar="HZ", help="default 100")
@@ -193,12 +205,15 @@ def frame_json(received: ReceivedFrame) -> str:
     )
 
 
+_ALWAYS_SHOWN = ("received", "decoded", "malformed", "filtered", "foreign", "lost", "restarts")
+
+
 def counters_line(c: ReceiverCounters) -> str:
-    return (
-        f"received {c.received}  decoded {c.decoded}  malformed {c.malformed}  "
-        f"filtered {c.filtered}  lost {c.lost}  restarts {c.restarts}  "
-        f"duplicates {c.duplicates}  unknown_items {c.unknown_items}"
-    )
+    """The main counters always, every other one (malformed by rule, ...) when non-zero."""
+    values = c.as_dict()
+    shown = [f"{k} {values[k]}" for k in _ALWAYS_SHOWN]
+    shown += [f"{k} {v}" for k, v in values.items() if k not in _ALWAYS_SHOWN and v]
+    return "  ".join(shown)
 
 
 def frame_text(received: ReceivedFrame, rate_hz: float | None, c: ReceiverCounters) -> str:
@@ -317,7 +332,43 @@ def test_signal(t_s: float, vehicle: str, pendulum: str) -> dict:
     return {vehicle: (pos, q), pendulum: (pivot + L * rod, q_p)}
 
 
+DEFAULT_DEST = f"127.0.0.1:{DEFAULT_PORT}"
+
+
+def _dest_warning(dest: str, explicit: bool) -> str | None:
+    """A warning when the test signal may reach a ground station as if it were the tracker."""
+    try:
+        endpoint = resolve_udp(dest)
+    except ValueError:
+        return None  # ViconEmitter reports the bad address
+    in_use = False
+    if endpoint.host in ("127.0.0.1", "::1", "localhost"):
+        probe = socket.socket(endpoint.family, socket.SOCK_DGRAM)
+        try:
+            probe.bind(endpoint.sockaddr)
+        except OSError as exc:
+            in_use = exc.errno == errno.EADDRINUSE
+        finally:
+            probe.close()
+    if in_use:
+        return (
+            f"warning: {dest} is in use by a listener (a ground station?): it will receive this"
+            " test signal unless it already streams from another sender"
+        )
+    if not explicit:
+        return (
+            f"warning: no --dest, sending to {dest}, the ground station's default mocap port;"
+            " a station started there would take this test signal for its tracker"
+        )
+    return None
+
+
 def emit(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
+    explicit = args.dest is not None
+    args.dest = args.dest if explicit else DEFAULT_DEST
+    warning = _dest_warning(args.dest, explicit)
+    if warning is not None:
+        print(f"{PROG}: {warning}", file=err, flush=True)
     sampler = MocapSampler(NOISE_CHOICES[args.noise], args.drop, args.occlusion, args.seed)
     stream = MocapStream(sampler, rate_hz=args.rate, latency_s=args.latency_ms / 1000.0)
     try:
