@@ -1,11 +1,13 @@
 """Run flypend's benchmarks and gather their figures into one report.
 
-    python -m benchmarks [NAME ...] [--json]
+    python -m benchmarks [NAME ...] [--json] [--results-dir DIR]
 
 Each benchmark is its own module (`python -m benchmarks.NAME --json` prints one JSON
 object); this runner starts each in a fresh interpreter, one after another, so that no
 benchmark's JIT warm-up, threads or sockets disturb the next, and prints a table or, with
 --json, one JSON document `{"benchmarks": {NAME: {...}}, "failed": {NAME: reason}}`.
+`--results-dir DIR` also writes that document to a dated result file in DIR
+(`benchmarks-<UTC time>.json`, see `gcs/results.py`); the docs quote the newest one.
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ import json
 import subprocess
 import sys
 import time
+
+from gcs.results import check_results_dir, write_result
 
 BENCHMARKS = ("sim_speed", "mocap_decode", "gcs_latency", "idle_penalty", "control_robustness")
 TIMEOUT_S = 300.0
@@ -51,17 +55,33 @@ def _flatten(prefix: str, value: object, rows: list[tuple[str, str]]) -> None:
         rows.append((prefix, json.dumps(value) if not isinstance(value, str) else value))
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m benchmarks", description=__doc__.split("\n")[0]
     )
     parser.add_argument("names", nargs="*", metavar="NAME", help=f"any of {', '.join(BENCHMARKS)}")
     parser.add_argument("--json", action="store_true", help="print one JSON document")
+    parser.add_argument(
+        "--results-dir",
+        metavar="DIR",
+        help="also write the JSON document to DIR/benchmarks-<UTC time>.json",
+    )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
     args = parser.parse_args(argv)
+    argv_used = list(sys.argv[1:] if argv is None else argv)
     unknown = [n for n in args.names if n not in BENCHMARKS]
     if unknown:
         parser.exit(2, f"unknown benchmark {unknown[0]!r}; known: {', '.join(BENCHMARKS)}\n")
     names = args.names or list(BENCHMARKS)
+    if args.results_dir:
+        try:
+            check_results_dir(args.results_dir)
+        except ValueError as exc:
+            parser.exit(2, f"{parser.prog}: error: {exc}\n")
     results: dict[str, dict] = {}
     failed: dict[str, str] = {}
     for name in names:
@@ -73,8 +93,13 @@ def main(argv: list[str] | None = None) -> int:
         else:
             data.setdefault("benchmark_wall_s", round(elapsed, 2))
             results[name] = data
+    document = {"benchmarks": results, "failed": failed}
+    if args.results_dir:
+        command = ["python", "-m", "benchmarks", *argv_used]
+        path = write_result(args.results_dir, "benchmarks", document, command)
+        print(f"results written to {path}", file=sys.stderr)
     if args.json:
-        print(json.dumps({"benchmarks": results, "failed": failed}, indent=2))
+        print(json.dumps(document, indent=2))
     else:
         for name, data in results.items():
             rows: list[tuple[str, str]] = []

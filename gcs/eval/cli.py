@@ -3,12 +3,13 @@
     flypend-eval [SCENARIO ...] [--controller adrc|lqr|both] [--latency paper|ideal|MS]
                  [--no-delay-comp] [--tau-hat MS|match] [--knock-impulse NS] [--seed N]
                  [--noise paper|off|MM,DEG] [--host-pauses HZ]
-                 [--config FILE] [--json] [--rrd PATH] [--find-max] [--find-max-latency]
-                 [--workers N]
+                 [--config FILE] [--json] [--results-dir DIR] [--rrd PATH] [--find-max]
+                 [--find-max-latency] [--workers N]
 
-Without scenarios all six of `specs/scenarios.md` are flown. Bad input is one line on
-stderr and exit 2. `flypend-eval sweep ...` and `flypend-eval report ...` are handed to
-`gcs/eval/sweep_cli.py`.
+Without scenarios all six named scenarios are flown (docs/conventions.md, "Scenarios").
+`--results-dir DIR` also writes the JSON document to a dated result file in DIR
+(`gcs/results.py`). Bad input is one line on stderr and exit 2. `flypend-eval sweep ...`
+and `flypend-eval report ...` are handed to `gcs/eval/sweep_cli.py`.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from gcs.config import ConfigError, load_config
 from gcs.eval.find_max import find_max_impulse, find_max_latency
 from gcs.eval.host_pauses import HostPauses
 from gcs.eval.runner import CONTROLLERS, RunSpec, run_many
+from gcs.results import check_results_dir, write_result
 from gcs.scenarios import SCENARIO_NAMES, get_scenario
 from gcs.telemetry import TelemetryError
 from vehicle_sim.profiles import NOISE_OFF, NOISE_PAPER, NoiseProfile, parse_latency
@@ -188,6 +190,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="FILE", help="flypend TOML configuration")
     p.add_argument("--json", action="store_true", help="print one JSON document instead")
     p.add_argument(
+        "--results-dir",
+        metavar="DIR",
+        help="also write the JSON document to a dated result file DIR/eval-<UTC time>.json",
+    )
+    p.add_argument(
         "--rrd",
         metavar="PATH",
         help="write a Rerun recording; with several runs one file per run, "
@@ -329,7 +336,7 @@ def main(argv: list[str] | None = None) -> int:
         return sweep_main(argv)
     args = build_parser().parse_args(argv)
     try:
-        return _main(args)
+        return _main(args, argv)
     except (ConfigError, TelemetryError, ValueError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
@@ -347,8 +354,10 @@ def main(argv: list[str] | None = None) -> int:
         return 1
 
 
-def _main(args: argparse.Namespace) -> int:
+def _main(args: argparse.Namespace, argv: list[str]) -> int:
     names = args.scenarios or list(SCENARIO_NAMES)
+    if args.results_dir:
+        check_results_dir(args.results_dir)
     for name in names:
         get_scenario(name)  # ValueError naming the known scenarios
     if args.find_max and args.find_max_latency:
@@ -392,7 +401,7 @@ def _main(args: argparse.Namespace) -> int:
     results = run_many(jobs, args.workers, fn=_do_job)
     rows = [{k: _clean(v) for k, v in row.items()} for row in results]
     wall = time.perf_counter() - start
-    if args.json:
+    if args.json or args.results_dir:
         document = {
             "runs": rows,
             "settings": {
@@ -411,6 +420,10 @@ def _main(args: argparse.Namespace) -> int:
             },
             "wall_seconds": wall,
         }
+    if args.results_dir:
+        path = write_result(args.results_dir, "eval", document, [PROG, *argv])
+        print(f"results written to {path}", file=sys.stderr)
+    if args.json:
         json.dump(document, sys.stdout, indent=2)
         sys.stdout.write("\n")
     else:
