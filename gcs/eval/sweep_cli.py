@@ -10,13 +10,15 @@
                                   [--latency-ms 20:80] [--tau-hat MS|match]
                                   [--spread 0.10] [--hover-spread 0.10]
     common: [--seed N] [--config FILE] [--workers N] [--quiet]
-            [--out DIR] [--json] [--csv PATH]
+            [--out DIR] [--json] [--csv PATH] [--results-dir DIR]
     flypend-eval report [--out DIR] [--latency paper|ideal|MS] [--knock-impulse NS]
                         [--seed N] [--config FILE] [--workers N]
 
 A sweep prints a readable summary (or, with `--json`, its whole document) on stdout and a
 progress bar on stderr; `--out DIR` also writes DIR/<sweep>.json and DIR/<sweep>.csv (one
-row per run), `--csv PATH` the CSV alone. Bad input: one line on stderr, exit 2.
+row per run), `--csv PATH` the CSV alone, and `--results-dir DIR` a dated result file
+DIR/sweep-<sweep>-<UTC time>.json with everything but the per-run rows (`gcs/results.py`).
+Bad input: one line on stderr, exit 2.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from typing import Any, NoReturn
 
 from gcs.config import ConfigError, load_config
 from gcs.eval import sweeps
+from gcs.results import check_results_dir, write_result
 from gcs.scenarios import SCENARIO_NAMES
 from vehicle_sim.profiles import parse_latency
 
@@ -118,6 +121,11 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="DIR", help="write DIR/<sweep>.json and DIR/<sweep>.csv")
     p.add_argument("--json", action="store_true", help="print the whole JSON document")
     p.add_argument("--csv", metavar="PATH", help="write one CSV row per run to PATH")
+    p.add_argument(
+        "--results-dir",
+        metavar="DIR",
+        help="write the summary to a dated result file DIR/sweep-<sweep>-<UTC time>.json",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -267,11 +275,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(argv)
     try:
         if args.command == "report":
             return _report(args)
-        return _sweep(args)
+        return _sweep(args, argv)
     except (ConfigError, ValueError, OSError) as exc:
         print(f"{PROG}: error: {exc}".splitlines()[0], file=sys.stderr)
         return 2
@@ -280,7 +289,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
-def _sweep(args: argparse.Namespace) -> int:
+def _sweep(args: argparse.Namespace, argv: list[str]) -> int:
+    if args.results_dir:
+        check_results_dir(args.results_dir)
     config = load_config(args.config)
     out_dir = Path(args.out) if args.out else None
     if out_dir is not None:
@@ -338,6 +349,10 @@ def _sweep(args: argparse.Namespace) -> int:
         sweeps.write_csv(doc["runs"], out_dir / f"{name}.csv")
     if args.csv:
         sweeps.write_csv(doc["runs"], args.csv)
+    if args.results_dir:
+        summary = _clean({k: v for k, v in doc.items() if k != "runs"})
+        path = write_result(args.results_dir, f"sweep-{name}", summary, [PROG, *argv])
+        print(f"results written to {path}", file=sys.stderr)
     if args.json:
         json.dump(_clean(doc), sys.stdout, indent=2)
         sys.stdout.write("\n")
