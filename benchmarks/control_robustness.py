@@ -37,7 +37,7 @@ LATENCY_TOL_MS = 2.0
 
 
 # A knock both controllers survive, for the paper's recovery comparison (its 5 N x 10 ms
-# knock is beyond any controller with this vehicle's limits: specs/scenarios.md).
+# knock is beyond any controller with this vehicle's limits: docs/conventions.md).
 COMPARISON_KNOCK_NS = 0.005
 
 

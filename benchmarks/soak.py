@@ -12,7 +12,7 @@ Printed (and with `--json` as one JSON object):
 - balanced throughout: the station finished its mission without failsafes and, from the
   start of balancing to the end of the mission, its measured pendulum tilt
   asin(|(r, s)|/L) stayed under 45°, the vehicle inside the geofence of
-  `specs/scenarios.md` (|x|, |y| <= 3 m, 0.1 <= z <= 3 m) and no gap between frames
+  docs/conventions.md (|x|, |y| <= 3 m, 0.1 <= z <= 3 m) and no gap between frames
   exceeded 1 s (the station's exit status and its own `balanced` metric are printed
   beside it);
 - memory: RSS of both processes sampled every `--sample-s`, first and last sample after the

@@ -784,7 +784,7 @@ def fly(plan: FlightPlan) -> FlightResult:
                 link_conn,
                 signing_key=plan.signing_key,
                 tlog_path=files.tlog,
-                # Signing timestamps must keep increasing across runs (specs/mavlink.md).
+                # Signing timestamps must keep increasing across runs (docs/conventions.md).
                 signing_timestamp_path=(
                     Path(st.runs_dir) / "signing_timestamp" if plan.signing_key else None
                 ),

@@ -1,8 +1,8 @@
 """SET_ATTITUDE_TARGET packed straight into MAVLink 2 frame bytes.
 
 The station sends one every 20 ms on its command path. pymavlink builds a message
-object, a header object and several intermediate buffers per frame; with the caches
-cold after the loop's sleep that was ~45 us of each set-point. This packs the same
+object, a header object and several intermediate buffers per frame, a noticeable share
+of the set-point's cost when the caches are cold after the loop's sleep. This packs the same
 bytes from pymavlink's own layout (the message class's struct, id and CRC extra, and
 its CRC function), so the two cannot drift apart: `tests/test_link_attitude_target.py`
 checks byte equality with pymavlink's `pack` and decodes the frames with its parser.

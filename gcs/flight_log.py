@@ -6,7 +6,7 @@ runs/<YYYYmmdd-HHMMSS>/
     flight.rrd      the Rerun recording (unless --rerun sends it elsewhere)
     events.log      one line per supervisor event: time, level, phase, text
     frames.npz      per-frame loop timing and what the station measured and commanded
-    metrics.json    the metrics of specs/scenarios.md (missions with a name or file)
+    metrics.json    the metrics of docs/conventions.md (missions with a name or file)
     *.spill         only during a flight (or after a crash): the per-frame rows beyond the
                     one block kept in memory, raw float64 (`gcs.frame_store.read_spill`):
                     frames.spill (FRAME_COLUMNS), flight_log.spill

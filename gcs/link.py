@@ -1,4 +1,4 @@
-"""The ground station's MAVLink link to the vehicle (`specs/mavlink.md`).
+"""The ground station's MAVLink link to the vehicle (docs/conventions.md, "MAVLink").
 
 One `MavLink` owns one pymavlink connection. The control loop calls `poll(now_s)` every
 frame: it reads whatever is pending without blocking, dispatches by message type, sends

@@ -1,4 +1,4 @@
-"""Flight logs and the metrics of `specs/scenarios.md`, shared by `flypend-eval` and `--sim`.
+"""Flight logs and the metrics of docs/conventions.md, shared by `flypend-eval` and `--sim`.
 
 `FlightLog` takes one row per control frame: the evaluator fills it from the simulator's
 ground truth, the ground station from what it measured. `compute_metrics` turns a log and
@@ -208,7 +208,7 @@ def compute_metrics(
     geofence: Geofence = Geofence(),
     bands: SettlingBands = SettlingBands(),
 ) -> dict[str, Any]:
-    """The metrics of `specs/scenarios.md` for one run, keys in `METRIC_KEYS` order."""
+    """The metrics (docs/conventions.md, "Metrics") for one run, keys in `METRIC_KEYS` order."""
     a = log.array
     out: dict[str, Any] = dict.fromkeys(METRIC_KEYS)
     sim_seconds = log.sim_seconds if log.sim_seconds is not None else _last(a[:, _T])

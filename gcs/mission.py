@@ -1,7 +1,8 @@
 """What the station flies once the pendulum balances: a named scenario or a TOML mission file.
 
-`--mission NAME` takes any name of `specs/scenarios.md` (`hover`, `step`, `knock`, `paper`,
-`circle`, `circle-fast`); `--mission FILE.toml` reads way-points and timed knocks:
+`--mission NAME` takes any scenario name of docs/conventions.md, "Scenarios" (`hover`,
+`step`, `knock`, `paper`, `circle`, `circle-fast`); `--mission FILE.toml` reads way-points
+and timed knocks:
 
     name = "square"          # optional, default: the file's stem
     duration_s = 30.0        # optional, default: the last move's end + 10 s

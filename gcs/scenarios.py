@@ -1,4 +1,4 @@
-"""The named runs of `specs/scenarios.md`, shared by `flypend-eval` and `flypend-gcs --sim`.
+"""The named runs (docs/conventions.md, "Scenarios") of `flypend-eval` and `flypend-gcs --sim`.
 
 A `Scenario` is a reference trajectory (`reference.sample(t_s) -> RefSample`), the knocks
 to deliver to the pendulum, and the instants the metrics measure from. Times are seconds

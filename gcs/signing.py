@@ -1,9 +1,10 @@
 """MAVLink 2 message signing: the key, the allow-list of unsigned messages, the timestamp.
 
-`specs/mavlink.md`: outgoing packets are signed; incoming unsigned, wrongly signed or
-replayed packets are dropped, except an explicit allow-list (RADIO_STATUS, which radios
-inject unsigned); the 48-bit timestamp (10 µs units since 2015-01-01) must increase per
-(link id, system, component), also across restarts, so the last one is kept in a file.
+docs/conventions.md, "Message signing": outgoing packets are signed; incoming unsigned,
+wrongly signed or replayed packets are dropped, except an explicit allow-list
+(RADIO_STATUS, which radios inject unsigned); the 48-bit timestamp (10 µs units since
+2015-01-01) must increase per (link id, system, component), also across restarts, so the
+last one is kept in a file.
 """
 
 from __future__ import annotations

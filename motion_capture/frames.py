@@ -1,4 +1,4 @@
-"""Rotations and frame conventions shared by every part of flypend (`specs/frames.md`).
+"""Rotations and frame conventions shared by every part of flypend (docs/conventions.md, "Frames").
 
 World W: Z up, X forward, Y left. Body B: X forward, Y left, Z up along the thrust.
 Quaternions are (w, x, y, z) numpy arrays, Hamilton convention, and rotate body
@@ -137,7 +137,7 @@ def tilt_rad(q: np.ndarray) -> float:
 
 
 def vicon_xyz_to_matrix(rx_rad: float, ry_rad: float, rz_rad: float) -> np.ndarray:
-    """R = Rx(rx) Ry(ry) Rz(rz), Vicon Tracker's Euler XYZ (`specs/vicon-udp.md`)."""
+    """R = Rx(rx) Ry(ry) Rz(rz), Vicon Tracker's Euler XYZ (docs/conventions.md)."""
     ca, sa = math.cos(rx_rad), math.sin(rx_rad)
     cb, sb = math.cos(ry_rad), math.sin(ry_rad)
     cc, sc = math.cos(rz_rad), math.sin(rz_rad)

@@ -1,6 +1,6 @@
 """From two tracked rigid bodies to what the controller needs: vehicle pose, pivot, (r, s).
 
-Conventions (`specs/frames.md`), after the mocap axes are mapped into W:
+Conventions (docs/conventions.md, "Frames"), after the mocap axes are mapped into W:
 
 - the vehicle body's origin is its centre of mass and its axes are B (X forward, Z up);
 - the pivot is `pos + R_B · pivot_offset_b_m` (7 cm up along Z_B by default);

@@ -1,4 +1,4 @@
-"""Codec for Vicon Tracker's UDP object stream (`specs/vicon-udp.md`), bytes <-> frames.
+"""Codec for Vicon Tracker's UDP object stream, bytes <-> frames (docs/conventions.md).
 
 A datagram is a little-endian uint32 frame number, a uint8 item count, then items, each
 a 3-byte header (uint8 id, uint16 payload size) and its payload. Object items (id 0)

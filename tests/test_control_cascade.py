@@ -351,7 +351,7 @@ def test_hover_with_the_paper_latency():
 
 
 def test_survives_the_default_knock():
-    """specs/scenarios.md's knock: 0.01 N·s along +X on the pendulum's centre of mass."""
+    """The scenarios' knock: 0.01 N·s along +X on the pendulum's centre of mass."""
     flight = fly(CascadeADRC(), 22.0, knock_at_s=8.0)
     assert not flight.fallen
     after = flight.t_s > 8.0

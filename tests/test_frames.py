@@ -1,4 +1,4 @@
-"""Frame conventions of specs/frames.md, checked numerically with random rotations."""
+"""Frame conventions of docs/conventions.md, "Frames", checked numerically with random rotations."""
 
 import math
 

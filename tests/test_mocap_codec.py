@@ -1,4 +1,4 @@
-"""Vicon UDP object-stream codec (`specs/vicon-udp.md`): layout, round trips, rejections."""
+"""Vicon UDP object-stream codec (docs/conventions.md): layout, round trips, rejections."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The scenario table against `specs/scenarios.md`."""
+"""The scenario table against docs/conventions.md, "Scenarios"."""
 
 from __future__ import annotations
 

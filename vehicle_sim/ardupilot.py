@@ -1,4 +1,4 @@
-"""ArduPilot Copter semantics for the simulated vehicle (`specs/mavlink.md`, `frames.md`).
+"""ArduPilot Copter semantics for the simulated vehicle (docs/conventions.md, "MAVLink").
 
 - Modes are plain numbers in custom_mode: STABILIZE 0, ALT_HOLD 2, GUIDED 4, LAND 9,
   GUIDED_NOGPS 20 (DO_SET_MODE param1 = 1, param2 = mode). Boots in STABILIZE. With no

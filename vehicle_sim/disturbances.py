@@ -2,7 +2,7 @@
 
 A knock is an impulse of J N·s on the pendulum's centre of mass along a world axis,
 delivered as a constant force J / 10 ms (so 0.01 N·s is 1 N for 10 ms, the default knock
-of `specs/scenarios.md`). A negative J knocks the other way. T counts from the moment
+of docs/conventions.md, "Scenarios"). A negative J knocks the other way. T counts from the moment
 balancing can start: for `--start hover` when the physics is released (armed in
 OFFBOARD / GUIDED_NOGPS with set-points streaming), for `--start ground` when the
 stand lets go of the pendulum (vehicle 0.3 m up).

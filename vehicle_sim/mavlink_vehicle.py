@@ -60,7 +60,7 @@ MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 MAV_CMD_USER_1 = 31010
 MSG_SET_MODE = 11
 
-# Default stream rates (Hz) of every link, `specs/mavlink.md`.
+# Default stream rates (Hz) of every link, docs/conventions.md, "MAVLink".
 DEFAULT_STREAMS_HZ: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,

@@ -7,7 +7,7 @@ Defaults are the paper's Table I. Where the paper is silent the choice is stated
   read as the largest *horizontal* acceleration the vehicle can produce while holding its
   altitude, with the pendulum on board: T_max = (m + m_p)·sqrt(g² + a_max²) ≈ 9.22 N,
   i.e. n_max ≈ 6250 rpm per motor and a hover thrust of ≈ 0.60 of the maximum. That is the
-  figure the balancing loops are limited by (`specs/scenarios.md`).
+  figure the balancing loops are limited by (docs/conventions.md, "Scenarios").
 - Normalised collective thrust 0..1 maps linearly onto 0..T_max (PX4 semantics, no tilt
   compensation by the vehicle).
 - First-order motor lag of 20 ms on the rotor speed; no rotor inertia torque.

@@ -1,4 +1,4 @@
-"""Latency and noise profiles and the common start state of `specs/scenarios.md`.
+"""Latency and noise profiles and the common start state of docs/conventions.md, "Scenarios".
 
 Shared by `flypend-eval`, `flypend-sim` and `flypend-gcs --sim` so that a name such as
 `--latency paper` means the same thing everywhere.

@@ -1,4 +1,4 @@
-"""PX4 semantics for the simulated vehicle (`specs/mavlink.md`).
+"""PX4 semantics for the simulated vehicle (docs/conventions.md, "MAVLink").
 
 - Modes: custom_mode = main << 16 | sub << 24. Boots in AUTO.LOITER ("Hold").
   OFFBOARD (main 6) is entered only while set-points have streamed above 2 Hz for at

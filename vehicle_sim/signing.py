@@ -1,4 +1,4 @@
-"""MAVLink 2 message signing for the simulated vehicle (`specs/mavlink.md`).
+"""MAVLink 2 message signing for the simulated vehicle (docs/conventions.md, "Message signing").
 
 With a key, every incoming packet must carry a valid signature: unsigned packets,
 packets signed with another key and replayed packets are dropped by pymavlink (they

@@ -3,8 +3,8 @@
 Frozen dataclasses validated in `__post_init__` (a `ValueError` naming the field). The
 `[control]` table of the TOML config maps onto `ControllerConfig` through
 `gcs.config_loader.build(ControllerConfig, table, "control")`; unknown keys are a
-`ConfigError` naming the dotted key. The defaults are the tuned values (see
-README.md, section "Control laws").
+`ConfigError` naming the dotted key. The defaults are the tuned values; why they differ
+from the paper is in docs/control.md, "Why the defaults differ from the paper".
 """
 
 from __future__ import annotations
@@ -105,8 +105,8 @@ class PositionLoopConfig(LoopBandwidths):
     omega_c_rad_s: float = 1.5
     omega_o_rad_s: float = 4.0
     rate_hz: float = 50.0
-    # 0.14 m let the braking after a knock ask for a 21° lean, which the pendulum loop
-    # overshot by 40-60 mm: past the station's 30° fall limit at 60-70 ms of latency.
+    # A larger limit lets the braking after a knock ask for a lean the pendulum loop
+    # overshoots past the station's 30° fall limit at high latency.
     pendulum_ref_limit_m: float = 0.10
     pendulum_ref_rate_limit_m_s: float | None = None
     velocity_feedforward: bool = True

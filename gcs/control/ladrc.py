@@ -1,6 +1,6 @@
 """Second-order linear ADRC loop: observer + state-error feedback, with delay compensation.
 
-Plant ÿ = f + b·u. Law (DESIGN.md's corrected Eq. 16/22):
+Plant ÿ = f + b·u. Law (the paper's Eq. 16/22 as corrected in docs/control.md):
 
     u = (k_p (ref - ẑ1) + k_d (ref_dot - ẑ2) + ref_ddot - ẑ3) / b,  k_p = ω_c², k_d = 2ω_c
 

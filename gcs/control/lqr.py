@@ -10,8 +10,8 @@ K comes from the continuous algebraic Riccati equation (`scipy.linalg.solve_cont
 with the paper's Q = diag(10,0,10,0,1,0,1,0), R = diag(1,1). With L = 0.39 m and
 g = 9.81 m/s² each axis gets K = [-13.88, -3.111, -1, -0.9485] on (r, ṙ, x, ẋ):
 the position gain of 1 the paper quotes, but a velocity gain of 0.95, not 1.9588
-(README.md, section "Control laws"). The continuous gain is applied at `lqr.rate_hz` (100 Hz,
-with the middle-loop rate it stands for).
+(docs/control.md, "Where the paper's print is wrong"). The continuous gain is applied
+at `lqr.rate_hz` (100 Hz, with the middle-loop rate it stands for).
 
 Velocities are not measured: a steady-state Kalman filter of the same model, ZOH-
 discretised at the loop period (white acceleration noise on ṙ and ẋ, measurement

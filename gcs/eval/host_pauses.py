@@ -8,10 +8,10 @@ drains the socket) and carries on. A simulator that is paused instead catches up
 afterwards with the same stale command, which is the same thing seen from the vehicle.
 
 `HostPauses` is that, seeded: pauses start as a Poisson process of `rate_hz` and last
-`min_s` plus an exponential of mean `mean_extra_s`. The defaults are what a 1 ms sleep
-loop measured on the shared 2-core CI virtual machine (2026-12-12, `python -m
-benchmarks.host_pauses`): about 1.8 pauses of more than 15 ms per second, median
-28 ms, one in ten above 65 ms, the longest 156 ms in 30 s.
+`min_s` plus an exponential of mean `mean_extra_s`. The defaults are of the order a busy
+shared virtual machine shows (a couple of pauses over 15 ms per second, lasting tens of
+milliseconds); `python -m benchmarks.host_pauses` measures a machine's own figures, to
+replay them here with `flypend-eval --host-pauses HZ`.
 """
 
 from __future__ import annotations

@@ -327,7 +327,7 @@ def write_report(
     knock_impulse_Ns: float | None = None,
 ) -> list[Path]:
     """Fly the four runs and write the PNGs (and metrics.txt) into `out_dir`.
-    `knock_impulse_Ns`: the paper scenario's knock (default 0.01 N·s, specs/scenarios.md)."""
+    `knock_impulse_Ns`: the paper scenario's knock (default 0.01 N·s, docs/conventions.md)."""
     plt = _pyplot()
     out_dir.mkdir(parents=True, exist_ok=True)
     runs = fly_report_runs(
