@@ -6,6 +6,7 @@ what the newest result files say, links resolve, and nothing points outside the 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import importlib.util
 import itertools
@@ -17,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from gcs.results import latest
+from gcs.results import latest, load_results
 
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
@@ -232,47 +233,104 @@ def test_a_wrong_flag_in_a_command_is_caught(parse_only):
 # --- the README's results table against the result files -----------------------------------
 
 
-def _readme_results_rows() -> list[tuple[str, str, str, str]]:
-    """(scenario, metric key, ADRC cell, LQR cell) of the README's results table."""
+def _results_rows(page: Path) -> list[tuple[str, str, str, str]]:
+    """(scenario, metric key, ADRC cell, LQR cell) of a page's scenario-and-metric tables."""
     rows = []
-    for line in README.read_text(encoding="utf-8").splitlines():
+    for line in page.read_text(encoding="utf-8").splitlines():
         m = re.match(r"\| `([\w-]+)` `(\w+)`[^|]*\|[^|]*\|([^|]*)\|([^|]*)\|$", line)
         if m:
             rows.append((m[1], m[2], m[3].strip(" *"), m[4].strip(" *")))
     return rows
 
 
-def _readme_result_commands() -> list[str]:
-    section = README.read_text(encoding="utf-8").split("## Results", 1)[1].split("\n## ", 1)[0]
-    return [c for c in _shell_commands_from(section) if c.startswith("flypend-eval")]
+def _section(page: Path, heading: str) -> str:
+    return page.read_text(encoding="utf-8").split(f"\n## {heading}\n", 1)[1].split("\n## ", 1)[0]
 
 
-def _shell_commands_from(text: str) -> list[str]:
+def _eval_commands(text: str) -> list[str]:
     blocks = re.findall(r"```sh\n(.*?)```", text, re.S)
-    return [line.strip() for block in blocks for line in block.splitlines() if line.strip()]
+    lines = [line.strip() for block in blocks for line in block.splitlines()]
+    return [c for c in lines if c.startswith("flypend-eval ") and " sweep " not in f"{c} "]
 
 
-def test_readme_results_are_the_newest_result_files():
-    runs = {}
-    for command in _readme_result_commands():
+def _close(value: float, cell: str) -> bool:
+    """`value` shown with the cell's decimals is the cell (thousands commas allowed)."""
+    cell = cell.replace(",", "")
+    return round(value, len(cell.partition(".")[2])) == float(cell)
+
+
+@pytest.mark.parametrize(
+    ("page", "heading"), [(README, "Results"), (DOCS / "evaluator.md", "Result files")]
+)
+def test_quoted_results_are_the_newest_result_files(page, heading):
+    runs: dict[tuple[str, str], dict] = {}
+    for command in _eval_commands(_section(page, heading)):
         doc = latest(DOCS / "results", "eval", command)
         assert doc is not None, f"no result file of {command!r} in docs/results"
         for row in doc["result"]["runs"]:
             # a later command only adds keys: a bisection's other metrics are of its last probe
             known = runs.setdefault((row["scenario"], row["controller"]), {})
             known.update({k: v for k, v in row.items() if k not in known})
-    rows = _readme_results_rows()
-    assert len(rows) >= 8
+    rows = _results_rows(page)
+    assert len(rows) >= 3
     for scenario, key, *cells in rows:
         for controller, cell in zip(("adrc", "lqr"), cells, strict=True):
+            if not cell:
+                continue
             row = runs[(scenario, controller)]
-            value = row.get(key)
             if cell == "falls":
                 assert row["balanced"] is False, (scenario, controller)
                 continue
+            value = row.get(key)
             assert value is not None, (scenario, key, controller)
-            decimals = len(cell.partition(".")[2])
-            assert round(value, decimals) == float(cell), (scenario, key, controller, value)
+            assert _close(value, cell), (scenario, key, controller, value, cell)
+
+
+def _lookup(document, path: str):
+    """Walk `a.b[k=v,k2=v2].c` into a JSON document (a list is searched by its items' keys)."""
+    for part in re.findall(r"[^.\[]+(?:\[[^\]]*\])?", path):
+        name, _, selector = part.partition("[")
+        if name:
+            document = document[name]
+        if selector:
+            wanted = dict(pair.split("=") for pair in selector.rstrip("]").split(","))
+            (document,) = [
+                item for item in document if all(str(item.get(k)) == v for k, v in wanted.items())
+            ]
+    return document
+
+
+def _sourced_figures() -> list[tuple[str, str, str, str]]:
+    """(page, kind, path, value cell) of every table row citing `KIND:PATH` as its source."""
+    found = []
+    for page in PAGES:
+        for line in page.read_text(encoding="utf-8").splitlines():
+            m = re.match(r"\|[^|]*\| `([\w-]+):([^`]+)` \| ([^|]+) \|", line)
+            if m:
+                found.append((page.name, m[1], m[2], m[3].strip()))
+    return found
+
+
+def test_sourced_figures_are_the_newest_result_files():
+    figures = _sourced_figures()
+    assert len(figures) >= 10
+    for page, kind, path, cell in figures:
+        # the newest file that has the figure (`python -m benchmarks NAME` runs one benchmark)
+        values = []
+        for doc in load_results(DOCS / "results", kind):
+            result = doc["result"].get("benchmarks", doc["result"])
+            with contextlib.suppress(KeyError, TypeError, ValueError):
+                values.append(_lookup(result, path))
+        assert values, f"{page}: no docs/results/{kind}-*.json has {path}"
+        assert _close(values[-1], cell), (page, kind, path, values[-1], cell)
+
+
+def test_a_figure_that_does_not_match_its_file_is_caught():
+    assert _close(22.65012, "22.7") and not _close(22.65012, "22.6")
+    assert _close(236958.1, "236,958")
+    doc = {"limits": [{"case": "adrc", "scenario": "hover", "x": 1}, {"case": "lqr", "x": 2}]}
+    assert _lookup(doc, "limits[case=adrc,scenario=hover].x") == 1
+    assert _lookup(doc, "limits[case=lqr].x") == 2
 
 
 def test_results_files_name_their_command():
