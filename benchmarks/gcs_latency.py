@@ -16,7 +16,7 @@ worker process running as in a real flight). Per mocap frame it reports:
 `--realtime` puts the control thread on SCHED_FIFO (`station.realtime_priority`);
 `--busy-poll MS` sets `station.busy_poll_ms` (polling awake before each expected frame).
 
-Targets (issue 6): median compute <= 0.3 ms, p99 <= 1 ms. Two cores are shared with the
+Targets: median compute <= 0.3 ms, p99 <= 1 ms. Two cores are shared with the
 simulator and whatever else runs, so the tail is noisy; run it on a quiet machine.
 `benchmarks.idle_penalty` measures how much slower this machine runs the controller
 after the ~9 ms the station waits between two frames than back to back.

@@ -1,3 +1,5 @@
+"""Strict TOML -> dataclass loading: defaults, overrides, and errors that name the dotted key."""
+
 from dataclasses import dataclass, field
 from typing import Literal
 

@@ -1,3 +1,5 @@
+"""The one configuration file: its defaults, overrides, errors naming the key, the example file."""
+
 import re
 
 import pytest

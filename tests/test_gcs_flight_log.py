@@ -1,3 +1,5 @@
+"""The run folder: timestamped and never reused, the event log, timing summary, JSON output."""
+
 import datetime as dt
 import io
 import json

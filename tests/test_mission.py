@@ -1,3 +1,5 @@
+"""Missions: every scenario name, TOML way-point files, bad files, `--duration`, knock commands."""
+
 import numpy as np
 import pytest
 

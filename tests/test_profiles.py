@@ -1,3 +1,5 @@
+"""Latency profiles: `paper`, `ideal`, milliseconds split 1 : 3, bad values refused."""
+
 import pytest
 
 from vehicle_sim.profiles import LATENCY_PROFILES, parse_latency
