@@ -234,12 +234,24 @@ def test_a_wrong_flag_in_a_command_is_caught(parse_only):
 
 
 def _results_rows(page: Path) -> list[tuple[str, str, str, str]]:
-    """(scenario, metric key, ADRC cell, LQR cell) of a page's scenario-and-metric tables."""
-    rows = []
+    """(scenario, metric key, ADRC cell, LQR cell) of a page's scenario-and-metric tables.
+
+    The columns are found by their headings, so a table may gain columns (another
+    controller, real firmware) without this test reading the wrong ones.
+    """
+    rows, columns = [], None
     for line in page.read_text(encoding="utf-8").splitlines():
-        m = re.match(r"\| `([\w-]+)` `(\w+)`[^|]*\|[^|]*\|([^|]*)\|([^|]*)\|$", line)
+        cells = (
+            [c.strip() for c in line.strip().strip("|").split("|")] if line.startswith("|") else []
+        )
+        if cells and cells[0] == "scenario and metric":
+            columns = (cells.index("cascade ADRC"), cells.index("LQR baseline"))
+            continue
+        m = re.match(r"`([\w-]+)` `(\w+)`", cells[0]) if cells and columns else None
         if m:
-            rows.append((m[1], m[2], m[3].strip(" *"), m[4].strip(" *")))
+            rows.append((m[1], m[2], *(cells[i].strip(" *") for i in columns)))
+        elif not cells:
+            columns = None
     return rows
 
 
