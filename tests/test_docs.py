@@ -199,8 +199,6 @@ def _check_command(where: str, command: str) -> None:
 def _check_pytest(where: str, command: str, args: list[str]) -> None:
     text = (ROOT / "pyproject.toml").read_text(encoding="utf-8")
     markers = set(re.findall(r'"(\w+):', text.split("markers", 1)[1].split("]", 1)[0]))
-    # A marker the firmware-in-the-loop branch adds; until it is merged, -m skips nothing.
-    markers.add("firmware")
     for flag, value in itertools.pairwise(args):
         if flag == "-m":
             names = set(re.findall(r"\w+", value)) - {"not", "and", "or"}
