@@ -23,7 +23,7 @@ from gcs.results import latest, load_results
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
 DOCS = ROOT / "docs"
-PAGES = [README, *sorted(DOCS.glob("*.md"))]
+PAGES = [README, *sorted(DOCS.rglob("*.md"))]
 
 # Pages other branches add; a link to one may dangle until they are merged.
 PENDING_PAGES = {"docs/hitl.md", "docs/firmware.md", "docs/reliability.md"}
