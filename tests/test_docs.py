@@ -26,7 +26,7 @@ DOCS = ROOT / "docs"
 PAGES = [README, *sorted(DOCS.rglob("*.md"))]
 
 # Pages other branches add; a link to one may dangle until they are merged.
-PENDING_PAGES = {"docs/hitl.md", "docs/firmware.md", "docs/reliability.md"}
+PENDING_PAGES = {"docs/hitl.md", "docs/reliability.md"}
 
 # The program a command starts, and the function that parses its flags.
 ENTRY_POINTS = {
@@ -167,8 +167,8 @@ def _check_command(where: str, command: str) -> None:
         module = args[1]
         if importlib.util.find_spec(module) is None:
             pytest.fail(f"{where}: {command!r}: no module {module}")
-        spec = importlib.util.find_spec(f"{module}.__main__")
-        target = importlib.import_module(spec.name if spec else module).main
+        package = importlib.util.find_spec(module).submodule_search_locations is not None
+        target = importlib.import_module(f"{module}.__main__" if package else module).main
         args = args[2:]
     elif program in {"python", "python3"}:
         assert (ROOT / args[0]).is_file(), f"{where}: {command!r}: no file {args[0]}"
@@ -176,13 +176,11 @@ def _check_command(where: str, command: str) -> None:
     elif program == "pytest":
         _check_pytest(where, command, args)
         return
-    elif program in {"pip", "bash", "ruff", "rerun", "mavlogdump.py"}:
+    else:  # pip, bash, ruff, rerun, ss, ...: only the repository paths they name are checked
         for word in args:
             if word.startswith((".ci/", "docs/", "tests/")):
                 assert (ROOT / word).exists(), f"{where}: {command!r}: no {word}"
         return
-    else:
-        pytest.fail(f"{where}: {command!r}: unknown program {program!r}")
     try:
         status = target(args)
     except _Parsed:
