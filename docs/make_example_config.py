@@ -9,8 +9,12 @@ that the example lists every key. Keys without an entry in `COMMENTS` get no com
 from __future__ import annotations
 
 import dataclasses
+import sys
 from pathlib import Path
 from typing import Any
+
+# This checkout's code, not whichever flypend is installed.
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from gcs.config import FlypendConfig
 
