@@ -1032,7 +1032,7 @@ def fly(plan: FlightPlan) -> FlightResult:
                 vehicle_sysid=vehicle_sysid,
                 signing_key=plan.signing_key,
                 tlog_path=files.tlog,
-                # Signing timestamps must keep increasing across runs (specs/mavlink.md).
+                # Signing timestamps must keep increasing across runs (docs/conventions.md).
                 signing_timestamp_path=(
                     Path(st.runs_dir) / "signing_timestamp" if plan.signing_key else None
                 ),

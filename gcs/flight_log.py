@@ -6,7 +6,7 @@ runs/<YYYYmmdd-HHMMSS>/
     flight.rrd      the Rerun recording (unless --rerun sends it elsewhere)
     events.log      one line per supervisor event: time, level, phase, text
     frames.npz      per-frame loop timing and what the station measured and commanded
-    metrics.json    the metrics of specs/scenarios.md (missions with a name or file)
+    metrics.json    the metrics of docs/conventions.md (missions with a name or file)
     timing.json     the loop's compute time, frame age and jitter (median, p99, max)
     health.json     every counter of the mocap receiver, the plausibility gate and the
                     link, the mocap sender locked onto, and the files left incomplete
