@@ -1,7 +1,7 @@
 """`flypend-gcs` against real SITL firmware, no pendulum: hover figures per autopilot.
 
     python -m benchmarks.firmware_flight [--autopilot ardupilot|px4 ...] [--runs N]
-        [--duration S] [--tilt-trim S] [--json]
+        [--duration S] [--tilt-trim S] [--json] [--results-dir DIR]
 
 The firmware is found through FLYPEND_ARDUPILOT_SITL / FLYPEND_ARDUPILOT_DEFAULTS /
 FLYPEND_PX4_SITL. Each one runs in a temporary working directory on free loopback ports,
@@ -25,6 +25,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from gcs.results import check_results_dir, write_result
 from motion_capture.sitl_truth import SitlTruthMocap, SitlTruthSource
 from vehicle_sim import sitl
 
@@ -157,9 +158,17 @@ def main(argv: list[str] | None = None) -> int:
         help="[station] tilt_trim_s (default: 1 on PX4, off on ArduPilot)",
     )  # fmt: skip
     parser.add_argument("--json", action="store_true")
+    parser.add_argument(
+        "--results-dir", metavar="DIR", help="also write the report as a dated result file"
+    )
     args = parser.parse_args(argv)
     if args.runs < 1 or args.duration <= 0:
         parser.error("--runs and --duration must be positive")
+    if args.results_dir:
+        try:
+            check_results_dir(args.results_dir)
+        except ValueError as exc:
+            parser.error(str(exc))
     report: dict = {"duration_s": args.duration, "autopilots": {}}
     for autopilot in args.autopilot:
         trim = (
@@ -182,6 +191,11 @@ def main(argv: list[str] | None = None) -> int:
             for r in runs:
                 print(f"{autopilot}: exit {r['exit_code']}, X/Y maximal error "
                       f"{r['x_mae_mm']} / {r['y_mae_mm']} mm")  # fmt: skip
+    if args.results_dir:
+        argv_used = sys.argv[1:] if argv is None else list(argv)
+        command = ["python", "-m", "benchmarks.firmware_flight", *argv_used]
+        path = write_result(args.results_dir, "firmware-flight", report, command)
+        print(f"results written to {path}", file=sys.stderr)
     if args.json:
         print(json.dumps(report, indent=2))
     return 0
