@@ -136,6 +136,7 @@ def _stream_to_station(tmp_path, objects, period_s):
     return proc.returncode, rest
 
 
+@pytest.mark.realtime
 def test_object_names_missing_from_the_stream_lists_what_is_there(tmp_path):
     """A stream with other objects: exit 2 naming the objects that are in it."""
     code, rest = _stream_to_station(tmp_path, _two_bodies("cf1", "rod"), 0.01)

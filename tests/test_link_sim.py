@@ -18,6 +18,9 @@ from test_link_fake_vehicle import attitude_command
 from gcs.link import EngageSequence, EngageState, MavLink
 from vehicle_sim.params import SimParams
 
+# Each test here runs flypend-sim in real time over loopback sockets.
+pytestmark = pytest.mark.realtime
+
 KEY = bytes(range(100, 132))
 HOVER = SimParams().hover_thrust_norm
 

@@ -10,6 +10,9 @@ from test_sim_harness import MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, Lockstep, m
 
 from motion_capture import frames
 
+# Each test here runs flypend-sim in real time over loopback sockets.
+pytestmark = pytest.mark.realtime
+
 
 def _ned_quat(roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0):
     """SET_ATTITUDE_TARGET's q for a W/B attitude (through frames.py, as a GCS would)."""

@@ -26,6 +26,9 @@ from test_sim_harness import (
 from vehicle_sim.profiles import START_HOVER
 from vehicle_sim.px4 import px4_custom_mode
 
+# Each test here runs flypend-sim in real time over loopback sockets.
+pytestmark = pytest.mark.realtime
+
 
 @pytest.fixture(scope="module")
 def sim():

@@ -21,6 +21,9 @@ from vehicle_sim.realtime import SimOptions
 os.environ["MAVLINK20"] = "1"
 from pymavlink.dialects.v20 import common as mavlink2
 
+# Each test here runs flypend-sim in real time over loopback sockets.
+pytestmark = pytest.mark.realtime
+
 MAV_CMD_REQUEST_MESSAGE = 512
 # A COMMAND_LONG sent after 5,000 garbage datagrams is answered within this (s), the
 # command resent every RESEND_S as a station does. Measured: 0.07-0.35 s on the first send.
@@ -186,7 +189,7 @@ def test_a_port_out_of_range_is_one_line_before_ready():
     assert proc.returncode == 2, (proc.stdout, proc.stderr)
     assert "ready" not in proc.stdout
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "port must be 0-65535" in lines[0], proc.stderr
+    assert len(lines) == 1 and "99999" in lines[0] and "65535" in lines[0], proc.stderr
 
 
 def test_station_sysid_is_checked():

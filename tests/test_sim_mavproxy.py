@@ -14,10 +14,13 @@ from test_sim_harness import Client, engage_offboard, free_udp_port, mavlink, st
 
 from vehicle_sim.px4 import px4_custom_mode
 
-pytestmark = pytest.mark.skipif(
-    importlib.util.find_spec("MAVProxy") is None,
-    reason="needs MAVProxy: `pip install --no-deps MAVProxy==1.8.75`",
-)
+pytestmark = [
+    pytest.mark.realtime,
+    pytest.mark.skipif(
+        importlib.util.find_spec("MAVProxy") is None,
+        reason="needs MAVProxy: `pip install --no-deps MAVProxy==1.8.75`",
+    ),
+]
 
 
 def test_mavproxy_routes_sim_and_client(tmp_path):

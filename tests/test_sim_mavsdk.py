@@ -13,6 +13,9 @@ import time
 import pytest
 from test_sim_harness import free_udp_port, start_sim
 
+# Each test here runs flypend-sim in real time over loopback sockets.
+pytestmark = pytest.mark.realtime
+
 mavsdk = pytest.importorskip(
     "mavsdk", minversion="4.0", reason="needs `pip install mavsdk` (4.x, in-process binding)"
 )

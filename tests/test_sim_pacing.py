@@ -179,6 +179,7 @@ def test_sixty_seconds_of_simulated_time_stay_within_5_ms_of_wall_time():
     assert summary["slipped_ms"] == 0.0
 
 
+@pytest.mark.realtime
 def test_speed_flag_runs_simulated_time_faster():
     sim = start_sim("--start", "ground", "--speed", "2", "--latency", "ideal")
     gcs = sim.clients[0]

@@ -8,6 +8,9 @@ from test_sim_harness import MAV_RESULT_ACCEPTED, engage_offboard, mavlink, star
 
 from vehicle_sim.signing import SigningKeyError, parse_signing_key
 
+# Each test here runs flypend-sim in real time over loopback sockets.
+pytestmark = pytest.mark.realtime
+
 KEY = bytes(range(32))
 WRONG_KEY = bytes(range(1, 33))
 N_SETPOINTS = 40
