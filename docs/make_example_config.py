@@ -9,8 +9,12 @@ that the example lists every key. Keys without an entry in `COMMENTS` get no com
 from __future__ import annotations
 
 import dataclasses
+import sys
 from pathlib import Path
 from typing import Any
+
+# This checkout's code, not whichever flypend is installed.
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from gcs.config import FlypendConfig
 
@@ -23,14 +27,17 @@ HEADER = """\
 """
 
 COMMENTS = {
-    "control": "The control law (gcs/control/config.py, README.md, 'Control laws').",
+    "control": "The control law (gcs/control/config.py; docs/control.md).",
     "control.controller": '"adrc" (the paper\'s cascade LADRC) or "lqr"; --controller',
     "control.pendulum_length_m": "pivot to the pendulum's centre of mass, L",
     "control.pivot_offset_m": "pivot height above the vehicle's centre of mass along Z_B",
+    "control.gravity_m_s2": "g",
     "control.tilt_limit_deg": "largest commanded tilt",
+    "control.tilt_rate_limit_rad_s": "slew limit of the tilt command (unset: none)",
     "control.yaw_setpoint_rad": "hold the yaw measured at arming (the default)",
     "control.tilt_yaw_source": "yaw that maps world tilts into roll and pitch",
     "control.switch_on_window_m": "balancing engages once |r|, |s| are below this (3 cm)",
+    "control.engage_blend_s": "bumpless blend from the hover command when balancing engages",
     "control.auto_engage": "engage balancing by the switch-on rule without being asked",
     "control.no_pendulum": "position control without the pendulum; --no-pendulum",
     "control.eso_discretisation": '"zoh" (exact) or "euler"',
@@ -39,20 +46,35 @@ COMMENTS = {
     "control.pendulum.model_assisted": "observer carries the known 3g/4L r term",
     "control.position": "Outer loop (Eq. 20-23): (x, y) -> pendulum references (r_d, s_d).",
     "control.position.pendulum_ref_limit_m": "largest |(r_d, s_d)|",
+    "control.position.pendulum_ref_rate_limit_m_s": "rate limit of r_d (unset: none)",
+    "control.position.velocity_feedforward": "the reference's velocity into the outer law",
+    "control.position.acceleration_feedforward": "the reference's acceleration into the outer law",
     "control.position.output": '"flat" (x + 4r/3) or "vehicle" (the paper\'s x)',
     "control.position.observer_input": '"pendulum" (measured lean) or "pendulum_ref"',
+    "control.position.pendulum_ref_derivatives": "r_d derivatives to the middle loop",
+    "control.position.reference_jerk_feedforward": "reference jerk and snap into the flat output",
     "control.no_pendulum_position": "Position loop driving attitude directly (--no-pendulum).",
     "control.altitude": "Altitude LADRC commanding collective thrust.",
     "control.altitude.hover_thrust_norm": "the vehicle's hover thrust (0..1)",
+    "control.altitude.thrust_min_norm": "lowest collective thrust commanded",
+    "control.altitude.thrust_max_norm": "highest collective thrust commanded",
     "control.delay": "Latency compensation (Section 3.3).",
     "control.delay.method": '"model" (Smith-style), "td" (Eq. 24-26) or "none"',
     "control.delay.latency_s": "tau-hat: camera exposure to the command acting",
     "control.delay.actuator_lag_s": "lag of the onboard attitude loop (model only)",
+    "control.delay.attitude_time_constant_s": "attitude loop time constant of the prediction",
+    "control.delay.measured_tilt_input": "observers take the measured tilt",
+    "control.delay.td_r0_m_s2": "TD acceleration bound r0 (td only)",
+    "control.delay.td_h0_s": "TD filter horizon h0 (td only)",
     "control.delay.estimate_horizon": "measure the loop delay in flight (model only)",
     "control.delay.horizon_range_s": "where the measured horizon may go",
     "control.delay.estimate_window_s": "exponential window of the delay fit",
     "control.delay.estimate_slew": "horizon change per second, at most",
     "control.lqr": "The LQR baseline: Q over [r rdot s sdot x xdot y ydot], R over the tilts.",
+    "control.lqr.q_diag": "state weights over [r rdot s sdot x xdot y ydot]",
+    "control.lqr.r_diag": "input weights over [tan(pitch), -tan(roll)]",
+    "control.lqr.process_accel_sigma_m_s2": "Kalman filter: white acceleration noise",
+    "control.lqr.meas_sigma_m": "Kalman filter: measurement noise of r, s, x, y",
     "mocap": "Which mocap objects to use and how to read the pendulum.",
     "mocap.vehicle_object": "--vehicle-object",
     "mocap.pendulum_object": "--pendulum-object",
@@ -64,7 +86,7 @@ COMMENTS = {
     "station.link": "pymavlink connection string; --link",
     "station.vehicle_sysid": "the first autopilot heard is the vehicle; set: only this id",
     "station.mocap_bind": "where the Vicon UDP stream arrives; --mocap",
-    "station.mocap_source": 'accept mocap only from this IP ("" = any); --mocap-source',
+    "station.mocap_source": 'the mocap sender, IP or IP:PORT ("" = the first); --mocap-source',
     "station.link_rate_hz": "SET_ATTITUDE_TARGET rate",
     "station.odometry_rate_hz": "forward the pose as ODOMETRY (0 = off; 30-50 for EKF2/3)",
     "station.hover_thrust_norm": "when set, replaces control.altitude.hover_thrust_norm",
@@ -82,7 +104,9 @@ COMMENTS = {
     "station.fall_hover_s": "after a fall: hover this long, then land",
     "station.autopilot_land_timeout_s": "mocap lost: time for the autopilot to land",
     "station.takeoff_height_m": "climb straight up to this height (z = 0: the floor)",
+    "station.takeoff_speed_m_s": "take-off climb speed",
     "station.landed_height_m": "below this height the vehicle counts as on the ground",
+    "station.land_descent_rate_m_s": "landing descent rate",
     "station.disarm_delay_s": "zero thrust this long after touchdown, then disarm",
     "station.tilt_trim_s": "learn the autopilot's tilt-estimate error from mocap (s; 0 = off)",
     "station.disarm_retry_s": "ask again this often while the disarm is refused",
@@ -94,6 +118,9 @@ COMMENTS = {
     "station.rerun": '"auto", "spawn", "connect[=URL]", "serve", "save[=PATH]" or "off"',
     "station.runs_dir": "run folders go here: runs_dir/<timestamp>/",
     "station.geofence": "Leaving this box (W, metres) while airborne lands the vehicle.",
+    "station.geofence.x_m": "allowed x range [low, high]",
+    "station.geofence.y_m": "allowed y range [low, high]",
+    "station.geofence.z_max_m": "ceiling",
 }
 
 COMMENT_COLUMN = 40

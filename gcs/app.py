@@ -4,7 +4,9 @@ One thread runs the loop; it sleeps in `select` on the mocap socket and the MAVL
 (with a timeout, so that the failsafes and the 50 Hz command stream run even when the
 mocap stalls), or with `busy_poll_ms` polls them awake just before each expected frame
 (`frame_wait.py`); with `realtime_priority` set it runs on SCHED_FIFO (`loop_scheduling.py`).
-Each mocap frame is turned into a `Measurement` stamped with the time it was taken
+Each mocap frame first passes the plausibility gate (`gcs.mocap_gate`: its frame number,
+then its pose against physical bounds and the recent frames; a refused frame is a dropout),
+then is turned into a `Measurement` stamped with the time it was taken
 (`motion_capture.frame_clock`, from its frame number; or its arrival time with
 `mocap_time_base = "arrival"`), fed to the controller (which schedules its middle and
 outer loops by those time stamps and compensates the latency), and at the link rate the
@@ -12,6 +14,11 @@ newest command is written; the controller's bookkeeping that the command does no
 (`complete_sample`) runs after that. The station's own time (mission, failsafes, events)
 follows the frames' (`_station_time`). Telemetry goes to
 `gcs.telemetry.Telemetry`'s worker process, off the control path.
+
+Once a second the counters that grew (malformed datagrams, foreign senders, refused
+frames, link errors: `gcs.run_health`) go to the event log, and at the end all of them to
+health.json and the summary. A write that fails (a full disk) never reaches the loop: the
+flight goes on and the incomplete files are named (exit 3).
 
 Per frame the loop records the compute time (datagram received -> command ready and, on
 frames that send one, written), the frame age (time since the newest datagram when a
@@ -50,7 +57,15 @@ from gcs.frame_wait import FrameWait
 from gcs.link import ARDUCOPTER_MODE_GUIDED_NOGPS, PX4_MAIN_MODE_OFFBOARD
 from gcs.loop_scheduling import take_realtime_priority
 from gcs.metrics import FlightLog, compute_metrics, pendulum_tilt_from_rs
-from gcs.mission import MAV_CMD_USER_1, KnockSchedule, knock_command_params, start_position
+from gcs.mission import (
+    MAV_CMD_USER_1,
+    KnockSchedule,
+    knock_command_params,
+    mission_problem,
+    start_position,
+)
+from gcs.mocap_gate import FrameNumberGuard, GateLimits, MocapGate, RejectionLog, RoomBox
+from gcs.run_health import CounterWatch, anomalies, counters_of, describe
 from gcs.scenarios import Scenario
 from gcs.supervisor import Action, Event, LinkState, Output, Phase, Supervisor
 from gcs.telemetry import TelemetryFrame
@@ -66,6 +81,9 @@ OBJECT_CHECK_S = 3.0
 RATE_TOLERANCE = 0.1
 # Seconds the link keeps being polled after the end, so the last ACKs reach the tlog.
 DRAIN_S = 0.3
+# Exit status of a flight that went well but left some run files incomplete (a full disk).
+EXIT_INCOMPLETE_FILES = 3
+HEALTH_FILE = "health.json"
 
 
 class StationError(Exception):
@@ -98,6 +116,10 @@ class FlightResult:
     setpoint_ages_s: np.ndarray = field(default_factory=lambda: np.empty(0))
     vehicle_armed: bool = False  # at the end: the last heartbeat, or a newer arm/disarm ACK
     vehicle_landed_state: int = 0  # MAV_LANDED_STATE at the end (1 on the ground)
+    # Every counter of the flight (health.json) and the run files left incomplete: name ->
+    # what happened to it.
+    health: dict[str, Any] = field(default_factory=dict)
+    incomplete_files: dict[str, str] = field(default_factory=dict)
 
 
 def make_controller(config: FlypendConfig) -> Any:
@@ -150,6 +172,23 @@ class GroundStation:
             pendulum_length_m=cfg.control.pendulum_length_m,
         )
         self.controller = make_controller(cfg)
+        self.gate = MocapGate(
+            RoomBox.around(
+                cfg.station.geofence, self.supervisor.floor_z_m, GateLimits().room_margin_m
+            ),
+            cfg.control.pendulum_length_m,
+        )
+        self._rejections = RejectionLog()
+        self._numbers = FrameNumberGuard(self.gate.counters)
+        self._watch = CounterWatch(
+            {
+                "mocap receiver": lambda: getattr(self.mocap, "counters", None),
+                "mocap gate": lambda: self.gate.counters,
+                "link": lambda: getattr(self.link, "counters", None),
+            }
+        )
+        self._foreign_reported = 0
+        self._write_errors_reported: set[str] = set()
         self.telemetry = telemetry
         self.events = (
             EventLog(settings.run_files.events, echo=settings.echo)
@@ -260,11 +299,10 @@ class GroundStation:
                 if fds:
                     self._frame_wait.wait(fds, now, wait_s, self._last_recv_s)
                 received = self.mocap.poll()
-                if received is not None:
-                    self._on_frame(received)
+                used = received is not None and self._on_frame(received)
                 now = self.clock()
                 if (
-                    received is None
+                    not used
                     and self._cmd is not None
                     and now >= self._next_send_s + 0.25 * self._period_s
                 ):
@@ -272,6 +310,8 @@ class GroundStation:
                 self.link.poll(now)
                 t_s = self._station_time(now)
                 self._poll_engage(now)
+                if self._watch.due(t_s):
+                    self._watch_health(t_s)
                 if self._stop_requests == 1 and not sup.interrupted:
                     sup.interrupt()
                 limit = self.settings.max_wall_s
@@ -297,13 +337,45 @@ class GroundStation:
             c = getattr(self.mocap, "counters", None)
             detail = (
                 f" (datagrams received {c.received}, malformed {c.malformed}, "
-                f"from other senders {c.filtered})"
+                f"from other senders {c.filtered + getattr(c, 'foreign', 0)})"
                 if c is not None
                 else ""
             )
             self._event(t_s, "warn", f"no mocap frames yet on {self._mocap_address()}{detail}")
         if self.link.status.last_heartbeat_s is None:
             self._event(t_s, "warn", f"no vehicle heartbeat yet on {self.link_description()}")
+
+    def _watch_health(self, t_s: float) -> None:
+        """Once a second: counters that grew, new foreign mocap senders, failed writes."""
+        for line in self._watch.changes(t_s):
+            self._event(t_s, "warn", line)
+        tracker = getattr(self.mocap, "tracker", None)
+        foreign = getattr(tracker, "foreign_senders", ())
+        if len(foreign) > self._foreign_reported:
+            new = ", ".join(_address_text(a) for a in foreign[self._foreign_reported :])
+            self._foreign_reported = len(foreign)
+            stream = _address_text(tracker.sender) if tracker.sender else "none yet"
+            self._event(
+                t_s,
+                "warn",
+                f"mocap frames from another sender ignored: {new} (the stream is {stream};"
+                " --mocap-source IP:PORT picks one)",
+            )
+        for error in self._write_errors():
+            if error not in self._write_errors_reported:
+                self._write_errors_reported.add(error)
+                self._event(t_s, "warn", f"cannot write {error}: flying on, the file is incomplete")
+
+    def _write_errors(self) -> list[str]:
+        """What failed to be written during the flight so far (a full disk)."""
+        errors = [
+            getattr(self.link, "tlog_error", None),
+            self.events.write_error if self.events is not None else None,
+            self.frames.store.write_error,
+            self.log.rows.write_error,
+            self.setpoint_ages.write_error,
+        ]
+        return [e for e in errors if isinstance(e, str)]
 
     def _mocap_address(self) -> str:
         address = getattr(self.mocap, "address", None)
@@ -316,22 +388,39 @@ class GroundStation:
 
     # ------------------------------------------------------------------- frames
 
-    def _on_frame(self, received: Any) -> None:
+    def _on_frame(self, received: Any) -> bool:
+        """One frame in; False when the plausibility gate refused it (a dropout)."""
         t_recv = received.t_recv_s
         clock = self._frame_clock
-        if clock is None:
-            t_taken = t_recv
-        else:
-            t_taken = clock.stamp(received.frame.frame_number, t_recv)
-            self._lag_s = clock.lag_s
-            if not self._rate_checked:
-                self._check_rate(clock)
-        t_s = t_taken - self._t0_s
+        number = received.frame.frame_number
+        t_s = (t_recv if clock is None else clock.peek(number, t_recv)) - self._t0_s
         objects = received.frame.objects
         self._frames_seen += 1
         if not self._objects_ok:
             self._check_objects(objects, t_s)
+        # The frame's time first (its number), then its contents against that time.
+        if clock is not None and not self._numbers.check(
+            t_recv, number, clock.would_restart(number)
+        ):
+            if self._numbers.counters.frame_number_jumps == 1:
+                self._event(
+                    t_s,
+                    "warn",
+                    f"mocap frame {number} refused: its number breaks the stream's"
+                    f" (after {clock.last_number}); a restart needs"
+                    f" {self._numbers.confirm_frames} frames that agree",
+                )
+            return False
         obs = observe(objects, self.config.mocap)
+        if obs is not None:
+            obs = self._gated(t_s, obs)
+            if obs is None:
+                return False
+        if clock is not None:
+            t_s = clock.stamp(number, t_recv) - self._t0_s
+            self._lag_s = clock.lag_s
+            if not self._rate_checked:
+                self._check_rate(clock)
         sup = self.supervisor
         if obs is None:
             sup.on_mocap(t_s, vehicle_pos_m=None)
@@ -377,6 +466,22 @@ class GroundStation:
             t_s, t_recv - self._t0_s, meas, obs, ref, cmd, out, compute_s, age_s, jitter, sent
         )
         self._forward_odometry(now, meas)
+        return True
+
+    def _gated(self, t_s: float, obs: Any) -> Any | None:
+        """The observation as the plausibility gate lets it through: None when the vehicle
+        pose is refused, without the pendulum when only (r, s) is."""
+        rs = (obs.r_m, obs.s_m) if obs.pendulum_seen else None
+        verdict = self.gate.check(t_s, tuple(obs.pos_m.tolist()), tuple(obs.quat_wxyz.tolist()), rs)
+        if not verdict.accepted:
+            if verdict.reason != "acquiring":
+                line = self._rejections.note(t_s, verdict)
+                if line is not None:
+                    self._event(t_s, "warn", line)
+            return None
+        if obs.pendulum_seen and not verdict.pendulum_ok:
+            return dataclasses.replace(obs, r_m=math.nan, s_m=math.nan, pendulum_seen=False)
+        return obs
 
     def _check_rate(self, clock: FrameClock) -> None:
         """The frame clock counts time in frames: the tracker must stream at mocap_rate_hz."""
@@ -490,6 +595,9 @@ class GroundStation:
             and meas is not None
             and ref is not None
             and self._mission_time_s < self.mission.duration_s
+            # A frame without the pendulum (occluded, or refused by the gate) measured
+            # nothing of it: the metrics are of the frames that did.
+            and (meas.pendulum_valid or not self.require_pendulum)
         ):
             tilt = (
                 pendulum_tilt_from_rs(r, s, self.config.control.pendulum_length_m)
@@ -732,31 +840,44 @@ class GroundStation:
         )
         setpoint_ages_s = self.setpoint_ages.column("age_s")
         timing = timing_summary(self.frames, setpoint_ages_s)
-        timing["mocap"] = _as_dict(getattr(self.mocap, "counters", None))
-        timing["link"] = _as_dict(getattr(self.link, "counters", None))
+        health = self._health()
+        timing["mocap"] = health["mocap_receiver"]
+        timing["link"] = health["link"]
         exit_code = sup.exit_code
         balanced = metrics is not None and bool(metrics.get("balanced"))
         if exit_code == 0 and self.require_pendulum and not balanced:
             exit_code = 1
+        t_end = self.now_s()
         still_armed = self._link_state(self.clock()).armed
         if still_armed:
-            self._event(self.now_s(), "error", "THE VEHICLE IS STILL ARMED: disarm it by hand")
+            self._event(t_end, "error", "THE VEHICLE IS STILL ARMED: disarm it by hand")
             if exit_code in (0, 130):
                 exit_code = 1
+        self._log_counters(t_end)
         files = self.settings.run_files
+        incomplete: dict[str, str] = {}
         if files is not None:
-            self.frames.save(files.frames)
+            self._save(files.frames, self.frames.save, incomplete)
             if metrics is not None:
-                write_json(files.metrics, metrics)
-            write_json(
-                files.folder / "timing.json",
-                {k: v for k, v in timing.items() if not isinstance(v, dict)},
-            )
-        # The run's files are written: the spill files go (frames' went in save()).
-        self.log.load_spill()
-        self.setpoint_ages.load_spill()
+                self._save(files.metrics, lambda p: write_json(p, metrics), incomplete)
+            flat = {k: v for k, v in timing.items() if not isinstance(v, dict)}
+            self._save(files.folder / "timing.json", lambda p: write_json(p, flat), incomplete)
+            incomplete.update(self._incomplete_during_flight(files))
+            health["incomplete_files"] = dict(incomplete)
+            self._save(files.folder / HEALTH_FILE, lambda p: write_json(p, health), incomplete)
+            health["incomplete_files"] = dict(incomplete)
+            if incomplete:
+                listed = "; ".join(f"{name} ({why})" for name, why in incomplete.items())
+                self._event(t_end, "error", f"incomplete run files: {listed}")
+        # The run's files are written: the spill files go, except those that hold rows a
+        # file could not be written with.
+        self.frames.store.load_spill(delete="frames.npz" not in incomplete)
+        self.log.load_spill(delete="metrics.json" not in incomplete)
+        self.setpoint_ages.load_spill(delete="timing.json" not in incomplete)
         if self.events is not None:
             self.events.close()
+        if exit_code == 0 and incomplete:
+            exit_code = EXIT_INCOMPLETE_FILES
         return FlightResult(
             exit_code=exit_code,
             phase=sup.phase,
@@ -771,7 +892,64 @@ class GroundStation:
             setpoint_ages_s=setpoint_ages_s,
             vehicle_armed=still_armed,
             vehicle_landed_state=int(self.link.status.landed_state),
+            health=health,
+            incomplete_files=incomplete,
         )
+
+    def _health(self) -> dict[str, Any]:
+        """Every counter of the flight, by group (health.json, the summary)."""
+        tracker = getattr(self.mocap, "tracker", None)
+        sender = getattr(tracker, "sender", None)
+        return {
+            "mocap_receiver": counters_of(getattr(self.mocap, "counters", None)),
+            "mocap_sender": _address_text(sender) if sender else None,
+            "mocap_foreign_senders": [
+                _address_text(a) for a in getattr(tracker, "foreign_senders", ())
+            ],
+            "mocap_gate": counters_of(self.gate.counters),
+            "link": counters_of(getattr(self.link, "counters", None)),
+            "write_errors": self._write_errors(),
+        }
+
+    def _log_counters(self, t_s: float) -> None:
+        """One events.log line per group of counters with anything unusual in it."""
+        groups = {
+            "mocap receiver": getattr(self.mocap, "counters", None),
+            "mocap gate": self.gate.counters,
+            "link": getattr(self.link, "counters", None),
+        }
+        for name, counters in groups.items():
+            values = counters_of(counters)
+            if anomalies(values):
+                self._event(t_s, "warn", f"{name} counters: {describe(values)}")
+
+    def _save(self, path: Path, write: Callable[[Path], None], incomplete: dict) -> None:
+        """Write one run file; a failure (a full disk) is noted, never raised."""
+        try:
+            write(path)
+        except OSError as exc:
+            incomplete[path.name] = f"not written: {exc.strerror or exc}"
+
+    def _incomplete_during_flight(self, files: RunFiles) -> dict[str, str]:
+        """The files written while flying whose writes failed, and why."""
+        out: dict[str, str] = {}
+        tlog_error = getattr(self.link, "tlog_error", None)
+        if tlog_error:
+            out[files.tlog.name] = f"cut short: {tlog_error}"
+        if self.events is not None and self.events.write_error:
+            lost = self.events.lines_lost
+            out[files.events.name] = f"{lost} lines missing: {self.events.write_error}"
+        telemetry = self.telemetry
+        sink = getattr(telemetry, "sink", None)
+        if getattr(sink, "kind", None) == "save":
+            name = Path(sink.target).name
+            if getattr(telemetry, "last_error", None):
+                out[name] = f"recording failed: {telemetry.last_error}"
+            elif getattr(telemetry, "dropped", 0):
+                out[name] = f"{telemetry.dropped} frames dropped"
+            elif out and Path(sink.target).parent.resolve() == files.folder.resolve():
+                out[name] = "written to the same full disk: may be cut short"
+        return out
 
     @staticmethod
     def _fileno(obj: Any) -> int | None:
@@ -787,14 +965,10 @@ _RERUN_LEVELS = {"info": "INFO", "warn": "WARN", "error": "ERROR"}
 _TRIM_PHASES = frozenset({Phase.WAIT_BALANCE, Phase.MISSION, Phase.HOVER})
 
 
-def _as_dict(counters: Any) -> dict[str, Any]:
-    if counters is None:
-        return {}
-    if hasattr(counters, "as_dict"):
-        return counters.as_dict()
-    if dataclasses.is_dataclass(counters):
-        return dataclasses.asdict(counters)
-    return {}
+def _address_text(address: tuple) -> str:
+    host, port = address[0], address[1]
+    host = f"[{host}]" if ":" in host else host
+    return f"{host}:{port}" if port is not None else host
 
 
 def open_run(runs_dir: str | Path) -> RunFiles:
@@ -847,6 +1021,9 @@ def fly(plan: FlightPlan) -> FlightResult:
     from motion_capture.receiver import ViconReceiver
 
     config, files, st = plan.config, plan.run_files, plan.config.station
+    problem = mission_problem(plan.mission, st.geofence, landed_height_m=st.landed_height_m)
+    if problem is not None:
+        raise StationError(problem)
     sim = link = receiver = telemetry = firmware = None
     try:
         link_conn = "udpin:127.0.0.1:0" if plan.sim is not None else st.link
@@ -865,7 +1042,7 @@ def fly(plan: FlightPlan) -> FlightResult:
                 vehicle_sysid=vehicle_sysid,
                 signing_key=plan.signing_key,
                 tlog_path=files.tlog,
-                # Signing timestamps must keep increasing across runs (specs/mavlink.md).
+                # Signing timestamps must keep increasing across runs (docs/conventions.md).
                 signing_timestamp_path=(
                     Path(st.runs_dir) / "signing_timestamp" if plan.signing_key else None
                 ),
@@ -874,7 +1051,11 @@ def fly(plan: FlightPlan) -> FlightResult:
             raise StationError(str(exc)) from None
         bind = "127.0.0.1:0" if plan.sim is not None else st.mocap_bind
         try:
-            receiver = ViconReceiver(bind, None if plan.sim else (st.mocap_source or None))
+            receiver = ViconReceiver(
+                bind,
+                None if plan.sim else (st.mocap_source or None),
+                objects=(config.mocap.vehicle_object, config.mocap.pendulum_object),
+            )
         except (ValueError, OSError) as exc:
             raise StationError(f"cannot receive mocap on {bind}: {exc}") from None
         try:

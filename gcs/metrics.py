@@ -1,4 +1,4 @@
-"""Flight logs and the metrics of `specs/scenarios.md`, shared by `flypend-eval` and `--sim`.
+"""Flight logs and the metrics of docs/conventions.md, shared by `flypend-eval` and `--sim`.
 
 `FlightLog` takes one row per control frame: the evaluator fills it from the simulator's
 ground truth, the ground station from what it measured. `compute_metrics` turns a log and
@@ -157,9 +157,10 @@ class FlightLog:
         """The rows: `len(rows)`, `rows[i]` (a tuple in column order), `rows.array()`."""
         return self._store
 
-    def load_spill(self) -> None:
-        """Bring spilled rows back into memory and delete the spill file (end of a flight)."""
-        self._store.load_spill()
+    def load_spill(self, *, delete: bool = True) -> None:
+        """Bring spilled rows back into memory and delete the spill file (end of a flight;
+        `delete=False` leaves it where the rows could not be saved elsewhere)."""
+        self._store.load_spill(delete=delete)
         self.spill_path = None
 
     @property
@@ -218,7 +219,7 @@ def compute_metrics(
     bands: SettlingBands = SettlingBands(),
     pendulum: bool = True,
 ) -> dict[str, Any]:
-    """The metrics of `specs/scenarios.md` for one run, keys in `METRIC_KEYS` order.
+    """The metrics (docs/conventions.md, "Metrics") for one run, keys in `METRIC_KEYS` order.
 
     `pendulum=False` (a flight without one): every pendulum metric, `balanced` included, is
     None, and settling needs only the position band.
