@@ -78,7 +78,7 @@ def _metrics(stderr: str) -> dict:
 @pytest.mark.parametrize(
     ("firmware", "variables"),
     [
-        # Out of the default run: in 3 of the last 5 tries ArduCopter never left the
+        # Out of the default run: in 2 of the last 5 tries ArduCopter never left the
         # ground. The station's take-off set-points tilt further and further (24° after
         # 18 s) while the physics' ground holds the vehicle level, and the firmware's mixer
         # spends the collective on the tilt (docs/hitl.md, "Known problem").
