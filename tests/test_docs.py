@@ -26,7 +26,7 @@ DOCS = ROOT / "docs"
 PAGES = [README, *sorted(DOCS.rglob("*.md"))]
 
 # Pages other branches add; a link to one may dangle until they are merged.
-PENDING_PAGES = {"docs/hitl.md"}
+PENDING_PAGES: set[str] = set()
 
 # The program a command starts, and the function that parses its flags.
 ENTRY_POINTS = {
