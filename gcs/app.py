@@ -249,6 +249,7 @@ class GroundStation:
         self._disarm_command: Any | None = None
         self._hover_thrust_noted = cfg.station.hover_thrust_norm is not None
         self._handed_to_land = False
+        self._on_ground_takeoff = False
         self._tilt_trim = TiltTrim(cfg.station.tilt_trim_s) if cfg.station.tilt_trim_s > 0 else None
 
     # ----------------------------------------------------------------- control
@@ -544,6 +545,17 @@ class GroundStation:
         if meas is None or ref is None:
             return self._cmd  # flying on the estimate: hold the last command
         cmd = self.controller.update(meas, ref)
+        if out.phase is Phase.TAKEOFF and self.supervisor.near_floor:
+            # Still on the ground: tilt commands move nothing there, so the position
+            # loops would wind up and tilt further (a firmware that keeps roll authority
+            # first then never lifts off). Level, on the altitude loop's thrust, and the
+            # controller starts afresh once the vehicle is off the floor.
+            self._on_ground_takeoff = True
+            return self._level_command(t_s, cmd.thrust_norm_level)
+        if self._on_ground_takeoff:
+            self._on_ground_takeoff = False
+            self.controller.reset()
+            cmd = self.controller.update(meas, ref)
         return cmd if self._tilt_trim is None else self._tilt_trim.apply(cmd)
 
     def _send(self, now: float) -> None:

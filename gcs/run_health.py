@@ -17,6 +17,7 @@ from typing import Any
 NORMAL_COUNTERS = frozenset(
     {
         "received",
+        "datagrams",  # UDP datagrams read by the link, every one of them
         "decoded",
         "sent",
         "heartbeats_sent",

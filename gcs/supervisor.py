@@ -441,6 +441,11 @@ class Supervisor:
                 problems.append(f"pendulum leaning {lean:.0f} deg (> {cfg.preflight_max_lean_deg})")
         return problems
 
+    @property
+    def near_floor(self) -> bool:
+        """The newest mocap height is within landed_height_m of the floor."""
+        return self._near_floor()
+
     def _near_floor(self) -> bool:
         pos = self._pos_m
         return pos is not None and pos[2] < self.floor_z_m + self.config.landed_height_m
