@@ -1089,7 +1089,7 @@ def fly(plan: FlightPlan) -> FlightResult:
             _say(plan.echo, sim.ready_line)
             from gcs.firmware_sim import settle
 
-            settle(receiver)
+            settle(receiver, st.mocap_rate_hz)
         elif plan.sim is not None:
             with private_key_argument(plan.signing_key_text) as key_argument:
                 cmd = sim_command(

@@ -22,10 +22,13 @@ from vehicle_sim import sitl
 from vehicle_sim.hil.firmware import start_ardupilot_json, start_px4_mavlink_sim
 
 FIRMWARES = ("ardupilot", "px4")
-# The firmware's boot runs the lockstep slower than real time (ArduCopter: about a
-# second at 85 Hz of mocap frames); the station checks the tracker's frame rate on its
-# first frames, so it starts after this, the stream's frames until then dropped.
-SETTLE_S = 3.0
+# The firmware's boot runs the lockstep slower than real time (ArduCopter: seconds at
+# 60-85 Hz of mocap frames); the station checks the tracker's frame rate on its first
+# frames, so it starts once the stream has kept SETTLED_FRACTION of the nominal rate for
+# a whole SETTLE_WINDOW_S (at most SETTLE_MAX_S), the stream's frames until then dropped.
+SETTLE_WINDOW_S = 1.0
+SETTLE_MAX_S = 30.0
+SETTLED_FRACTION = 0.95
 
 
 class FirmwareMissingError(Exception):
@@ -109,14 +112,31 @@ class FirmwareSim:
         return physics, None
 
 
-def settle(receiver, seconds: float = SETTLE_S) -> int:
-    """Let the firmware boot on its physics, dropping the mocap frames meanwhile."""
+def settle(receiver, rate_hz: float, max_s: float = SETTLE_MAX_S) -> int:
+    """Let the firmware boot on its physics until its mocap stream runs in real time.
+
+    The stream's frame numbers count the physics' time; the stream is settled when they
+    advance at SETTLED_FRACTION of `rate_hz` of wall time over SETTLE_WINDOW_S. Returns
+    the frames dropped meanwhile (after `max_s` the station starts anyway, and its own
+    rate check says what is wrong).
+    """
     import time
+    from collections import deque
 
     dropped = 0
-    deadline = time.monotonic() + seconds
-    while time.monotonic() < deadline:
-        while receiver.poll() is not None:
+    seen: deque[tuple[float, int]] = deque()
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < max_s:
+        while (received := receiver.poll()) is not None:
             dropped += 1
+            seen.append((received.t_recv_s, received.frame.frame_number))
+        now = time.monotonic()
+        while seen and now - seen[0][0] > SETTLE_WINDOW_S:
+            seen.popleft()
+        if seen and now - t0 > SETTLE_WINDOW_S:
+            span_s = seen[-1][0] - seen[0][0]
+            frames = seen[-1][1] - seen[0][1]
+            if span_s > 0.9 * SETTLE_WINDOW_S and frames >= SETTLED_FRACTION * rate_hz * span_s:
+                break
         time.sleep(0.01)
     return dropped

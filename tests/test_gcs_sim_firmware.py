@@ -78,10 +78,9 @@ def _metrics(stderr: str) -> dict:
 @pytest.mark.parametrize(
     ("firmware", "variables"),
     [
-        # Out of the default run: in 2 of the last 5 tries ArduCopter never left the
-        # ground. The station's take-off set-points tilt further and further (24° after
-        # 18 s) while the physics' ground holds the vehicle level, and the firmware's mixer
-        # spends the collective on the tilt (docs/hitl.md, "Known problem").
+        # Out of the default run: in some runs ArduCopter's 1 kHz lockstep with the
+        # physics keeps running at ~63 % of real time, and the station refuses the 63 Hz
+        # mocap stream (docs/hitl.md, "Known problems").
         pytest.param(
             "ardupilot",
             ("FLYPEND_ARDUPILOT_SITL", "FLYPEND_ARDUPILOT_DEFAULTS"),
