@@ -37,19 +37,12 @@ class FirmwareNotFoundError(Exception):
     """The firmware build is not where the caller (or the environment) says."""
 
 
-def _udp_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+def _port_free(port: int, kind: int = socket.SOCK_DGRAM) -> bool:
+    """Whether `port` can be bound now: UDP on loopback, TCP on every address."""
+    host = "127.0.0.1" if kind == socket.SOCK_DGRAM else "0.0.0.0"
+    with socket.socket(socket.AF_INET, kind) as sock:
         try:
-            sock.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
-def _tcp_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        try:
-            sock.bind(("0.0.0.0", port))
+            sock.bind((host, port))
         except OSError:
             return False
     return True
@@ -66,7 +59,8 @@ def _pick_instance(
 ) -> int:
     """The first instance whose fixed ports (base + step * instance) are all free."""
     for n in candidates:
-        if all(_udp_free(p + step * n) for p in udp) and all(_tcp_free(p + step * n) for p in tcp):
+        udp_free = all(_port_free(p + step * n) for p in udp)
+        if udp_free and all(_port_free(p + step * n, socket.SOCK_STREAM) for p in tcp):
             return n
     raise OSError("no firmware instance with free ports")
 
