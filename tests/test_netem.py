@@ -64,10 +64,12 @@ def test_drop_rate_and_jitter_bounds_towards_the_server() -> None:
         assert c.max_scheduled_delay_s > 0.8 * imp.jitter_s  # the jitter spans its range
         delays = [t - struct.unpack("<Id", d)[1] for d, t in got]
         assert min(delays) >= 0.0
-        # the relay's own schedule is exact (above); what arrives also carries the sender,
-        # relay and reader threads sharing one interpreter on a busy machine
+        # The relay's own schedule is asserted exactly (above). What arrives also carries
+        # the sender, relay and reader threads sharing one interpreter, i.e. the host's
+        # scheduling, so the arrival statistics get the host's slack: the median of a
+        # 0-5 ms uniform jitter (2.5 ms) measured 5.4 ms once on a busy 2-core host.
         assert np.percentile(delays, 95) <= imp.jitter_s + SLACK_S
-        assert np.median(delays) <= imp.jitter_s
+        assert np.median(delays) <= imp.jitter_s / 2 + SLACK_S
         ids = {struct.unpack("<Id", d)[0] for d, _ in got}
         assert len(ids) == len(got)  # no duplicates
 
