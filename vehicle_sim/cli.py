@@ -208,17 +208,8 @@ def _check_mavlink_url(url: str) -> None:
         raise UsageError(f"--mavlink {url!r}: port {port} is not in {lowest}..65535")
 
 
-def options_from_args(argv: Sequence[str] | None):
-    """Parse flags (and `--config`) into `SimOptions`; UsageError for anything bad."""
-    from vehicle_sim.realtime import DEFAULT_MAVLINK, DEFAULT_MOCAP_OUT, SimOptions
-
-    args = build_parser().parse_args(argv)
-    cfg = _read_config(args.config) if args.config else {}
-    if args.hil is not None or "hil" in cfg:
-        return _hil_options(args, cfg)
-    for name in ("frame", "hil_timeout_s"):
-        if getattr(args, name) is not None or name in cfg:
-            raise UsageError(f"--{name.replace('_', '-')} needs --hil")
+def _picker(args: argparse.Namespace, cfg: dict[str, Any]):
+    """`pick(name, kind, default)`: the flag, else the config key (typed), else the default."""
 
     def pick(name: str, kind: type, default: Any) -> Any:
         flag = getattr(args, name)
@@ -228,18 +219,12 @@ def options_from_args(argv: Sequence[str] | None):
             return _typed(cfg[name], name, kind)
         return default
 
-    mavlink = args.mavlink or (
-        _as_list(cfg["mavlink"], "mavlink") if "mavlink" in cfg else list(DEFAULT_MAVLINK)
-    )
-    if "off" in mavlink:
-        if len(mavlink) > 1:
-            raise UsageError("--mavlink off cannot be combined with endpoints")
-        mavlink = []
-    for url in mavlink:
-        if not url.strip():
-            raise UsageError("--mavlink needs a connection string such as udpout:HOST:PORT")
-        _check_mavlink_url(url)
-    mocap_out = pick("mocap_out", str, DEFAULT_MOCAP_OUT)
+    return pick
+
+
+def _stream_options(args: argparse.Namespace, cfg: dict[str, Any], pick, default_mocap_out):
+    """What the bundled model and --hil share: the mocap destination, latency and knocks."""
+    mocap_out = pick("mocap_out", str, default_mocap_out)
     if mocap_out == "off":
         mocap_out = None
     elif mocap_out is not None:
@@ -261,6 +246,35 @@ def options_from_args(argv: Sequence[str] | None):
         knocks = tuple(parse_knock(k) for k in knock_texts)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    return mocap_out, latency, knocks
+
+
+def options_from_args(argv: Sequence[str] | None):
+    """Parse flags (and `--config`) into `SimOptions`; UsageError for anything bad."""
+    from vehicle_sim.realtime import DEFAULT_MAVLINK, DEFAULT_MOCAP_OUT, SimOptions
+
+    args = build_parser().parse_args(argv)
+    cfg = _read_config(args.config) if args.config else {}
+    if args.hil is not None or "hil" in cfg:
+        return _hil_options(args, cfg)
+    for name in ("frame", "hil_timeout_s"):
+        if getattr(args, name) is not None or name in cfg:
+            raise UsageError(f"--{name.replace('_', '-')} needs --hil")
+
+    pick = _picker(args, cfg)
+
+    mavlink = args.mavlink or (
+        _as_list(cfg["mavlink"], "mavlink") if "mavlink" in cfg else list(DEFAULT_MAVLINK)
+    )
+    if "off" in mavlink:
+        if len(mavlink) > 1:
+            raise UsageError("--mavlink off cannot be combined with endpoints")
+        mavlink = []
+    for url in mavlink:
+        if not url.strip():
+            raise UsageError("--mavlink needs a connection string such as udpout:HOST:PORT")
+        _check_mavlink_url(url)
+    mocap_out, latency, knocks = _stream_options(args, cfg, pick, DEFAULT_MOCAP_OUT)
     key_text = pick("signing_key", str, None)
     try:
         key = parse_signing_key(key_text) if key_text is not None else None
@@ -309,13 +323,7 @@ def _hil_options(args: argparse.Namespace, cfg: dict[str, Any]):
     if start != "ground":
         raise UsageError("--hil starts on the ground (the firmware arms and takes off)")
 
-    def pick(name: str, kind: type, default: Any) -> Any:
-        flag = getattr(args, name)
-        if flag is not None:
-            return flag
-        if name in cfg:
-            return _typed(cfg[name], name, kind)
-        return default
+    pick = _picker(args, cfg)
 
     try:
         mode = parse_hil_mode(pick("hil", str, ""))
@@ -324,26 +332,7 @@ def _hil_options(args: argparse.Namespace, cfg: dict[str, Any]):
     mavlink = args.mavlink or (_as_list(cfg["mavlink"], "mavlink") if "mavlink" in cfg else [])
     if mavlink == ["off"]:
         mavlink = []
-    mocap_out = pick("mocap_out", str, DEFAULT_MOCAP_OUT)
-    if mocap_out == "off":
-        mocap_out = None
-    else:
-        from motion_capture.addresses import parse_host_port
-
-        try:
-            parse_host_port(mocap_out)
-        except ValueError as exc:
-            raise UsageError(f"--mocap-out: {exc}") from None
-    latency_value = args.latency if args.latency is not None else cfg.get("latency", "paper")
-    try:
-        latency = parse_latency(str(latency_value))
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-    knock_texts = args.knock or (_as_list(cfg["knock"], "knock") if "knock" in cfg else [])
-    try:
-        knocks = tuple(parse_knock(k) for k in knock_texts)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
+    mocap_out, latency, knocks = _stream_options(args, cfg, pick, DEFAULT_MOCAP_OUT)
     noise_mm = pick("noise_mm", float, PAPER_NOISE_MM)
     if not (math.isfinite(noise_mm) and 0.0 <= noise_mm <= 100.0):
         raise UsageError(f"--noise-mm must be 0..100, got {noise_mm!r}")
