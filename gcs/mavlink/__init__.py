@@ -1,0 +1,1 @@
+"""MAVLink: set-point encoding and decoding, signing, autopilot dialects, datagram parsing."""
