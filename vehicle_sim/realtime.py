@@ -30,11 +30,8 @@ from motion_capture import frames
 from vehicle_sim.ardupilot import ArduCopterFlightStack, add_ardupilot_params
 from vehicle_sim.disturbances import (
     AXES,
-    KNOCK_DURATION_S,
     Knock,
     KnockSchedule,
-    axis_vector,
-    check_impulse,
 )
 from vehicle_sim.flight_stack import (
     MAV_SEVERITY_CRITICAL,
@@ -42,6 +39,7 @@ from vehicle_sim.flight_stack import (
     FlightStack,
     VehicleCommand,
 )
+from vehicle_sim.knock_impulse import KnockApplier
 from vehicle_sim.mavlink_vehicle import MavlinkVehicle
 from vehicle_sim.mocap_out import MocapOut
 from vehicle_sim.pacing import Pacer, PacingStats
@@ -127,6 +125,7 @@ class RealtimeSimulator:
     ) -> None:
         self.options = options
         self.sim = QuadPendulumSim(sim_params or SimParams(), seed=options.seed)
+        self._knocker = KnockApplier(self.sim)
         self.dt_s = self.sim.params.dt_s
         self.pacer = pacer or Pacer(
             self.dt_s, options.speed, max_catchup_s=options.max_catchup_ms / 1e3
@@ -154,7 +153,6 @@ class RealtimeSimulator:
         self._fallen_reported = False
         self._stopped_pacing: PacingStats | None = None
         self.counters: dict[str, int] = {"knocks": 0}
-        self._active_knocks: dict[str, tuple[float, np.ndarray]] = {}
         try:
             if options.mocap_out is not None:
                 self.mocap = MocapOut(
@@ -310,24 +308,10 @@ class RealtimeSimulator:
 
     def knock(self, impulse_Ns: float, axis: str, target: str = "pendulum") -> str | None:
         """Knock now; a one-line refusal when the physics cannot take it."""
-        try:
-            check_impulse(impulse_Ns)
-        except ValueError as exc:
-            return f"knock refused: {exc}"
-        if self.sim.frozen:
-            return "knock refused: physics held until armed with set-points"
-        if target == "pendulum" and self.sim.holding_pendulum:
-            return "knock refused: the pendulum is on its stand"
-        impulse = axis_vector(axis) * impulse_Ns
-        # The physics keeps one impulse per target: a knock that lands while another is
-        # still acting (a diagonal knock sent as one command per axis) carries the rest
-        # of the earlier one, so no impulse is lost.
-        active = self._active_knocks.get(target)
-        if active is not None and self.t_s < active[0] + KNOCK_DURATION_S - 1e-9:
-            remaining = (active[0] + KNOCK_DURATION_S - self.t_s) / KNOCK_DURATION_S
-            impulse = impulse + active[1] * remaining
-        self.sim.apply_impulse(impulse, KNOCK_DURATION_S, target)
-        self._active_knocks[target] = (self.t_s, impulse)
+        refusal = self._knocker.refusal(impulse_Ns, target)
+        if refusal is not None:
+            return refusal
+        self._knocker.apply(self.t_s, impulse_Ns, axis, target)
         self.counters["knocks"] += 1
         self.stack.say(MAV_SEVERITY_INFO, f"knock {impulse_Ns:g} Ns along {axis} ({target})")
         return None
