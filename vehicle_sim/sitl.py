@@ -197,7 +197,7 @@ def start_ardupilot(
     `serial0="udpclient:127.0.0.1:PORT"` pushes MAVLink to a listener and boots at once.
     `extra_defaults` are parameter files applied after `build.defaults`.
     """
-    workdir = Path(workdir)
+    workdir = Path(workdir).resolve()  # the firmware runs there: its own paths must not be relative
     workdir.mkdir(parents=True, exist_ok=True)
     if instance is None:
         instance = _pick_instance(
@@ -294,7 +294,7 @@ def start_px4(
     `ports["offboard"]` is the UDP port the offboard link sends to (listen there);
     `ports["simulator_tcp"]` the TCP port simulator_mavlink connects to.
     """
-    workdir = Path(workdir)
+    workdir = Path(workdir).resolve()  # the firmware runs there: its own paths must not be relative
     workdir.mkdir(parents=True, exist_ok=True)
     if instance is None:
         instance = _pick_instance(
