@@ -67,6 +67,13 @@ def build_parser() -> argparse.ArgumentParser:
         "(default: the first autopilot heard)",
     )
     p.add_argument(
+        "--knock-link",
+        metavar="STR",
+        help="pymavlink connection string the mission's knocks are sent on instead of the "
+        "vehicle link: the physics' end when firmware is the vehicle (flypend-sim --hil "
+        "--mavlink)",
+    )
+    p.add_argument(
         "--vehicle-object", metavar="NAME", help="mocap object of the vehicle (default quad)"
     )
     p.add_argument(
@@ -147,8 +154,16 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any, bytes | None]:
         raise UsageError("--firmware-path needs --firmware ardupilot|px4")
     if args.firmware is not None and args.signing_key is not None:
         raise UsageError("--signing-key is not supported with --firmware (set it on the firmware)")
-    if args.sim and (args.link is not None or args.mocap is not None or args.mocap_source):
-        raise UsageError("--sim picks its own loopback link and mocap ports; drop --link/--mocap")
+    if args.sim and (
+        args.link is not None
+        or args.mocap is not None
+        or args.mocap_source
+        or args.knock_link is not None
+    ):
+        raise UsageError(
+            "--sim picks its own loopback link, knock link and mocap ports;"
+            " drop --link/--mocap/--knock-link"
+        )
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise UsageError(f"--duration must be a positive number of seconds, got {args.duration!r}")
     try:
@@ -162,6 +177,8 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any, bytes | None]:
             station["mocap_source"] = args.mocap_source
         if args.vehicle_sysid is not None:
             station["vehicle_sysid"] = args.vehicle_sysid
+        if args.knock_link is not None:
+            station["knock_link"] = args.knock_link
         if args.rerun is not None:
             station["rerun"] = args.rerun
         mocap: dict[str, Any] = {}

@@ -51,6 +51,9 @@ class Geofence:
         )
 
 
+KNOCK_LINK_SCHEMES = ("udpin", "udpout", "udp", "tcp", "tcpin")
+
+
 @dataclass(frozen=True)
 class StationConfig:
     """Settings of `flypend-gcs` (the `[station]` table); CLI flags override some of them."""
@@ -66,6 +69,10 @@ class StationConfig:
     mocap_source: str = ""
     # Commands (SET_ATTITUDE_TARGET) per second.
     link_rate_hz: float = 50.0
+    # Where the mission's knocks are sent ("" = to the vehicle): the physics' knock port
+    # when firmware is the vehicle, e.g. "udpin:127.0.0.1:14600" for `flypend-sim --hil ...
+    # --mavlink udpout:127.0.0.1:14600`.
+    knock_link: str = ""
     # Forward the mocap pose to the autopilot as ODOMETRY at this rate (0 = off).
     odometry_rate_hz: float = 0.0
     # Collective thrust at hover / maximum (0..1) of the vehicle, used to normalise thrust.
@@ -141,6 +148,12 @@ class StationConfig:
             or not 1 <= self.vehicle_sysid <= 255
         ):
             raise ValueError(f"vehicle_sysid must be an integer 1-255, got {self.vehicle_sysid!r}")
+        scheme = self.knock_link.partition(":")[0]
+        if self.knock_link and scheme not in KNOCK_LINK_SCHEMES:
+            raise ValueError(
+                f"knock_link must be a pymavlink connection string "
+                f"({', '.join(KNOCK_LINK_SCHEMES)}:HOST:PORT), got {self.knock_link!r}"
+            )
         parse_host_port(self.mocap_bind)
         if self.mocap_source:
             try:

@@ -307,7 +307,7 @@ def test_cli_exits_3_when_the_firmware_falls_silent():
         (["--hil", "ardupilot-json:127.0.0.1:70000"], "out of range"),
         (["--hil", "ardupilot-json", "--autopilot", "px4"], "--autopilot is for the bundled"),
         (["--hil", "ardupilot-json", "--start", "hover"], "starts on the ground"),
-        (["--hil", "ardupilot-json", "--mavlink", "udpout:127.0.0.1:1"], "only for px4-serial"),
+        (["--hil", "ardupilot-json", "--mavlink", "udpout:127.0.0.1:x"], "is not a number"),
         (["--hil", "ardupilot-json", "--frame", "h"], "invalid choice"),
         (["--frame", "x"], "--frame needs --hil"),
     ],

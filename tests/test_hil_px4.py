@@ -235,6 +235,16 @@ def test_px4_serial_hitl_exchange_and_forwarding_both_ways():
             if select.select([board_fd], [], [], 0.1)[0]:
                 board.take(os.read(board_fd, 65536))
             got_at_board = [m for m in board.other if m.get_type() == "COMMAND_LONG"]
+        # a knock is the physics' to answer, in the board's name: it never reaches the board
+        gcs.mav.command_long_send(1, 1, mavlink.MAV_CMD_USER_1, 0, 0.02, 1, 1, 0, 0, 0, 0)
+        deadline = time.monotonic() + 5.0
+        knock_ack = None
+        while time.monotonic() < deadline and knock_ack is None:
+            msg = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.1)
+            if msg is not None and msg.command == mavlink.MAV_CMD_USER_1:
+                knock_ack = msg
+            while select.select([board_fd], [], [], 0)[0]:
+                board.take(os.read(board_fd, 65536))
         # then one second of the exchange alone, timed
         n0, t0 = len(board.sensors), time.monotonic()
         while time.monotonic() - t0 < 1.0:
@@ -250,6 +260,16 @@ def test_px4_serial_hitl_exchange_and_forwarding_both_ways():
     kinds = {m.get_type() for m in seen}
     assert {"HEARTBEAT", "ATTITUDE"} <= kinds  # board -> ground station
     assert got_at_board and got_at_board[0].command == 400  # ground station -> board
+    board_hb = next(m for m in seen if m.get_type() == "HEARTBEAT")
+    assert knock_ack is not None and knock_ack.result == mavlink.MAV_RESULT_ACCEPTED
+    assert (knock_ack.get_srcSystem(), knock_ack.get_srcComponent()) == (
+        board_hb.get_srcSystem(),
+        1,
+    )
+    assert not any(
+        m.command == mavlink.MAV_CMD_USER_1 for m in board.other if m.get_type() == "COMMAND_LONG"
+    )
+    assert server.physics.knocks_delivered == 1
     assert not any(m.get_type() == "HIL_ACTUATOR_CONTROLS" for m in seen)  # HIL stays here
     assert not server.lockstep
     # no lockstep on a board: HIL_SENSOR at 250 Hz of wall time

@@ -7,7 +7,8 @@
     flypend-sim --hil ardupilot-json[:HOST:PORT] | px4-tcp[:PORT] | px4-serial:DEVICE[:BAUD]
                 [--frame plus|x] [--hil-timeout-s S] [--mocap-out HOST:PORT]
                 [--latency ...] [--noise-mm X] [--seed N] [--knock T:J[:AXIS]]...
-                [--mavlink STR]... (px4-serial: where the board's other traffic goes)
+                [--speed X<=1] [--mavlink STR]... (px4-serial: the board's other traffic;
+                otherwise: knocks)
 
 Prints one `flypend-sim ready: ...` line once its sockets are open, runs until SIGINT
 or SIGTERM, then prints one `flypend-sim stopped: ...` line of counters and exits 0.
@@ -49,7 +50,7 @@ CONFIG_KEYS = (
     "hil_timeout_s",
 )
 # What the bundled autopilot model needs and real firmware brings itself.
-NOT_WITH_HIL = ("autopilot", "signing_key", "speed", "max_catchup_ms", "station_sysid")
+NOT_WITH_HIL = ("autopilot", "signing_key", "max_catchup_ms", "station_sysid")
 
 
 class UsageError(Exception):
@@ -332,6 +333,8 @@ def _hil_options(args: argparse.Namespace, cfg: dict[str, Any]):
     mavlink = args.mavlink or (_as_list(cfg["mavlink"], "mavlink") if "mavlink" in cfg else [])
     if mavlink == ["off"]:
         mavlink = []
+    for url in mavlink:
+        _check_mavlink_url(url)
     mocap_out, latency, knocks = _stream_options(args, cfg, pick, DEFAULT_MOCAP_OUT)
     noise_mm = pick("noise_mm", float, PAPER_NOISE_MM)
     if not (math.isfinite(noise_mm) and 0.0 <= noise_mm <= 100.0):
@@ -351,6 +354,7 @@ def _hil_options(args: argparse.Namespace, cfg: dict[str, Any]):
             knocks=knocks,
             mavlink=tuple(mavlink),
             silence_timeout_s=pick("hil_timeout_s", float, 5.0),
+            speed=pick("speed", float, 1.0),
         )
     except ValueError as exc:
         raise UsageError(str(exc)) from None

@@ -28,6 +28,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from vehicle_sim.disturbances import Knock
+from vehicle_sim.hil.knock_port import KnockPort, knock_port_counters
 from vehicle_sim.hil.motor_model import ARDUPILOT_CURVE, MotorLayout, ThrustCurve
 from vehicle_sim.hil.physics import (
     FirmwareState,
@@ -115,6 +116,7 @@ class ArduPilotJsonPhysics:
         log: Callable[[str], None] = print,
         physics_options: dict | None = None,
         max_speed: float | None = 1.0,
+        knock_urls: tuple[str, ...] = (),
     ) -> None:
         self.physics_options = physics_options or {}
         self.cap = RealTimeCap(max_speed)
@@ -134,6 +136,13 @@ class ArduPilotJsonPhysics:
             raise
         self.sock.setblocking(False)
         self.address = self.sock.getsockname()[:2]
+        self.knock_ports: list[KnockPort] = []
+        try:
+            for url in knock_urls:
+                self.knock_ports.append(KnockPort(url, self._knock_now, log))
+        except Exception:
+            self.close()
+            raise
         self.physics: HilPhysics | None = None
         self._last_count: int | None = None
         self._last_reply = b""
@@ -195,14 +204,24 @@ class ArduPilotJsonPhysics:
         self._last_reply = encode_state(physics.firmware_state())
         return self._last_reply
 
+    def _knock_now(self, impulse_Ns: float, axis: str, target: str) -> str | None:
+        if self.physics is None:
+            return "knock refused: the firmware has not started the physics"
+        return self.physics.knock_now(impulse_Ns, axis, target)
+
     # --- the loop ----------------------------------------------------------------------
 
     def run(self, should_stop: Callable[[], bool], poll_s: float = 0.1) -> str:
         """Serve until `should_stop()` or the firmware falls silent: 'stopped' or
         'firmware_lost'."""
+        fds = [self.sock, *(fd for port in self.knock_ports if (fd := port.fileno()) is not None)]
         while not should_stop():
-            ready, _, _ = select.select([self.sock], [], [], poll_s)
+            ready, _, _ = select.select(fds, [], [], poll_s)
             now = time.monotonic()
+            for port in self.knock_ports:
+                port.poll(now)
+            if self.sock not in ready:
+                ready = []
             if not ready:
                 if self._last_rx_s is not None and now - self._last_rx_s > self.silence_timeout_s:
                     self._log(
@@ -245,6 +264,7 @@ class ArduPilotJsonPhysics:
             ),
             "fell_s": f"{p.fell_at_s:.3f}" if p and p.fell_at_s is not None else "no",
             "knocks": p.knocks_delivered if p else 0,
+            **knock_port_counters(self.knock_ports),
             "motor_pwm_max_us": self.pwm_max_us,
             "mocap_frames": self.mocap.frames_sent if self.mocap else 0,
         }
@@ -252,5 +272,7 @@ class ArduPilotJsonPhysics:
 
     def close(self) -> None:
         self.sock.close()
+        for port in self.knock_ports:
+            port.close()
         if self.mocap is not None:
             self.mocap.close()

@@ -80,16 +80,20 @@ class HilOptions:
     noise: NoiseProfile = NOISE_PAPER
     seed: int = 0
     knocks: tuple[Knock, ...] = ()
-    # px4-serial only: where the board's other MAVLink traffic is forwarded
+    # px4-serial: where the board's other MAVLink traffic is forwarded (knocks taken out);
+    # ardupilot-json / px4-tcp: endpoints on which the physics answers knocks only
     mavlink: tuple[str, ...] = ()
     silence_timeout_s: float = 5.0
+    # the lockstep runs at most this fraction of real time (below 1: a slow host, on purpose)
+    speed: float = 1.0
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.speed) and 0.05 <= self.speed <= 1.0):
+            raise ValueError(
+                f"--speed with --hil must be 0.05..1 (the firmware's lockstep at most real "
+                f"time), got {self.speed!r}"
+            )
         if self.frame not in FRAMES:
             raise ValueError(f"--frame must be one of {', '.join(FRAMES)}, got {self.frame!r}")
         if not (math.isfinite(self.silence_timeout_s) and 0.5 <= self.silence_timeout_s <= 600):
             raise ValueError(f"--hil-timeout-s must be 0.5..600, got {self.silence_timeout_s!r}")
-        if self.mavlink and self.mode.name != "px4-serial":
-            raise ValueError(
-                "--mavlink in --hil mode is only for px4-serial (the firmware has its own links)"
-            )

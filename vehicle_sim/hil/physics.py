@@ -19,8 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from motion_capture import frames
-from vehicle_sim.disturbances import KNOCK_DURATION_S, Knock, KnockSchedule, axis_vector
+from vehicle_sim.disturbances import Knock, KnockSchedule
 from vehicle_sim.hil.motor_model import MotorLayout, ThrustCurve
+from vehicle_sim.knock_impulse import KnockApplier
 from vehicle_sim.mocap_out import MocapOut
 from vehicle_sim.params import SimParams
 from vehicle_sim.vehicle import GroundTruth, QuadPendulumSim
@@ -69,6 +70,7 @@ class HilPhysics:
         self.sim.set_armed(True)
         self.sim.set_motor_commands(np.zeros(4))
         self.sim.step(0)
+        self._knocker = KnockApplier(self.sim)
         self._q_bf = layout.body_quat_wxyz
         self._turned = layout.frame != "plus"
         self._truth: GroundTruth | None = None
@@ -184,10 +186,19 @@ class HilPhysics:
             self._log(f"sim: pendulum fell at t={t:.3f} s")
 
     def _knock(self, knock: Knock) -> None:
-        impulse = axis_vector(knock.axis) * knock.impulse_Ns
-        self.sim.apply_impulse(impulse, KNOCK_DURATION_S, "pendulum")
+        refusal = self.knock_now(knock.impulse_Ns, knock.axis)
+        if refusal is not None:
+            self._log(f"sim: scheduled {refusal}")
+
+    def knock_now(self, impulse_Ns: float, axis: str, target: str = "pendulum") -> str | None:
+        """Knock at the current physics time; a one-line refusal when it cannot be taken."""
+        refusal = self._knocker.refusal(impulse_Ns, target)
+        if refusal is not None:
+            return refusal
+        self._knocker.apply(self.t_s, impulse_Ns, axis, target)
         self.knocks_delivered += 1
-        self._log(f"sim: knock {knock.impulse_Ns:g} Ns along {knock.axis} at t={self.t_s:.3f} s")
+        self._log(f"sim: knock {impulse_Ns:g} Ns along {axis} ({target}) at t={self.t_s:.3f} s")
+        return None
 
 
 def warm_up(params: SimParams) -> None:

@@ -32,6 +32,13 @@ from collections.abc import Callable
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
+from vehicle_sim.hil.knock_port import (
+    KnockPort,
+    ack_bytes,
+    answer_knock,
+    is_knock,
+    knock_port_counters,
+)
 from vehicle_sim.hil.motor_model import PX4_CURVE, MotorLayout
 from vehicle_sim.hil.options import HilOptions
 from vehicle_sim.hil.physics import HilPhysics, RealTimeCap, warm_up
@@ -46,6 +53,7 @@ GPS_EVERY = 25  # 10 Hz
 HIL_ACTUATOR_CONTROLS = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
 MODE_FLAG_ARMED = 128
 LOCKSTEP_FLAG = 1
+ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 # wall time to wait for PX4's answer to one HIL_SENSOR before running on in real time
 LOCKSTEP_WAIT_S = 0.05
 
@@ -167,9 +175,14 @@ class Px4HilPhysics:
         self._parser = mavlink.MAVLink(None)
         self._parser.robust_parsing = True
         self.forward: list = []
+        self.knock_ports: list[KnockPort] = []
+        self.board_sysid = 1
         try:
             for url in options.mavlink:
-                self.forward.append(mavutil.mavlink_connection(url, source_system=255))
+                if mode.name == "px4-serial":
+                    self.forward.append(mavutil.mavlink_connection(url, source_system=255))
+                else:
+                    self.knock_ports.append(KnockPort(url, self._knock_now, log))
         except Exception:
             self.close()
             raise
@@ -197,7 +210,11 @@ class Px4HilPhysics:
             "to_board": 0,
             "write_errors": 0,
             "lockstep_stalls": 0,
+            "knocks_refused": 0,
         }
+
+    def _knock_now(self, impulse_Ns: float, axis: str, target: str) -> str | None:
+        return self.physics.knock_now(impulse_Ns, axis, target)
 
     # --- incoming ----------------------------------------------------------------------
 
@@ -222,7 +239,10 @@ class Px4HilPhysics:
                 self.lockstep = bool(msg.flags & LOCKSTEP_FLAG)
                 self._controls_usec = int(msg.time_usec)
                 self.counters["controls"] += 1
-            elif self.forward:
+                continue
+            if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                self.board_sysid = msg.get_srcSystem()
+            if self.forward:
                 buf = msg.get_msgbuf()
                 for conn in self.forward:
                     try:
@@ -235,6 +255,7 @@ class Px4HilPhysics:
         """Wait up to timeout_s for the firmware (and the forwarded ground stations);
         False when the firmware's link closed."""
         fds = [self.link.fileno()]
+        fds += [fd for port in self.knock_ports if (fd := port.fileno()) is not None]
         for conn in self.forward:
             fd = getattr(conn, "fd", None) or getattr(getattr(conn, "port", None), "fileno", None)
             if isinstance(fd, int):
@@ -250,6 +271,9 @@ class Px4HilPhysics:
         return True
 
     def _pump_gcs(self) -> None:
+        now = time.monotonic()
+        for port in self.knock_ports:
+            port.poll(now)
         for conn in self.forward:
             for _ in range(100):
                 try:
@@ -262,10 +286,23 @@ class Px4HilPhysics:
                 if msg.get_type() == "BAD_DATA":
                     self.counters["bad_data"] += 1
                     continue
+                if is_knock(msg):
+                    self._answer_knock(conn, msg)
+                    continue
                 if self.link.write(msg.get_msgbuf()):
                     self.counters["to_board"] += 1
                 else:
                     self.counters["write_errors"] += 1
+
+    def _answer_knock(self, conn, msg) -> None:
+        """The station's knock, taken out of the board's stream and answered as the board."""
+        result = answer_knock(msg, self._knock_now, self._log)
+        if result != ACCEPTED:
+            self.counters["knocks_refused"] += 1
+        try:
+            conn.write(ack_bytes(msg, result, self.board_sysid, 1))
+        except OSError:
+            self.counters["write_errors"] += 1
 
     # --- outgoing ----------------------------------------------------------------------
 
@@ -348,6 +385,7 @@ class Px4HilPhysics:
             "sim_s": f"{p.t_s:.3f}",
             **self.counters,
             "lockstep": int(self.lockstep),
+            **knock_port_counters(self.knock_ports),
             "stand_released_s": (
                 f"{p.stand_released_at_s:.3f}" if p.stand_released_at_s is not None else "no"
             ),
@@ -361,6 +399,8 @@ class Px4HilPhysics:
         self.link.close()
         for conn in self.forward:
             conn.close()
+        for port in self.knock_ports:
+            port.close()
         if self.mocap is not None:
             self.mocap.close()
 

@@ -46,10 +46,12 @@ def open_bridge(options: HilOptions):
                 knocks=options.knocks,
                 silence_timeout_s=options.silence_timeout_s,
                 log=_log,
+                knock_urls=options.mavlink,
+                max_speed=options.speed,
             )
         from vehicle_sim.hil.px4_mavlink import Px4HilPhysics
 
-        return Px4HilPhysics(options, layout=layout, mocap=mocap, log=_log)
+        return Px4HilPhysics(options, layout=layout, mocap=mocap, log=_log, max_speed=options.speed)
     except BaseException:
         if mocap is not None:
             mocap.close()
@@ -64,7 +66,7 @@ def startup_line(prog: str, options: HilOptions, bridge) -> str:
     return (
         f"{prog} ready: hil={options.mode.name}{listen} frame={options.frame} "
         f"mocap={mocap} mocap_latency_ms={options.mocap_latency_s * 1e3:g} "
-        f"knocks={knocks} seed={options.seed} pid={os.getpid()}"
+        f"knocks={knocks} seed={options.seed} speed={options.speed:g} pid={os.getpid()}"
     )
 
 
