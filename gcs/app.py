@@ -99,6 +99,9 @@ class StationSettings:
     echo: TextIO | None = field(default_factory=lambda: sys.stderr)
     # Stop (interrupt -> land) after this much wall time, a guard for tests.
     max_wall_s: float | None = None
+    # The frames count simulated time (firmware in the loop drives it): a stream slower
+    # than mocap_rate_hz is a world slower than real time, which station time follows.
+    frames_count_sim_time: bool = False
 
 
 @dataclass
@@ -143,8 +146,11 @@ class GroundStation:
         *,
         telemetry: Any | None = None,
         clock: Callable[[], float] = time.monotonic,
+        knock_link: Any | None = None,
     ) -> None:
         self.settings = settings
+        # None: knocks go to the vehicle (the bundled simulator applies them itself)
+        self.knock_link = knock_link
         cfg = settings.config
         if settings.no_pendulum and not cfg.control.no_pendulum:
             cfg = dataclasses.replace(
@@ -309,6 +315,8 @@ class GroundStation:
                 ):
                     self._send(now)
                 self.link.poll(now)
+                if self.knock_link is not None:
+                    self.knock_link.poll(now)
                 t_s = self._station_time(now)
                 self._poll_engage(now)
                 if self._watch.due(t_s):
@@ -490,11 +498,21 @@ class GroundStation:
         if measured is None:
             return
         self._rate_checked = True
-        if abs(measured / self._nominal_frame_s - 1.0) > RATE_TOLERANCE:
-            raise StationError(
-                f"mocap frames arrive at {1.0 / measured:.0f} Hz but [station] mocap_rate_hz"
-                f" is {1.0 / self._nominal_frame_s:g}: set it to the tracker's frame rate"
+        slowdown = measured / self._nominal_frame_s
+        if abs(slowdown - 1.0) <= RATE_TOLERANCE:
+            return
+        if slowdown > 1.0 and self.settings.frames_count_sim_time:
+            self._event(
+                self.now_s(),
+                "info",
+                f"mocap frames arrive at {1.0 / measured:.0f} Hz: the simulated world runs at "
+                f"{100.0 / slowdown:.0f} % of real time, and station time follows it",
             )
+            return
+        raise StationError(
+            f"mocap frames arrive at {1.0 / measured:.0f} Hz but [station] mocap_rate_hz"
+            f" is {1.0 / self._nominal_frame_s:g}: set it to the tracker's frame rate"
+        )
 
     def _check_objects(self, objects: dict, t_s: float) -> None:
         self._names_seen.update(objects)
@@ -798,7 +816,7 @@ class GroundStation:
 
     def _send_knock(self, knock: Any, t_s: float) -> None:
         for params in knock_command_params(knock):
-            pending = self.link.command_long(MAV_CMD_USER_1, params, retries=0)
+            pending = (self.knock_link or self.link).command_long(MAV_CMD_USER_1, params, retries=0)
             self._knock_commands.append((knock, pending))
         self._event(
             t_s,
@@ -837,6 +855,9 @@ class GroundStation:
             self.link.close()
         with contextlib.suppress(Exception):
             self.mocap.close()
+        if self.knock_link is not None:
+            with contextlib.suppress(Exception):
+                self.knock_link.close()
         for store in (self.frames.store, self.log.rows, self.setpoint_ages):
             store.close()  # what was spilled stays on disk until _result
 
@@ -1036,13 +1057,19 @@ def fly(plan: FlightPlan) -> FlightResult:
     problem = mission_problem(plan.mission, st.geofence, landed_height_m=st.landed_height_m)
     if problem is not None:
         raise StationError(problem)
-    sim = link = receiver = telemetry = firmware = None
+    sim = link = receiver = telemetry = firmware = knock_link = None
     try:
         link_conn = "udpin:127.0.0.1:0" if plan.sim is not None else st.link
         if plan.sim is not None and plan.sim.firmware is not None:
             from gcs.firmware_sim import FirmwareSim
+            from vehicle_sim.sitl import FirmwareNotFoundError
 
-            firmware = FirmwareSim.launch(plan.sim.firmware, plan.sim.firmware_build, files.folder)
+            try:
+                firmware = FirmwareSim.launch(
+                    plan.sim.firmware, plan.sim.firmware_build, files.folder
+                )
+            except FirmwareNotFoundError as exc:
+                raise StationError(str(exc)) from None
             link_conn = firmware.link_conn
             _say(plan.echo, f"{plan.sim.firmware} firmware started (pid {firmware.firmware.pid})")
         # The simulator it starts is system 1 (so is the firmware --firmware starts):
@@ -1061,6 +1088,14 @@ def fly(plan: FlightPlan) -> FlightResult:
             )
         except LinkError as exc:
             raise StationError(str(exc)) from None
+        knock_url = firmware.knock_link_conn if firmware is not None else st.knock_link
+        if knock_url:
+            from gcs.station.knock_link import KnockLink, KnockLinkError
+
+            try:
+                knock_link = KnockLink(knock_url)
+            except KnockLinkError as exc:
+                raise StationError(str(exc)) from None
         bind = "127.0.0.1:0" if plan.sim is not None else st.mocap_bind
         try:
             receiver = ViconReceiver(
@@ -1085,6 +1120,8 @@ def fly(plan: FlightPlan) -> FlightResult:
                 log_path=files.folder / "sim.log",
                 latency=plan.sim.latency,
                 seed=plan.sim.seed,
+                knock_port=knock_link.local_address[1],
+                extra=plan.sim.extra_args,
             )
             _say(plan.echo, sim.ready_line)
             from gcs.firmware_sim import settle
@@ -1113,9 +1150,11 @@ def fly(plan: FlightPlan) -> FlightResult:
             no_pendulum=plan.no_pendulum,
             echo=plan.echo,
             max_wall_s=plan.max_wall_s,
+            frames_count_sim_time=firmware is not None,
         )
-        station = GroundStation(settings, link, mocap, telemetry=telemetry)
-        link = receiver = telemetry = None  # the station closes them from here on
+        station = GroundStation(settings, link, mocap, telemetry=telemetry, knock_link=knock_link)
+        # the station closes them from here on
+        link = receiver = telemetry = knock_link = None
         if plan.on_start is not None:
             plan.on_start(station, sim)
         previous = {}
@@ -1131,7 +1170,7 @@ def fly(plan: FlightPlan) -> FlightResult:
             for s, handler in previous.items():
                 signal.signal(s, handler)
     finally:
-        for obj in (telemetry, link, receiver):
+        for obj in (telemetry, link, receiver, knock_link):
             if obj is not None:
                 with contextlib.suppress(Exception):
                     obj.close()

@@ -22,13 +22,13 @@ from vehicle_sim import sitl
 from vehicle_sim.hil.firmware import start_ardupilot_json, start_px4_mavlink_sim
 
 FIRMWARES = ("ardupilot", "px4")
-# The firmware's boot runs the lockstep slower than real time (ArduCopter: seconds at
-# 60-85 Hz of mocap frames); the station checks the tracker's frame rate on its first
-# frames, so it starts once the stream has kept SETTLED_FRACTION of the nominal rate for
-# a whole SETTLE_WINDOW_S (at most SETTLE_MAX_S), the stream's frames until then dropped.
+# The firmware's boot runs the lockstep in bursts (ArduCopter: seconds at 60-85 Hz of
+# mocap frames); the station starts once the rate is steady (`settle`).
 SETTLE_WINDOW_S = 1.0
 SETTLE_MAX_S = 30.0
 SETTLED_FRACTION = 0.95
+STEADY_WINDOWS = 3
+STEADY_TOLERANCE = 0.05
 
 
 class FirmwareMissingError(Exception):
@@ -66,6 +66,8 @@ class FirmwareSim:
     kind: str
     link_conn: str
     physics: SimProcess | None = None
+    # the station's end of the physics' knock port (the firmware ignores MAV_CMD_USER_1)
+    knock_link_conn: str = "udpin:127.0.0.1:0"
 
     @classmethod
     def launch(cls, kind: str, build, run_folder: Path) -> FirmwareSim:
@@ -84,7 +86,14 @@ class FirmwareSim:
         return f"px4-tcp:{self.firmware.ports['simulator_tcp']}"
 
     def start_physics(
-        self, *, mocap_port: int, log_path: Path, latency: str | None, seed: int | None
+        self,
+        *,
+        mocap_port: int,
+        log_path: Path,
+        latency: str | None,
+        seed: int | None,
+        knock_port: int | None = None,
+        extra: tuple[str, ...] = (),
     ) -> SimProcess:
         cmd = [
             sys.executable,
@@ -95,11 +104,13 @@ class FirmwareSim:
             "--mocap-out",
             f"127.0.0.1:{mocap_port}",
         ]
+        if knock_port is not None:
+            cmd += ["--mavlink", f"udpout:127.0.0.1:{knock_port}"]
         if latency is not None:
             cmd += ["--latency", latency]
         if seed is not None:
             cmd += ["--seed", str(seed)]
-        self.physics = start_sim(cmd, log_path)
+        self.physics = start_sim([*cmd, *extra], log_path)
         return self.physics
 
     def stop(self) -> tuple[int | None, int | None]:
@@ -113,30 +124,34 @@ class FirmwareSim:
 
 
 def settle(receiver, rate_hz: float, max_s: float = SETTLE_MAX_S) -> int:
-    """Let the firmware boot on its physics until its mocap stream runs in real time.
+    """Let the firmware boot on its physics until its mocap stream runs at a steady rate.
 
-    The stream's frame numbers count the physics' time; the stream is settled when they
-    advance at SETTLED_FRACTION of `rate_hz` of wall time over SETTLE_WINDOW_S. Returns
-    the frames dropped meanwhile (after `max_s` the station starts anyway, and its own
-    rate check says what is wrong).
+    The stream's frame numbers count the physics' time. Booting, the lockstep runs in
+    bursts; then it settles at real time or, on a loaded host, at a steady fraction of it,
+    which the station follows (`frames_count_sim_time`). Settled: over SETTLE_WINDOW_S the
+    frames advance at SETTLED_FRACTION of `rate_hz` of wall time, or STEADY_WINDOWS windows
+    in a row agree within STEADY_TOLERANCE. Returns the frames dropped meanwhile (after
+    `max_s` the station starts anyway).
     """
     import time
-    from collections import deque
 
     dropped = 0
-    seen: deque[tuple[float, int]] = deque()
+    window: list[tuple[float, int]] = []
+    rates: list[float] = []
     t0 = time.monotonic()
     while time.monotonic() - t0 < max_s:
         while (received := receiver.poll()) is not None:
             dropped += 1
-            seen.append((received.t_recv_s, received.frame.frame_number))
-        now = time.monotonic()
-        while seen and now - seen[0][0] > SETTLE_WINDOW_S:
-            seen.popleft()
-        if seen and now - t0 > SETTLE_WINDOW_S:
-            span_s = seen[-1][0] - seen[0][0]
-            frames = seen[-1][1] - seen[0][1]
-            if span_s > 0.9 * SETTLE_WINDOW_S and frames >= SETTLED_FRACTION * rate_hz * span_s:
+            window.append((received.t_recv_s, received.frame.frame_number))
+        if window and window[-1][0] - window[0][0] >= SETTLE_WINDOW_S:
+            span_s = window[-1][0] - window[0][0]
+            rates.append((window[-1][1] - window[0][1]) / span_s)
+            window = window[-1:]
+            if rates[-1] >= SETTLED_FRACTION * rate_hz:
+                break
+            last = rates[-STEADY_WINDOWS:]
+            steady = len(last) == STEADY_WINDOWS and min(last) > 0.0
+            if steady and max(last) / min(last) - 1.0 <= STEADY_TOLERANCE:
                 break
         time.sleep(0.01)
     return dropped

@@ -3,7 +3,9 @@ flypend-sim's pendulum physics (firmware, physics and station on free loopback p
 
 Without firmware: the flags' one-line errors (exit 2). With firmware
 (FLYPEND_ARDUPILOT_SITL + FLYPEND_ARDUPILOT_DEFAULTS, FLYPEND_PX4_SITL): a 20 s hover
-mission balanced through each firmware, exit 0, everything stopped afterwards.
+with a knock, balanced through each firmware, exit 0: the knock goes to the physics on the
+knock link and is felt; PX4's flight runs with the physics held to 60 % of real time, and
+the station follows that slower world instead of refusing its mocap stream.
 """
 
 from __future__ import annotations
@@ -73,33 +75,70 @@ def _metrics(stderr: str) -> dict:
     return json.loads((Path(match.group(1)) / "metrics.json").read_text())
 
 
+KNOCK_MISSION = """
+name = "hover-knock"
+duration_s = 20.0
+
+[[waypoints]]
+pos_m = [0.0, 0.0, 1.0]
+
+# early: the recovery is over before the metrics' last 10 s (the hover figures) begin
+[[knocks]]
+t_s = 3.0
+impulse_Ns = 0.005
+"""
+
+
 @pytest.mark.firmware
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize(
-    ("firmware", "variables"),
+    ("firmware", "variables", "speed"),
     [
-        # Out of the default run: in some runs ArduCopter's 1 kHz lockstep with the
-        # physics keeps running at ~63 % of real time, and the station refuses the 63 Hz
-        # mocap stream (docs/hitl.md, "Known problems").
-        pytest.param(
-            "ardupilot",
-            ("FLYPEND_ARDUPILOT_SITL", "FLYPEND_ARDUPILOT_DEFAULTS"),
-            marks=pytest.mark.realtime_flight,
-        ),
-        ("px4", ("FLYPEND_PX4_SITL",)),
+        ("ardupilot", ("FLYPEND_ARDUPILOT_SITL", "FLYPEND_ARDUPILOT_DEFAULTS"), 1.0),
+        # the physics held to 60 % of real time, as on a loaded host: station time follows
+        ("px4", ("FLYPEND_PX4_SITL",), 0.6),
     ],
 )
-def test_the_pendulum_is_balanced_through_real_firmware(firmware, variables, tmp_path):
+def test_the_pendulum_is_balanced_and_knocked_through_real_firmware(
+    firmware, variables, speed, tmp_path
+):
     _env_or_skip(*variables)
-    proc = _gcs(
-        ["--sim", "--firmware", firmware, "--mission", "hover", "--duration", "20"], tmp_path
+    from gcs.app import FlightPlan, SimRequest, fly, open_run
+    from gcs.config import load_config, with_overrides
+    from gcs.firmware_sim import find_build
+    from gcs.mission import load_mission
+
+    mission_file = tmp_path / "hover-knock.toml"
+    mission_file.write_text(KNOCK_MISSION)
+    config = with_overrides(load_config(None), station={"runs_dir": str(tmp_path / "runs")})
+    plan = FlightPlan(
+        config=config,
+        mission=load_mission(str(mission_file), None),
+        run_files=open_run(config.station.runs_dir),
+        sim=SimRequest(
+            firmware=firmware,
+            firmware_build=find_build(firmware, None),
+            extra_args=("--speed", f"{speed:g}"),
+        ),
+        echo=None,
+        max_wall_s=200.0,
     )
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    metrics = _metrics(proc.stderr)
+    result = fly(plan)
+    folder = plan.run_files.folder
+    events = (folder / "events.log").read_text()
+    assert result.exit_code == 0, events[-3000:]
+    metrics = result.metrics
     assert metrics["balanced"] is True
     assert metrics["r_rms_mm"] < 10.0 and metrics["s_rms_mm"] < 10.0
-    assert re.search(r"simulator stopped \(exit 0\), firmware stopped", proc.stderr)
-    sim_log = (
-        Path(re.search(r"run folder ([^\s,]+)", proc.stderr).group(1)) / "sim.log"
-    ).read_text()
+    sim_log = (folder / "sim.log").read_text()
     assert "stand released the pendulum" in sim_log
+    # the knock reached the physics through the knock link, and the pendulum felt it
+    assert "knock 0.005 Ns along x (pendulum)" in sim_log
+    assert "not delivered" not in events
+    # (recovery into the settling bands is the controller's quality, not asserted here:
+    # ArduCopter's hover X error sometimes stays above the 20 mm band)
+    assert metrics["knock_peak_r_mm"] > 2.0 * metrics["r_rms_mm"]
+    if speed < 1.0:
+        match = re.search(r"the simulated world runs at (\d+) % of real time", events)
+        assert match, events[-3000:]
+        assert 50 <= int(match.group(1)) <= 65
