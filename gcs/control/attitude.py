@@ -110,20 +110,20 @@ def vehicle_command(
     """The command for the virtual tilts `v` that both controllers end every update with.
 
     The hover observers are fed the tilt actually commanded (so they stay ready for a
-    bumpless switch), the altitude loop runs, the tilts map through the yaw chosen by
-    `config.tilt_yaw_source`, and the altitude observer is fed the thrust after limits.
+    bumpless switch), the altitude loop runs, the tilts map through the measured yaw
+    (the yaw the vehicle has, so the thrust axis points where the law asked even while
+    the yaw is off its set-point), and the altitude observer is fed the thrust after limits.
     """
     v_x, v_y = v
     g = config.gravity_m_s2
     hover[0].apply(t_s, g * v_x)
     hover[1].apply(t_s, g * v_y)
     thrust_level = altitude.update(t_s, z_m, *ref.axis(2))
-    mapping_yaw = yaw_measured_rad if config.tilt_yaw_source == "measured" else yaw_setpoint_rad
     cmd = make_command(
         t_s,
         v_x,
         v_y,
-        mapping_yaw,
+        yaw_measured_rad,
         yaw_setpoint_rad,
         thrust_level,
         config.altitude.thrust_max_norm,

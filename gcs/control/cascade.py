@@ -36,6 +36,7 @@ from gcs.control.attitude import (
 from gcs.control.config import ControllerConfig
 from gcs.control.delay_estimator import DeferredDelayFit, LoopDelayEstimator
 from gcs.control.ladrc import LADRCLoop
+from gcs.control.position_loop import OuterAxis
 from gcs.control.types import AttitudeCommand, Measurement, RefSample
 from motion_capture import frames
 
@@ -59,95 +60,6 @@ class PendulumGains:
         self.b_r = -0.75 * g * zeta_sq / max(L2 - s_m * s_m, floor)
         self.b_s = -0.75 * g * zeta_sq / max(L2 - r_m * r_m, floor)
         self.b_x = g / math.sqrt(zeta_sq)
-
-
-class OuterAxis:
-    """One horizontal axis of the outer loop: position (or flat output) -> pendulum ref."""
-
-    def __init__(self, config: ControllerConfig) -> None:
-        self.config = config.position
-        self.length_m = config.pendulum_length_m
-        self.gravity_m_s2 = config.gravity_m_s2
-        self.flat_gain = 4.0 / 3.0 if self.config.output == "flat" else 0.0
-        self.loop = LADRCLoop(config.position, config.delay, config.eso_discretisation)
-        if self.config.observer_input == "pendulum":
-            # input (b_x·r) and output (x + 4r/3) come from the same mocap sample: nothing
-            # to predict over (over the loop delay it turned 50-65 ms hovers into limit
-            # cycles of r ≈ 110 mm)
-            self.loop.set_horizon(0.0)
-        self.ref_m = 0.0
-        self.ref_rate_m_s = 0.0
-        self.ref_acc_m_s2 = 0.0
-        self.ff_m = self.ff_rate_m_s = self.ff_acc_m_s2 = 0.0
-        self.fb_rate_m_s = self.fb_acc_m_s2 = 0.0
-        self.t_s = 0.0
-        self._acc_prev = None
-        self._jerk_prev = None
-
-    def output(self, pos_m: float, lean_m: float) -> float:
-        return pos_m + self.flat_gain * lean_m
-
-    def reset(self, t_s: float, pos_m: float, vel_m_s: float, lean_m: float) -> None:
-        self.loop.reset(t_s, self.output(pos_m, lean_m), vel_m_s)
-        self.ref_m, self.ref_rate_m_s, self.ref_acc_m_s2, self.t_s = 0.0, 0.0, 0.0, t_s
-        self._acc_prev: tuple[float, float] | None = None
-        self._jerk_prev: float | None = None
-
-    def step(
-        self,
-        t_s: float,
-        pos_m: float,
-        lean_m: float,
-        lean_rate_m_s: float,
-        ref_pos_m: float,
-        ref_vel_m_s: float,
-        ref_acc_m_s2: float,
-        b_x: float,
-    ) -> float:
-        """Observer update and the Eq. 22 law; returns the (unlimited) pendulum reference."""
-        cfg = self.config
-        lp = self.loop
-        lp.update(t_s, self.output(pos_m, lean_m))
-        acc = ref_acc_m_s2 if cfg.acceleration_feedforward else 0.0
-        vel = ref_vel_m_s if cfg.velocity_feedforward else 0.0
-        jerk, snap = self._reference_jerk(t_s, acc)
-        # the flat output's reference carries the steady lean L·a/g of the reference
-        lean_gain = self.flat_gain * self.length_m / self.gravity_m_s2
-        target = ref_pos_m + lean_gain * acc
-        target_rate = vel + lean_gain * jerk
-        target_acc = acc + lean_gain * snap
-        r_d = lp.control(target, target_rate, b_x, target_acc)
-        # the reference's own part of r_d and of its derivatives (feed-forward)
-        self.ff_m = target_acc / b_x
-        self.ff_rate_m_s, self.ff_acc_m_s2 = jerk / b_x, snap / b_x
-        self.fb_rate_m_s, self.fb_acc_m_s2 = 0.0, 0.0
-        if cfg.pendulum_ref_derivatives:
-            _, rate, f = lp.state
-            acc_hat = b_x * lean_m + f
-            self.fb_rate_m_s = (lp.kp * (target_rate - rate) + lp.kd * (target_acc - acc_hat)) / b_x
-            self.fb_acc_m_s2 = (lp.kp * (target_acc - acc_hat) - lp.kd * b_x * lean_rate_m_s) / b_x
-        self.ref_m = r_d
-        self.t_s = t_s
-        return r_d
-
-    def _reference_jerk(self, t_s: float, acc: float) -> tuple[float, float]:
-        """Jerk and snap of the reference by finite differences at the outer rate."""
-        if not self.config.reference_jerk_feedforward:
-            return 0.0, 0.0
-        jerk, snap = 0.0, 0.0
-        if self._acc_prev is not None and t_s > self._acc_prev[0]:
-            dt = t_s - self._acc_prev[0]
-            jerk = (acc - self._acc_prev[1]) / dt
-            if self._jerk_prev is not None:
-                snap = (jerk - self._jerk_prev) / dt
-            self._jerk_prev = jerk
-        self._acc_prev = (t_s, acc)
-        return jerk, snap
-
-    def reference_at(self, t_s: float) -> tuple[float, float, float]:
-        """(r_d, dr_d/dt, d²r_d/dt²) for the middle loop at `t_s` (first-order hold)."""
-        dt = t_s - self.t_s
-        return self.ref_m + self.ref_rate_m_s * dt, self.ref_rate_m_s, self.ref_acc_m_s2
 
 
 class CascadeADRC(DeferredDelayFit):

@@ -16,7 +16,6 @@ from typing import Literal
 Discretisation = Literal["zoh", "euler"]
 DelayMethod = Literal["model", "td", "none"]
 ControllerKind = Literal["adrc", "lqr"]
-YawSource = Literal["measured", "setpoint"]
 OuterObserverInput = Literal["pendulum", "pendulum_ref"]
 OuterOutput = Literal["flat", "vehicle"]
 
@@ -96,10 +95,11 @@ class PositionLoopConfig(LoopBandwidths):
     `pendulum_ref_derivatives` feeds dr_d/dt and d²r_d/dt² (from the outer law and the
     observers' states) to the middle loop's ref_dot/ref_ddot terms, so the middle loop
     follows r_d without lag and the two loops' poles stay where each was placed.
-    `reference_jerk_feedforward`: the reference's jerk and snap (finite differences of
-    its acceleration at the outer rate) complete the flat output's reference
-    (Ḟ_d = v + (4/3)(L/g)·j, F̈_d = a + (4/3)(L/g)·snap) and feed dr_d/dt = j/b_x,
-    d²r_d/dt² = snap/b_x to the middle loop, so a circle's rotating lean is not lagged.
+    The reference enters the law with its velocity, acceleration, and its jerk and snap
+    (finite differences of its acceleration at the outer rate), which complete the flat
+    output's reference (Ḟ_d = v + (4/3)(L/g)·j, F̈_d = a + (4/3)(L/g)·snap) and feed
+    dr_d/dt = j/b_x, d²r_d/dt² = snap/b_x to the middle loop, so a circle's rotating
+    lean is not lagged.
     """
 
     omega_c_rad_s: float = 1.5
@@ -109,12 +109,9 @@ class PositionLoopConfig(LoopBandwidths):
     # overshoots past the station's 30° fall limit at high latency.
     pendulum_ref_limit_m: float = 0.10
     pendulum_ref_rate_limit_m_s: float | None = None
-    velocity_feedforward: bool = True
-    acceleration_feedforward: bool = True
     output: OuterOutput = "flat"
     observer_input: OuterObserverInput = "pendulum"
     pendulum_ref_derivatives: bool = False
-    reference_jerk_feedforward: bool = True
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -279,7 +276,6 @@ class ControllerConfig:
     tilt_limit_deg: float = 45.0
     tilt_rate_limit_rad_s: float | None = 8.0
     yaw_setpoint_rad: float | None = None
-    tilt_yaw_source: YawSource = "measured"
     switch_on_window_m: float = 0.03
     engage_blend_s: float = 0.1
     auto_engage: bool = True
@@ -308,10 +304,6 @@ class ControllerConfig:
             _positive("tilt_rate_limit_rad_s", self.tilt_rate_limit_rad_s)
         if self.yaw_setpoint_rad is not None and not math.isfinite(self.yaw_setpoint_rad):
             raise ValueError(f"yaw_setpoint_rad must be finite, got {self.yaw_setpoint_rad!r}")
-        if self.tilt_yaw_source not in ("measured", "setpoint"):
-            raise ValueError(
-                f"tilt_yaw_source {self.tilt_yaw_source!r}: expected 'measured' or 'setpoint'"
-            )
         _positive("switch_on_window_m", self.switch_on_window_m)
         _non_negative("engage_blend_s", self.engage_blend_s)
         if self.switch_on_window_m >= self.pendulum_length_m:
