@@ -45,7 +45,6 @@ COMMENTS = {
     "control.pendulum.model_assisted": "observer carries the known 3g/4L r term",
     "control.position": "Outer loop (Eq. 20-23): (x, y) -> pendulum references (r_d, s_d).",
     "control.position.pendulum_ref_limit_m": "largest |(r_d, s_d)|",
-    "control.position.pendulum_ref_rate_limit_m_s": "rate limit of r_d (unset: none)",
     "control.position.output": '"flat" (x + 4r/3) or "vehicle" (the paper\'s x)',
     "control.position.observer_input": '"pendulum" (measured lean) or "pendulum_ref"',
     "control.position.pendulum_ref_derivatives": "r_d derivatives to the middle loop",

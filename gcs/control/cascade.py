@@ -98,8 +98,6 @@ class CascadeADRC(DeferredDelayFit):
         self._v = (0.0, 0.0)
         self._pendulum_ref_m = (0.0, 0.0)
         self._engaged_at: tuple[float, tuple[float, float]] = (0.0, (0.0, 0.0))
-        self._outer_t_s: float | None = None
-        self._outer_fb_m = (0.0, 0.0)
         self._last_cmd: AttitudeCommand | None = None
         self._hover_pending: tuple[float, float, float] | None = None
 
@@ -254,28 +252,11 @@ class CascadeADRC(DeferredDelayFit):
         s_rate = self._s.state[1]
         r_d = self._x.step(t, x, r, r_rate, *ref.axis(0), gains.b_x)
         s_d = self._y.step(t, y, s, s_rate, *ref.axis(1), gains.b_x)
-        limit = c.position.pendulum_ref_limit_m
-        rate_limit = c.position.pendulum_ref_rate_limit_m_s
-        if rate_limit is not None:
-            # only the feedback part is slowed down; the reference's lean passes as it is
-            fb = _limit_norm(r_d - self._x.ff_m, s_d - self._y.ff_m, limit)
-            if self._outer_t_s is not None:
-                fb = limit_tilt_rate(fb, self._outer_fb_m, rate_limit * (t - self._outer_t_s))
-            r_d, s_d = self._x.ff_m + fb[0], self._y.ff_m + fb[1]
-        r_d, s_d = _limit_norm(r_d, s_d, limit)
-        if rate_limit is not None:
-            self._outer_t_s = t
-            self._outer_fb_m = (r_d - self._x.ff_m, s_d - self._y.ff_m)
+        r_d, s_d = _limit_norm(r_d, s_d, c.position.pendulum_ref_limit_m)
         for axis, ref_m in ((self._x, r_d), (self._y, s_d)):
             axis.ref_m = ref_m
-            fb_rate, fb_acc = axis.fb_rate_m_s, axis.fb_acc_m_s2
-            if rate_limit is not None:
-                # keep the feedback derivatives consistent with its rate limit
-                acc_limit = rate_limit * c.pendulum.omega_c_rad_s
-                fb_rate = min(max(fb_rate, -rate_limit), rate_limit)
-                fb_acc = min(max(fb_acc, -acc_limit), acc_limit)
-            axis.ref_rate_m_s = axis.ff_rate_m_s + fb_rate
-            axis.ref_acc_m_s2 = axis.ff_acc_m_s2 + fb_acc
+            axis.ref_rate_m_s = axis.ff_rate_m_s + axis.fb_rate_m_s
+            axis.ref_acc_m_s2 = axis.ff_acc_m_s2 + axis.fb_acc_m_s2
         if c.position.observer_input == "pendulum_ref":
             self._x.loop.apply(t, gains.b_x * r_d)
             self._y.loop.apply(t, gains.b_x * s_d)
@@ -300,7 +281,6 @@ class CascadeADRC(DeferredDelayFit):
             w = gains.b_x * lean if c.position.observer_input == "pendulum" else 0.0
             outer.loop.apply(t, w)
         self._pendulum_ref_m = (0.0, 0.0)
-        self._outer_t_s, self._outer_fb_m = None, (0.0, 0.0)
         self._engaged_at = (t, self._v)
         self._outer_gate.reset()
         self._middle_gate.reset()

@@ -108,7 +108,6 @@ class PositionLoopConfig(LoopBandwidths):
     # A larger limit lets the braking after a knock ask for a lean the pendulum loop
     # overshoots past the station's 30° fall limit at high latency.
     pendulum_ref_limit_m: float = 0.10
-    pendulum_ref_rate_limit_m_s: float | None = None
     output: OuterOutput = "flat"
     observer_input: OuterObserverInput = "pendulum"
     pendulum_ref_derivatives: bool = False
@@ -116,8 +115,6 @@ class PositionLoopConfig(LoopBandwidths):
     def __post_init__(self) -> None:
         super().__post_init__()
         _positive("pendulum_ref_limit_m", self.pendulum_ref_limit_m)
-        if self.pendulum_ref_rate_limit_m_s is not None:
-            _positive("pendulum_ref_rate_limit_m_s", self.pendulum_ref_rate_limit_m_s)
         if self.output not in ("flat", "vehicle"):
             raise ValueError(f"output {self.output!r}: expected 'flat' or 'vehicle'")
         if self.observer_input not in ("pendulum", "pendulum_ref"):

@@ -29,7 +29,7 @@ class OuterAxis:
         self.ref_m = 0.0
         self.ref_rate_m_s = 0.0
         self.ref_acc_m_s2 = 0.0
-        self.ff_m = self.ff_rate_m_s = self.ff_acc_m_s2 = 0.0
+        self.ff_rate_m_s = self.ff_acc_m_s2 = 0.0
         self.fb_rate_m_s = self.fb_acc_m_s2 = 0.0
         self.t_s = 0.0
         self._acc_prev = None
@@ -67,8 +67,7 @@ class OuterAxis:
         target_rate = vel + lean_gain * jerk
         target_acc = acc + lean_gain * snap
         r_d = lp.control(target, target_rate, b_x, target_acc)
-        # the reference's own part of r_d and of its derivatives (feed-forward)
-        self.ff_m = target_acc / b_x
+        # the reference's own part of r_d's derivatives (feed-forward)
         self.ff_rate_m_s, self.ff_acc_m_s2 = jerk / b_x, snap / b_x
         self.fb_rate_m_s, self.fb_acc_m_s2 = 0.0, 0.0
         if cfg.pendulum_ref_derivatives:
