@@ -48,6 +48,19 @@ def test_without_lever_compensation_the_pivot_lever_arm_drops_the_pendulum(contr
     assert paper["sim_seconds"] < 5.0
 
 
+@pytest.mark.parametrize("controller", ["adrc", "lqr"])
+@pytest.mark.parametrize("method", ["td", "none"])
+def test_only_the_model_predictor_holds_the_papers_loop_delay(controller, method):
+    # About 100 ms of effective delay (transport, command hold, attitude loop). The
+    # paper's TD (Eq. 24-26) extrapolates the measurement over τ̂ but feeds the observers
+    # the command of now; "none" predicts nothing. Both fall within 2 s (measured
+    # 1.6-1.9 s); the model predictor runs the commands already sent forward and holds.
+    assert _fly("hover", controller)["balanced"]
+    other = _fly("hover", controller, _with("delay", method=method))
+    assert not other["balanced"]
+    assert other["sim_seconds"] < 5.0
+
+
 def test_the_pure_total_disturbance_observer_is_too_slow_at_the_default_bandwidth():
     # Without the known 3g/4L·r term in its model the ESO has to track the pendulum's
     # unstable pole with z3 alone; ω_o = 11 rad/s is not enough (falls after 2.1 s).
