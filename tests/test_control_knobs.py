@@ -10,14 +10,16 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from typing import Any
 
+import numpy as np
 import pytest
 
 from gcs.control.cascade import CascadeADRC
 from gcs.control.config import ControllerConfig
 from gcs.control.types import Measurement, RefSample
-from gcs.eval.runner import run_scenario
+from gcs.eval.runner import make_controller, run_scenario
 
 DEFAULT = ControllerConfig()
 
@@ -163,3 +165,136 @@ def test_a_yaw_set_point_is_held_whatever_the_measured_yaw():
     free = CascadeADRC()
     cmd = free.update(Measurement(0.0, [0, 0, 0.8], quat_yaw_1, 0.0, 0.0), RefSample([0, 0, 0.8]))
     assert cmd.yaw_rad == pytest.approx(1.0)
+
+
+# --- every other key: a scripted run whose commands it changes -------------------------
+
+# Keys whose effect the flights above show, or that choose the controller class
+# (`make_controller`, tests/test_eval_runner.py) rather than configure it.
+FLOWN = {
+    "controller",
+    "no_pendulum",
+    "auto_engage",
+    "yaw_setpoint_rad",
+    "eso_discretisation",
+    "tilt_rate_limit_rad_s",
+    "pendulum.lever_compensation",
+    "pendulum.model_assisted",
+    "position.output",
+    "position.observer_input",
+    "position.pendulum_ref_derivatives",
+    "delay.method",
+    "delay.measured_tilt_input",
+    "delay.estimate_horizon",
+}
+
+# key -> (changed value, controller, the base it is changed on)
+TD = {"delay": {"method": "td"}}
+HOVERING = {"no_pendulum": True}
+SCRIPTED: dict[str, tuple[Any, str, dict[str, Any]]] = {
+    "pendulum_length_m": (0.5, "adrc", {}),
+    "pivot_offset_m": (0.0, "adrc", {}),
+    "gravity_m_s2": (9.0, "adrc", {}),
+    "tilt_limit_deg": (3.0, "adrc", {}),
+    "switch_on_window_m": (0.005, "adrc", {}),
+    "engage_blend_s": (0.0, "adrc", {}),
+    "pendulum.omega_c_rad_s": (8.0, "adrc", {}),
+    "pendulum.omega_o_rad_s": (20.0, "adrc", {}),
+    "pendulum.rate_hz": (50.0, "adrc", {}),
+    "position.omega_c_rad_s": (1.0, "adrc", {}),
+    "position.omega_o_rad_s": (6.0, "adrc", {}),
+    "position.rate_hz": (25.0, "adrc", {}),
+    "position.pendulum_ref_limit_m": (0.005, "adrc", {}),
+    "no_pendulum_position.omega_c_rad_s": (1.0, "adrc", HOVERING),
+    "no_pendulum_position.omega_o_rad_s": (9.0, "adrc", HOVERING),
+    "no_pendulum_position.rate_hz": (25.0, "adrc", HOVERING),
+    "altitude.omega_c_rad_s": (3.0, "adrc", {}),
+    "altitude.omega_o_rad_s": (15.0, "adrc", {}),
+    "altitude.rate_hz": (50.0, "adrc", {}),
+    "altitude.hover_thrust_norm": (0.5, "adrc", {}),
+    "altitude.thrust_min_norm": (0.55, "adrc", {}),
+    "altitude.thrust_max_norm": (0.65, "adrc", {}),
+    "delay.latency_s": (0.06, "adrc", {}),
+    "delay.actuator_lag_s": (0.02, "adrc", {}),
+    "delay.attitude_time_constant_s": (0.2, "adrc", {}),
+    # r0·h0² (12 cm at the defaults) is where the TD leaves its linear region
+    "delay.td_r0_m_s2": (1.0, "adrc", TD),
+    "delay.td_h0_s": (0.05, "adrc", TD),
+    "delay.horizon_range_s": ((0.15, 0.25), "adrc", {}),
+    "delay.estimate_window_s": (0.1, "adrc", {}),
+    "delay.estimate_slew": (1.0, "adrc", {}),
+    "lqr.q_diag": ((10.0, 0.0, 10.0, 0.0, 4.0, 0.0, 4.0, 0.0), "lqr", {}),
+    "lqr.r_diag": ((2.0, 2.0), "lqr", {}),
+    "lqr.rate_hz": (50.0, "lqr", {}),
+    "lqr.process_accel_sigma_m_s2": (3.0, "lqr", {}),
+    "lqr.meas_sigma_m": (0.03, "lqr", {}),
+}
+
+
+def _leaf_keys(cls: type, prefix: str = "") -> list[str]:
+    keys = []
+    for f in dataclasses.fields(cls):
+        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else None
+        if dataclasses.is_dataclass(default):
+            keys += _leaf_keys(type(default), f"{prefix}{f.name}.")
+        else:
+            keys.append(f"{prefix}{f.name}")
+    return keys
+
+
+def _configured(key: str, value: Any, base: dict[str, Any]) -> ControllerConfig:
+    changes: dict[str, dict[str, Any]] = {"": {}}
+    for name, part in base.items():
+        if isinstance(part, dict):
+            changes.setdefault(name, {}).update(part)
+        else:
+            changes[""][name] = part
+    section, _, name = key.rpartition(".")
+    changes.setdefault(section, {})[name] = value
+    config = dataclasses.replace(DEFAULT, **changes.pop(""))
+    for section, fields in changes.items():
+        part = dataclasses.replace(getattr(config, section), **fields)
+        config = dataclasses.replace(config, **{section: part})
+    return config
+
+
+def _scripted(controller: str, config: ControllerConfig) -> np.ndarray:
+    """4 s of mocap at 100 Hz: the measured tilt is the command of 10 samples earlier,
+    the pendulum sways inside the switch-on window, and the reference moves in x and z."""
+    ctrl = make_controller(controller, config)
+    rng = np.random.default_rng(7)
+    sent: list[np.ndarray] = [np.array([1.0, 0.0, 0.0, 0.0])] * 10
+    out = []
+    for k in range(400):
+        t = 0.01 * k
+        r = 0.012 * math.sin(4.0 * t) + rng.normal(0, 7e-4)
+        s = -0.008 * math.cos(3.0 * t) + rng.normal(0, 7e-4)
+        pos = [0.1 * math.sin(0.8 * t), -0.05, 0.8 + 0.02 * math.sin(2.0 * t)]
+        ref = RefSample(
+            [0.3 * math.sin(0.5 * t), 0.0, 0.8 + 0.3 * math.sin(1.5 * t)],
+            [0.15 * math.cos(0.5 * t), 0.0, 0.45 * math.cos(1.5 * t)],
+            [-0.075 * math.sin(0.5 * t), 0.0, -0.675 * math.sin(1.5 * t)],
+        )
+        cmd = ctrl.update(Measurement(t, pos, sent[-10], r, s), ref)
+        ctrl.complete_sample()
+        sent.append(np.asarray(cmd.quat_wxyz, dtype=float))
+        out.append([*cmd.quat_wxyz, cmd.thrust_norm])
+    return np.array(out)
+
+
+def test_every_key_is_shown_to_change_something():
+    assert sorted(FLOWN | SCRIPTED.keys()) == sorted(_leaf_keys(ControllerConfig))
+
+
+@pytest.mark.parametrize("key", sorted(SCRIPTED))
+def test_the_key_changes_the_commands(key):
+    value, controller, base = SCRIPTED[key]
+    reference = _scripted(controller, _configured(key, _default_of(DEFAULT, key), base))
+    changed = _scripted(controller, _configured(key, value, base))
+    assert np.abs(changed - reference).max() > 1e-4
+
+
+def _default_of(obj: Any, key: str) -> Any:
+    for name in key.split("."):
+        obj = getattr(obj, name)
+    return obj
