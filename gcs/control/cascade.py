@@ -9,9 +9,9 @@
   b_x = +g/ζ. Sign: Eq. 4 at r̈ ≈ 0, s = 0 gives ¾(ζ²/L²) ẍ = ¾ r ζ g / L², i.e.
   ẍ = g r / ζ: to accelerate towards +x the pendulum must lean towards +x. The paper's
   printed -g/ζ makes the outer loop positive feedback (`tests/test_control_cascade.py`).
-  Velocity and acceleration feed-forward from the reference; optionally (default) the
-  flat output x + 4r/3 instead of x, and the derivatives of r_d fed to the middle loop
-  (`PositionLoopConfig`).
+  The reference's velocity, acceleration, jerk and snap feed forward; by default the
+  observer tracks the flat output x + 4r/3 instead of x; optionally the derivatives of
+  r_d feed the middle loop (`position_loop.OuterAxis`, `PositionLoopConfig`).
 - Altitude: an independent LADRC commanding collective thrust (`attitude.AltitudeLoop`).
 - Switch-on (Section 4.2): until |r|, |s| < `switch_on_window_m` the vehicle holds
   position without balancing (`no_pendulum_position` loop driving attitude directly);
