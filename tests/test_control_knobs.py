@@ -258,6 +258,7 @@ def _configured(key: str, value: Any, base: dict[str, Any]) -> ControllerConfig:
     return config
 
 
+@functools.cache
 def _scripted(controller: str, config: ControllerConfig) -> np.ndarray:
     """4 s of mocap at 100 Hz: the measured tilt is the command of 10 samples earlier,
     the pendulum sways inside the switch-on window, and the reference moves in x and z."""
