@@ -333,6 +333,46 @@ def test_sourced_figures_are_the_newest_result_files():
         assert _close(values[-1], cell), (page, kind, path, values[-1], cell)
 
 
+VEHICLE_COLUMNS = {
+    "bundled model": "model",
+    "ArduCopter in the loop": "ardupilot",
+    "PX4 in the loop": "px4",
+}
+
+
+def _vehicle_rows(page: Path) -> list[tuple[str, str, str, str]]:
+    """(vehicle, mission, metric key, cell) of a page's three-vehicle tables."""
+    rows, columns = [], None
+    for line in page.read_text(encoding="utf-8").splitlines():
+        cells = (
+            [c.strip() for c in line.strip().strip("|").split("|")] if line.startswith("|") else []
+        )
+        if cells and cells[0] == "mission and metric":
+            columns = {i: VEHICLE_COLUMNS[c] for i, c in enumerate(cells) if c in VEHICLE_COLUMNS}
+            continue
+        m = re.match(r"`([\w-]+)` `(\w+)`", cells[0]) if cells and columns else None
+        if m:
+            rows.extend((vehicle, m[1], m[2], cells[i]) for i, vehicle in columns.items())
+        elif not cells:
+            columns = None
+    return rows
+
+
+def test_the_three_vehicle_table_is_the_newest_result_file():
+    doc = latest(DOCS / "results", "vehicles")
+    assert doc is not None, "no docs/results/vehicles-*.json"
+    rows = _vehicle_rows(README)
+    assert len(rows) >= 9
+    for vehicle, mission, key, cell in rows:
+        flight = doc["result"]["vehicles"][vehicle][mission]
+        if cell == "falls":
+            assert flight["balanced"] is False, (vehicle, mission)
+        elif cell == "never":
+            assert flight[key] is None, (vehicle, mission, key)
+        else:
+            assert _close(flight[key], cell), (vehicle, mission, key, flight[key], cell)
+
+
 def test_a_figure_that_does_not_match_its_file_is_caught():
     assert _close(22.65012, "22.7") and not _close(22.65012, "22.6")
     assert _close(236958.1, "236,958")
