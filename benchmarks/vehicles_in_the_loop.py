@@ -2,7 +2,7 @@
 loop and PX4 in the loop, all on flypend's pendulum physics, flown by the real station.
 
     python -m benchmarks.vehicles_in_the_loop [--vehicle model|ardupilot|px4 ...]
-        [--mission hover|step|knock ...] [--no-attitude] [--json] [--results-dir DIR]
+        [--mission hover|step|knock|paper ...] [--no-attitude] [--json] [--results-dir DIR]
 
 Each flight is the real CLI in a subprocess, `flypend-gcs --sim [--firmware X] --mission
 M --rerun off`, in real time: the same station, missions and metrics for every vehicle;
@@ -28,12 +28,13 @@ from gcs.results import check_results_dir, write_result
 from vehicle_sim import sitl
 
 VEHICLES = ("model", "ardupilot", "px4")
-MISSIONS = ("hover", "step", "knock")
+MISSIONS = ("hover", "step", "knock", "paper")
 # what the table shows of each mission
 KEYS = {
     "hover": ("settling_time_s", "x_mae_mm", "y_mae_mm", "r_mae_mm", "s_mae_mm", "max_tilt_deg"),
     "step": ("settling_time_s", "x_mae_mm", "r_mae_mm", "max_tilt_deg"),
     "knock": ("knock_peak_r_mm", "knock_peak_x_mm", "knock_recovery_s", "max_tilt_deg"),
+    "paper": ("settling_time_s", "knock_peak_r_mm", "knock_recovery_s", "max_tilt_deg"),
 }
 FLIGHT_TIMEOUT_S = 300.0
 
