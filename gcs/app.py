@@ -43,6 +43,7 @@ import numpy as np
 from gcs.config import FlypendConfig
 from gcs.control.tilt_trim import TiltTrim
 from gcs.control.types import AttitudeCommand, Measurement, RefSample
+from gcs.core.knock import KnockSchedule
 from gcs.engage import EngageSequence
 from gcs.flight_log import (
     EventLog,
@@ -59,7 +60,6 @@ from gcs.loop_scheduling import take_realtime_priority
 from gcs.metrics import FlightLog, compute_metrics, pendulum_tilt_from_rs
 from gcs.mission import (
     MAV_CMD_USER_1,
-    KnockSchedule,
     knock_command_params,
     mission_problem,
     start_position,

@@ -206,7 +206,7 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any, bytes | None]:
         except ValueError as exc:
             raise UsageError(str(exc)) from None
     if args.latency is not None:
-        from vehicle_sim.profiles import parse_latency
+        from gcs.core.profiles import parse_latency
 
         try:
             parse_latency(args.latency)

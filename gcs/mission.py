@@ -35,7 +35,8 @@ from typing import Any
 from gcs.config_loader import ConfigError, build, read_toml
 from gcs.control.reference import Circle, Hover, SmoothStep
 from gcs.control.types import RefSample
-from gcs.scenarios import SCENARIO_NAMES, Knock, Scenario, full_laps, get_scenario
+from gcs.core.knock import Knock
+from gcs.scenarios import SCENARIO_NAMES, Scenario, full_laps, get_scenario
 
 DEFAULT_MOVE_S = 4.0
 DEFAULT_TAIL_S = 10.0
@@ -251,22 +252,3 @@ def knock_command_params(knock: Knock) -> list[tuple[float, ...]]:
         if abs(impulse_Ns) > 1e-12:
             out.append((impulse_Ns, float(index), 0.0, 0.0, 0.0, 0.0, 0.0))
     return out
-
-
-class KnockSchedule:
-    """Hands out each knock once, when the mission clock passes its time."""
-
-    def __init__(self, knocks: Sequence[Knock]) -> None:
-        self._knocks = sorted(knocks, key=lambda k: k.t_s)
-        self._next = 0
-
-    @property
-    def remaining(self) -> int:
-        return len(self._knocks) - self._next
-
-    def due(self, mission_time_s: float) -> list[Knock]:
-        out = []
-        while self._next < len(self._knocks) and self._knocks[self._next].t_s <= mission_time_s:
-            out.append(self._knocks[self._next])
-            self._next += 1
-        return out

@@ -2,7 +2,7 @@
 
 A `Scenario` is a reference trajectory (`reference.sample(t_s) -> RefSample`), the knocks
 to deliver to the pendulum, and the instants the metrics measure from. Times are seconds
-since the start of the run (the common hovering start state, `vehicle_sim.profiles`).
+since the start of the run (the common hovering start state, `gcs.core.profiles`).
 """
 
 from __future__ import annotations
@@ -14,10 +14,10 @@ from typing import Protocol
 
 from gcs.control.reference import Circle, Hover, SmoothStep
 from gcs.control.types import RefSample
-from vehicle_sim.profiles import START_HOVER
+from gcs.core.knock import Knock
+from gcs.core.profiles import START_HOVER
 
 DEFAULT_KNOCK_IMPULSE_NS = 0.01
-KNOCK_DURATION_S = 0.01
 KNOCK_TIME_S = 20.0
 MOTION_START_S = 5.0
 # The set point's minimum-jerk move to (1, 0, 0.8): peak 0.63 m/s and 0.64 m/s².
@@ -26,33 +26,6 @@ STEP_MOVE_S = 3.0
 
 class Reference(Protocol):
     def sample(self, t_s: float) -> RefSample: ...
-
-
-@dataclass(frozen=True)
-class Knock:
-    """An impulse on the pendulum's centre of mass: impulse_Ns along the unit `axis` (W),
-    delivered as a constant force over `duration_s` starting at t_s."""
-
-    t_s: float
-    impulse_Ns: float  # noqa: N815
-    axis: tuple[float, float, float] = (1.0, 0.0, 0.0)
-    duration_s: float = KNOCK_DURATION_S
-
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.impulse_Ns) and self.impulse_Ns >= 0.0):
-            raise ValueError(f"knock impulse_Ns must be finite and >= 0, got {self.impulse_Ns!r}")
-        if not (math.isfinite(self.t_s) and self.t_s >= 0.0):
-            raise ValueError(f"knock t_s must be >= 0, got {self.t_s!r}")
-        norm = math.sqrt(sum(float(v) ** 2 for v in self.axis))
-        if len(self.axis) != 3 or not norm > 0.0:
-            raise ValueError(f"knock axis must be a non-zero 3-vector, got {self.axis!r}")
-        object.__setattr__(self, "axis", tuple(float(v) / norm for v in self.axis))
-        if not self.duration_s > 0.0:
-            raise ValueError(f"knock duration_s must be positive, got {self.duration_s!r}")
-
-    @property
-    def impulse_vec_Ns(self) -> tuple[float, float, float]:
-        return tuple(self.impulse_Ns * a for a in self.axis)  # type: ignore[return-value]
 
 
 @dataclass(frozen=True)
@@ -77,7 +50,12 @@ class Scenario:
         object.__setattr__(self, "knocks", tuple(sorted(self.knocks, key=lambda k: k.t_s)))
 
     def with_knock_impulse(self, impulse_Ns: float) -> Scenario:
-        """The same run with every knock's impulse replaced (no effect without knocks)."""
+        """The same run with every knock's impulse replaced (no effect without knocks).
+
+        The impulse is a magnitude here: each knock keeps its axis, which sets the direction.
+        """
+        if not (math.isfinite(impulse_Ns) and impulse_Ns >= 0.0):
+            raise ValueError(f"knock impulse_Ns must be finite and >= 0, got {impulse_Ns!r}")
         knocks = tuple(dataclasses.replace(k, impulse_Ns=impulse_Ns) for k in self.knocks)
         return dataclasses.replace(self, knocks=knocks)
 

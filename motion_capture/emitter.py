@@ -35,7 +35,7 @@ DEFAULT_RATE_HZ = 100.0
 
 
 class PoseNoise(Protocol):
-    """Per-axis one-sigma noise (`vehicle_sim.profiles.NoiseProfile` has this shape)."""
+    """Per-axis one-sigma noise (`gcs.core.profiles.NoiseProfile` has this shape)."""
 
     pos_sigma_m: float
     rot_sigma_rad: float

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from gcs.control.types import AttitudeCommand
+from gcs.core.profiles import NOISE_OFF, NOISE_PAPER
 from gcs.eval.find_max import bisect_max
 from gcs.eval.link_model import CommandLink
 from gcs.eval.mocap_model import MocapModel
 from motion_capture.pendulum import MocapConfig
-from vehicle_sim.profiles import NOISE_OFF, NOISE_PAPER
 from vehicle_sim.vehicle import QuadPendulumSim
 
 

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from gcs.control.reference import Hover
+from gcs.core.profiles import NOISE_OFF
 from gcs.eval.find_max import find_max_impulse, find_max_latency
 from gcs.eval.runner import Lockstep, RunSpec, run_many, run_scenario
 from gcs.metrics import METRIC_KEYS
 from gcs.scenarios import Knock, Scenario
 from tests.test_telemetry import read_recording
-from vehicle_sim.profiles import NOISE_OFF
 
 HOVER_M = (0.0, 0.0, 0.8)
 

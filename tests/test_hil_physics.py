@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from vehicle_sim.disturbances import Knock
+from gcs.core.knock import Knock
 from vehicle_sim.hil.motor_model import ARDUPILOT_CURVE, MotorLayout
 from vehicle_sim.hil.physics import HilPhysics, RealTimeCap
 from vehicle_sim.params import SimParams

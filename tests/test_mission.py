@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from gcs.config_loader import ConfigError
+from gcs.core.knock import Knock, KnockSchedule
 from gcs.mission import (
-    KnockSchedule,
     Waypoints,
     WaypointSpec,
     knock_command_params,
@@ -13,7 +13,7 @@ from gcs.mission import (
     start_position,
     with_duration,
 )
-from gcs.scenarios import SCENARIO_NAMES, Knock
+from gcs.scenarios import SCENARIO_NAMES
 
 MISSION = """
 name = "square"

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from gcs.core.profiles import NOISE_PAPER, NoiseProfile
 from motion_capture import frames
 from motion_capture.emitter import LatencyQueue, MocapSampler, MocapStream, poses_from_truth
-from vehicle_sim.profiles import NOISE_PAPER, NoiseProfile
 
 POSES = {
     "quad": (np.array([0.1, -0.2, 0.8]), frames.euler_to_quat(0.1, -0.05, 0.3)),

@@ -2,7 +2,7 @@
 
 import pytest
 
-from vehicle_sim.profiles import LATENCY_PROFILES, parse_latency
+from gcs.core.profiles import LATENCY_PROFILES, parse_latency
 
 
 def test_named_profiles():

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from gcs.scenarios import SCENARIO_NAMES, SCENARIOS, Knock, get_scenario
+from gcs.core.knock import Knock
+from gcs.scenarios import SCENARIO_NAMES, SCENARIOS, get_scenario
 
 HOVER = np.array([0.0, 0.0, 0.8])
 

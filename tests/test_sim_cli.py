@@ -69,7 +69,7 @@ def test_flags_are_parsed():
     assert o.mocap_out == "[::1]:5000"
     assert o.latency.mocap_s == pytest.approx(0.005) and o.latency.link_s == pytest.approx(0.015)
     assert o.noise.pos_sigma_m == pytest.approx(0.001)
-    assert [(k.t_s, k.impulse_Ns, k.axis) for k in o.knocks] == [
+    assert [(k.t_s, k.impulse_Ns, k.axis_name) for k in o.knocks] == [
         (3.0, 0.02, "z"),
         (1.0, -0.01, "x"),
     ]
@@ -88,7 +88,7 @@ def test_config_file_sets_the_same_knobs_and_flags_win(tmp_path):
     o = options_from_args(["--config", str(cfg), "--seed", "4"])
     assert o.mavlink == ("udpout:127.0.0.1:9",)
     assert o.start == "ground" and o.latency.name == "60ms" and o.noise_mm == 0.0
-    assert o.knocks[0].axis == "y" and o.speed == 0.5
+    assert o.knocks[0].axis == (0.0, 1.0, 0.0) and o.speed == 0.5
     assert o.seed == 4  # the flag overrides the file
 
 

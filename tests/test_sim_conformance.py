@@ -23,7 +23,7 @@ from test_sim_harness import (
     start_sim,
 )
 
-from vehicle_sim.profiles import START_HOVER
+from gcs.core.profiles import START_HOVER
 from vehicle_sim.px4 import px4_custom_mode
 
 # Each test here runs flypend-sim in real time over loopback sockets.

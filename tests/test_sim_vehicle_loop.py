@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from test_sim_harness import MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, Lockstep, mavlink
 
+from gcs.core.profiles import START_HOVER
 from motion_capture import frames
 from motion_capture.vicon_udp import decode
-from vehicle_sim.profiles import START_HOVER
 
 
 def _ack(rig, command):

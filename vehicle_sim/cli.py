@@ -26,8 +26,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
-from vehicle_sim.disturbances import parse_knock
-from vehicle_sim.profiles import parse_latency
+from gcs.core.knock import parse_knock
+from gcs.core.profiles import parse_latency
 from vehicle_sim.signing import SigningKeyError, key_fingerprint, parse_signing_key
 
 PROG = "flypend-sim"
@@ -337,7 +337,7 @@ def _hil_options(args: argparse.Namespace, cfg: dict[str, Any]):
     if not (math.isfinite(noise_mm) and 0.0 <= noise_mm <= 100.0):
         raise UsageError(f"--noise-mm must be 0..100, got {noise_mm!r}")
     scale = noise_mm / PAPER_NOISE_MM
-    from vehicle_sim.profiles import NoiseProfile
+    from gcs.core.profiles import NoiseProfile
 
     default_frame = "plus" if mode.name == "ardupilot-json" else "x"
     try:
@@ -362,7 +362,7 @@ def startup_line(options) -> str:
     signing = (
         "off" if options.signing_key is None else f"on(key {key_fingerprint(options.signing_key)})"
     )
-    knocks = ",".join(f"{k.t_s:g}:{k.impulse_Ns:g}:{k.axis}" for k in options.knocks) or "none"
+    knocks = ",".join(f"{k.t_s:g}:{k.impulse_Ns:g}:{k.axis_name}" for k in options.knocks) or "none"
     station = "any" if options.station_sysid is None else options.station_sysid
     return (
         f"{PROG} ready: autopilot={options.autopilot} sysid=1 compid=1 "

@@ -12,6 +12,7 @@ import math
 import socket
 from collections.abc import Callable
 
+from gcs.core.profiles import NoiseProfile
 from motion_capture.addresses import resolve_udp
 from motion_capture.emitter import (
     DEFAULT_RATE_HZ,
@@ -21,7 +22,6 @@ from motion_capture.emitter import (
     poses_from_truth,
 )
 from vehicle_sim.link_binding import source_address_for
-from vehicle_sim.profiles import NoiseProfile
 
 
 def _source_bind(dest: str) -> str:

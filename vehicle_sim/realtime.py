@@ -21,21 +21,23 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from motion_capture import frames
-from vehicle_sim.ardupilot import ArduCopterFlightStack, add_ardupilot_params
-from vehicle_sim.disturbances import (
+from gcs.core.knock import (
     AXES,
     KNOCK_DURATION_S,
     Knock,
     KnockSchedule,
-    axis_vector,
+    axis_name,
+    axis_tuple,
     check_impulse,
 )
+from gcs.core.profiles import START_HOVER, LatencyProfile, NoiseProfile, parse_latency
+from motion_capture import frames
+from vehicle_sim.ardupilot import ArduCopterFlightStack, add_ardupilot_params
 from vehicle_sim.flight_stack import (
     MAV_SEVERITY_CRITICAL,
     MAV_SEVERITY_INFO,
@@ -46,7 +48,6 @@ from vehicle_sim.mavlink_vehicle import MavlinkVehicle
 from vehicle_sim.mocap_out import MocapOut
 from vehicle_sim.pacing import Pacer, PacingStats
 from vehicle_sim.params import SimParams
-from vehicle_sim.profiles import START_HOVER, LatencyProfile, NoiseProfile, parse_latency
 from vehicle_sim.px4 import Px4FlightStack, add_px4_params
 from vehicle_sim.sim_params import MAV_PARAM_TYPE_INT32, Param, ParamTable
 from vehicle_sim.vehicle import GroundTruth, QuadPendulumSim
@@ -141,7 +142,7 @@ class RealtimeSimulator:
             add_ardupilot_params(self.param_table, hover)
             self.stack = ArduCopterFlightStack(self.param_table, hover)
         self._add_knob_params()
-        self.knocks = KnockSchedule(list(options.knocks))
+        self.knocks = KnockSchedule(options.knocks, t0_s=None)
         self.mocap: MocapOut | None = None
         self.vehicle: MavlinkVehicle | None = None
         self._tick = 0
@@ -308,7 +309,9 @@ class RealtimeSimulator:
 
     # --- disturbances ---------------------------------------------------------------
 
-    def knock(self, impulse_Ns: float, axis: str, target: str = "pendulum") -> str | None:
+    def knock(
+        self, impulse_Ns: float, axis: str | Sequence[float], target: str = "pendulum"
+    ) -> str | None:
         """Knock now; a one-line refusal when the physics cannot take it."""
         try:
             check_impulse(impulse_Ns)
@@ -318,7 +321,7 @@ class RealtimeSimulator:
             return "knock refused: physics held until armed with set-points"
         if target == "pendulum" and self.sim.holding_pendulum:
             return "knock refused: the pendulum is on its stand"
-        impulse = axis_vector(axis) * impulse_Ns
+        impulse = np.array(axis_tuple(axis)) * impulse_Ns
         # The physics keeps one impulse per target: a knock that lands while another is
         # still acting (a diagonal knock sent as one command per axis) carries the rest
         # of the earlier one, so no impulse is lost.
@@ -329,7 +332,9 @@ class RealtimeSimulator:
         self.sim.apply_impulse(impulse, KNOCK_DURATION_S, target)
         self._active_knocks[target] = (self.t_s, impulse)
         self.counters["knocks"] += 1
-        self.stack.say(MAV_SEVERITY_INFO, f"knock {impulse_Ns:g} Ns along {axis} ({target})")
+        self.stack.say(
+            MAV_SEVERITY_INFO, f"knock {impulse_Ns:g} Ns along {axis_name(axis)} ({target})"
+        )
         return None
 
     # --- the loop -------------------------------------------------------------------
@@ -399,7 +404,7 @@ class RealtimeSimulator:
         assert self.vehicle is not None
         t = self.t_s
         arrived = self.vehicle.process(t, self.truth)
-        for knock in self.knocks.pop_due(t):
+        for knock in self.knocks.due(t):
             refusal = self.knock(knock.impulse_Ns, knock.axis)
             if refusal is not None:
                 self.stack.say(MAV_SEVERITY_CRITICAL, refusal)

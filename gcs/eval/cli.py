@@ -25,13 +25,13 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from gcs.config import ConfigError, load_config
+from gcs.core.profiles import NOISE_OFF, NOISE_PAPER, NoiseProfile, parse_latency
 from gcs.eval.find_max import find_max_impulse, find_max_latency
 from gcs.eval.host_pauses import HostPauses
 from gcs.eval.runner import CONTROLLERS, RunSpec, run_many
 from gcs.results import check_results_dir, write_result
 from gcs.scenarios import SCENARIO_NAMES, get_scenario
 from gcs.telemetry import TelemetryError
-from vehicle_sim.profiles import NOISE_OFF, NOISE_PAPER, NoiseProfile, parse_latency
 
 PROG = "flypend-eval"
 

@@ -11,9 +11,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from gcs.core.profiles import parse_latency
 from gcs.eval.runner import Lockstep, RunResult, run_scenario
 from gcs.scenarios import Scenario, get_scenario
-from vehicle_sim.profiles import parse_latency
 
 DEFAULT_IMPULSE_HI_NS = 0.04
 DEFAULT_IMPULSE_TOL_NS = 0.0005

@@ -38,11 +38,10 @@ from typing import Any
 import numpy as np
 from scipy.linalg import solve_continuous_are
 
+from gcs.core.knock import KNOCK_DURATION_S
 from gcs.metrics import Geofence, SettlingBands
 from motion_capture.frames import euler_to_quat, quat_to_euler
 from vehicle_sim.params import SimParams
-
-KNOCK_DURATION_S = 0.01
 
 
 def unstable_pole_1_s(com_length_m: float, g_m_s2: float = 9.81) -> float:

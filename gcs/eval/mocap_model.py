@@ -14,10 +14,10 @@ from collections import deque
 from dataclasses import dataclass
 
 from gcs.control.types import Measurement
+from gcs.core.profiles import NoiseProfile
 from motion_capture.emitter import MocapSampler, poses_from_truth
 from motion_capture.pendulum import MocapConfig, observe
 from motion_capture.vicon_udp import decode, encode
-from vehicle_sim.profiles import NoiseProfile
 
 
 @dataclass(frozen=True)

@@ -41,6 +41,14 @@ import numpy as np
 from gcs.config import FlypendConfig
 from gcs.control.config import ControllerConfig
 from gcs.control.types import AttitudeCommand, Measurement
+from gcs.core.profiles import (
+    NOISE_PAPER,
+    START_HOVER,
+    LatencyProfile,
+    NoiseProfile,
+    StartState,
+    parse_latency,
+)
 from gcs.eval.host_pauses import HostPauses, PauseSchedule
 from gcs.eval.link_model import CommandLink
 from gcs.eval.mocap_model import MocapModel
@@ -49,14 +57,6 @@ from gcs.scenarios import Scenario, get_scenario
 from gcs.telemetry import Telemetry, TelemetryFrame
 from motion_capture import frames
 from vehicle_sim.params import SimParams
-from vehicle_sim.profiles import (
-    NOISE_PAPER,
-    START_HOVER,
-    LatencyProfile,
-    NoiseProfile,
-    StartState,
-    parse_latency,
-)
 from vehicle_sim.vehicle import QuadPendulumSim
 
 CONTROLLERS = ("adrc", "lqr")

@@ -32,10 +32,10 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from gcs.config import ConfigError, load_config
+from gcs.core.profiles import parse_latency
 from gcs.eval import sweeps
 from gcs.results import check_results_dir, write_result
 from gcs.scenarios import SCENARIO_NAMES
-from vehicle_sim.profiles import parse_latency
 
 PROG = "flypend-eval"
 

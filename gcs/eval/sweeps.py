@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from gcs.config import FlypendConfig
+from gcs.core.profiles import LatencyProfile, NoiseProfile, parse_latency
 from gcs.eval.find_max import bisect_max
 from gcs.eval.ideal_bound import ideal_bound
 from gcs.eval.progress import Progress, parallel_map
@@ -30,7 +31,6 @@ from gcs.eval.runner import RunSpec, run_scenario
 from gcs.metrics import METRIC_KEYS
 from gcs.scenarios import Scenario, get_scenario
 from vehicle_sim.params import PendulumParams, SimParams, VehicleParams
-from vehicle_sim.profiles import LatencyProfile, NoiseProfile, parse_latency
 
 # --- shared ------------------------------------------------------------------------------
 

@@ -27,7 +27,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from vehicle_sim.disturbances import Knock
+from gcs.core.knock import Knock
 from vehicle_sim.hil.motor_model import ARDUPILOT_CURVE, MotorLayout, ThrustCurve
 from vehicle_sim.hil.physics import (
     FirmwareState,

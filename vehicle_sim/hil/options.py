@@ -5,9 +5,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from vehicle_sim.disturbances import Knock
+from gcs.core.knock import Knock
+from gcs.core.profiles import NOISE_PAPER, NoiseProfile
 from vehicle_sim.hil.motor_model import FRAMES
-from vehicle_sim.profiles import NOISE_PAPER, NoiseProfile
 
 MODES = ("ardupilot-json", "px4-tcp", "px4-serial")
 PX4_TCP_PORT = 4560

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gcs.core.knock import Knock, KnockSchedule
 from motion_capture import frames
-from vehicle_sim.disturbances import KNOCK_DURATION_S, Knock, KnockSchedule, axis_vector
 from vehicle_sim.hil.motor_model import MotorLayout, ThrustCurve
 from vehicle_sim.mocap_out import MocapOut
 from vehicle_sim.params import SimParams
@@ -61,7 +61,7 @@ class HilPhysics:
         self.layout = layout
         self.curve = curve
         self.mocap = mocap
-        self.knocks = KnockSchedule(list(knocks))
+        self.knocks = KnockSchedule(knocks, t0_s=None)
         self._log = log
         self.sim = QuadPendulumSim(params)
         self.sim.reset((0.0, 0.0, 0.0), 0.0, 0.0, landed=True)
@@ -171,7 +171,7 @@ class HilPhysics:
                 self.stand_released_at_s = t
                 self.knocks.start(t)
                 self._log(f"sim: stand released the pendulum at t={t:.3f} s")
-        for knock in self.knocks.pop_due(t):
+        for knock in self.knocks.due(t):
             self._knock(knock)
         if self.mocap is not None:
             nxt = self.mocap.next_event_s()
@@ -184,10 +184,11 @@ class HilPhysics:
             self._log(f"sim: pendulum fell at t={t:.3f} s")
 
     def _knock(self, knock: Knock) -> None:
-        impulse = axis_vector(knock.axis) * knock.impulse_Ns
-        self.sim.apply_impulse(impulse, KNOCK_DURATION_S, "pendulum")
+        self.sim.apply_impulse(np.array(knock.impulse_vec_Ns), knock.duration_s, "pendulum")
         self.knocks_delivered += 1
-        self._log(f"sim: knock {knock.impulse_Ns:g} Ns along {knock.axis} at t={self.t_s:.3f} s")
+        self._log(
+            f"sim: knock {knock.impulse_Ns:g} Ns along {knock.axis_name} at t={self.t_s:.3f} s"
+        )
 
 
 def warm_up(params: SimParams) -> None:
