@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.netem import Impairment, UdpRelay
-from gcs.metrics import Geofence
+from gcs.core.geofence import LOWEST_FLIGHT_Z_M, Geofence
 
 PENDULUM_LENGTH_M = 0.39
 FALL_TILT_RAD = math.radians(45.0)
@@ -157,8 +157,7 @@ def balanced_check(frames: dict[str, np.ndarray], t0: float, t1: float) -> dict[
     gaps = np.diff(t[sel]) if np.count_nonzero(sel) > 1 else np.array([0.0])
     fence = Geofence()
     x, y, z = frames["x_m"][sel], frames["y_m"][sel], frames["z_m"][sel]
-    inside = (np.abs(x) <= fence.xy_max_m) & (np.abs(y) <= fence.xy_max_m)
-    inside &= (z >= fence.z_min_m) & (z <= fence.z_max_m)
+    inside = fence.contains_rows(np.column_stack((x, y, z)), z_min_m=LOWEST_FLIGHT_Z_M)
     outside_t = t[sel][~inside]
     return {
         "min_z_m": float(np.min(z)) if z.size else None,

@@ -199,7 +199,7 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any, bytes | None]:
         raise UsageError(problem)
     key = None
     if args.signing_key is not None:
-        from gcs.signing import parse_signing_key
+        from gcs.mavlink.signing_key import parse_signing_key
 
         try:
             key = parse_signing_key(args.signing_key)

@@ -53,6 +53,7 @@ from gcs.link_records import (
     VehicleStatus,
     result_name,
 )
+from gcs.mavlink.signing_key import parse_signing_key, validate_key
 from motion_capture import frames
 from vehicle_sim.mavlink_datagram import DatagramParser
 
@@ -124,7 +125,7 @@ class MavLink:
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         """`vehicle_sysid`: only a heartbeat of this system id selects the vehicle."""
-        key = signing.validate_key(signing_key) if signing_key is not None else None
+        key = validate_key(signing_key) if signing_key is not None else None
         self.counters = LinkCounters()
         self.notices: deque[StatusText] = deque(maxlen=50)  # the link's own warnings
         # Called with (now_s, text) for each notice (the station logs them as events).
@@ -853,18 +854,6 @@ class MavLink:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-parse_signing_key = signing.parse_signing_key
-
-
-def __getattr__(name: str) -> Any:
-    # EngageSequence lives in gcs.engage (which imports this module); re-export it lazily.
-    if name in ("EngageSequence", "EngageState"):
-        from gcs import engage
-
-        return getattr(engage, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 __all__ = [

@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from gcs.core.geofence import LOWEST_FLIGHT_Z_M, Geofence
 from gcs.frame_store import FrameStore
 
 if TYPE_CHECKING:
@@ -62,15 +63,6 @@ METRIC_KEYS: tuple[str, ...] = (
 
 FALL_TILT_RAD = math.radians(45.0)
 MAE_WINDOW_S = 10.0
-
-
-@dataclass(frozen=True)
-class Geofence:
-    """The box the vehicle must stay in for a run to count as balanced (metres)."""
-
-    xy_max_m: float = 3.0
-    z_min_m: float = 0.1
-    z_max_m: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -215,7 +207,7 @@ def compute_metrics(
     log: FlightLog,
     scenario: Scenario,
     *,
-    geofence: Geofence = Geofence(),
+    geofence: Geofence | None = None,
     bands: SettlingBands = SettlingBands(),
     pendulum: bool = True,
 ) -> dict[str, Any]:
@@ -224,6 +216,7 @@ def compute_metrics(
     `pendulum=False` (a flight without one): every pendulum metric, `balanced` included, is
     None, and settling needs only the position band.
     """
+    geofence = geofence if geofence is not None else Geofence()
     a = log.array
     out: dict[str, Any] = dict.fromkeys(METRIC_KEYS)
     sim_seconds = log.sim_seconds if log.sim_seconds is not None else _last(a[:, _T])
@@ -249,9 +242,7 @@ def compute_metrics(
         and not log.fallen
         and _all_finite(a[:, _X : _S + 1])
         and not np.any(a[:, _PTILT] > FALL_TILT_RAD)
-        and np.all(np.abs(a[:, _X]) <= geofence.xy_max_m)
-        and np.all(np.abs(a[:, _Y]) <= geofence.xy_max_m)
-        and np.all((a[:, _Z] >= geofence.z_min_m) & (a[:, _Z] <= geofence.z_max_m))
+        and np.all(geofence.contains_rows(a[:, _X : _Z + 1], z_min_m=LOWEST_FLIGHT_Z_M))
     )
 
     knock_times = sorted(k.t_s for k in scenario.knocks)

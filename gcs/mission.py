@@ -35,6 +35,7 @@ from typing import Any
 from gcs.config_loader import ConfigError, build, read_toml
 from gcs.control.reference import Circle, Hover, SmoothStep
 from gcs.control.types import RefSample
+from gcs.core.geofence import Geofence
 from gcs.core.knock import Knock
 from gcs.scenarios import SCENARIO_NAMES, Scenario, full_laps, get_scenario
 
@@ -202,7 +203,7 @@ FENCE_MARGIN_M = 0.1
 
 
 def mission_problem(
-    mission: Scenario, geofence: Any, *, floor_z_m: float = 0.0, landed_height_m: float = 0.15
+    mission: Scenario, geofence: Geofence, *, floor_z_m: float = 0.0, landed_height_m: float = 0.15
 ) -> str | None:
     """Why `mission` cannot be flown inside `geofence` above the floor, or None.
 

@@ -1,4 +1,5 @@
-"""MAVLink 2 message signing: the key, the allow-list of unsigned messages, the timestamp.
+"""MAVLink 2 message signing on the station's side: the allow-list, the timestamp (the key:
+`gcs.mavlink.signing_key`).
 
 docs/conventions.md, "Message signing": outgoing packets are signed; incoming unsigned,
 wrongly signed or replayed packets are dropped, except an explicit allow-list
@@ -13,58 +14,10 @@ import os
 import time
 from pathlib import Path
 
-SIGNING_KEY_BYTES = 32
+from gcs.mavlink.signing_key import UNSIGNED_ALLOWED_MSG_IDS
+
 # 2015-01-01T00:00:00Z, the MAVLink signing epoch.
 SIGNING_EPOCH_UNIX_S = 1420070400
-# Messages accepted without a valid signature when a key is set (RADIO_STATUS, id 109).
-UNSIGNED_ALLOWED_MSG_IDS = frozenset({109})
-
-
-def parse_signing_key(text: str) -> bytes:
-    """`--signing-key` value -> the 32-byte key; ValueError with a one-line message.
-
-    `HEX`: 64 hexadecimal digits. `@FILE`: a file holding either 64 hex digits (surrounding
-    whitespace ignored) or the 32 raw key bytes.
-    """
-    text = text.strip()
-    if text.startswith("@"):
-        path = Path(text[1:])
-        try:
-            raw = path.read_bytes()
-        except OSError as exc:
-            raise ValueError(
-                f"cannot read signing key file {path}: {exc.strerror or exc}"
-            ) from None
-        if len(raw) == SIGNING_KEY_BYTES:
-            return raw
-        try:
-            return _key_from_hex(raw.decode("ascii").strip(), where=f"file {path}")
-        except UnicodeDecodeError:
-            raise ValueError(
-                f"signing key file {path} holds neither 32 raw bytes nor 64 hex digits"
-            ) from None
-    return _key_from_hex(text, where="--signing-key")
-
-
-def _key_from_hex(hex_text: str, *, where: str) -> bytes:
-    try:
-        key = bytes.fromhex(hex_text)
-    except ValueError:
-        raise ValueError(
-            f"signing key in {where} is not hexadecimal (expected 64 hex digits)"
-        ) from None
-    if len(key) != SIGNING_KEY_BYTES:
-        raise ValueError(
-            f"signing key in {where} has {len(key)} bytes; MAVLink 2 keys are 32 bytes "
-            "(64 hex digits)"
-        )
-    return key
-
-
-def validate_key(key: bytes) -> bytes:
-    if not isinstance(key, bytes | bytearray) or len(key) != SIGNING_KEY_BYTES:
-        raise ValueError(f"signing key must be {SIGNING_KEY_BYTES} bytes")
-    return bytes(key)
 
 
 def wall_timestamp_10us(unix_s: float | None = None) -> int:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from gcs.core.geofence import Geofence
 from motion_capture.addresses import SourceFilter, parse_host_port
 
 RERUN_MODES = ("auto", "spawn", "connect", "serve", "save", "off")
@@ -20,35 +21,6 @@ MOCAP_TIME_BASES = ("frame", "arrival")
 def _positive(name: str, value: float) -> None:
     if not (math.isfinite(value) and value > 0.0):
         raise ValueError(f"{name} must be a positive number, got {value!r}")
-
-
-def _interval(name: str, bounds: tuple[float, float]) -> tuple[float, float]:
-    low, high = (float(v) for v in bounds)
-    if not (math.isfinite(low) and math.isfinite(high) and low < high):
-        raise ValueError(f"{name} must be [low, high] with low < high, got {list(bounds)!r}")
-    return (low, high)
-
-
-@dataclass(frozen=True)
-class Geofence:
-    """Box in W (metres) the vehicle must stay inside while airborne; leaving it lands."""
-
-    x_m: tuple[float, float] = (-3.0, 3.0)
-    y_m: tuple[float, float] = (-3.0, 3.0)
-    z_max_m: float = 3.0
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "x_m", _interval("geofence.x_m", self.x_m))
-        object.__setattr__(self, "y_m", _interval("geofence.y_m", self.y_m))
-        _positive("geofence.z_max_m", self.z_max_m)
-
-    def contains(self, pos_m) -> bool:
-        x, y, z = (float(v) for v in pos_m[:3])
-        return (
-            self.x_m[0] <= x <= self.x_m[1]
-            and self.y_m[0] <= y <= self.y_m[1]
-            and z <= self.z_max_m
-        )
 
 
 @dataclass(frozen=True)

@@ -151,8 +151,8 @@ def test_knock_command_params_one_command_per_axis():
     ],
 )
 def test_missions_outside_the_fence_or_into_the_floor_are_refused(tmp_path, pos_m, needle):
+    from gcs.core.geofence import Geofence
     from gcs.mission import mission_problem
-    from gcs.station_config import Geofence
 
     path = tmp_path / "bad.toml"
     path.write_text(
@@ -165,9 +165,9 @@ def test_missions_outside_the_fence_or_into_the_floor_are_refused(tmp_path, pos_
 
 
 def test_every_named_scenario_fits_the_default_fence():
+    from gcs.core.geofence import Geofence
     from gcs.mission import mission_problem
     from gcs.scenarios import SCENARIO_NAMES
-    from gcs.station_config import Geofence
 
     for name in SCENARIO_NAMES:
         assert mission_problem(load_mission(name), Geofence()) is None, name

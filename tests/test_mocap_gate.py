@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from gcs.core.geofence import Geofence
 from gcs.mocap_gate import GateLimits, MocapGate, RejectionLog, RoomBox
-from gcs.station_config import Geofence
 
 DT_S = 0.01
 LEVEL = (1.0, 0.0, 0.0, 0.0)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 from test_sim_harness import MAV_RESULT_ACCEPTED, engage_offboard, mavlink, start_sim
 
-from vehicle_sim.signing import SigningKeyError, parse_signing_key
+from gcs.mavlink.signing_key import SigningKeyError, parse_signing_key
 
 # Each test here runs flypend-sim in real time over loopback sockets.
 pytestmark = pytest.mark.realtime

@@ -28,7 +28,7 @@ from typing import Any, NoReturn
 
 from gcs.core.knock import parse_knock
 from gcs.core.profiles import parse_latency
-from vehicle_sim.signing import SigningKeyError, key_fingerprint, parse_signing_key
+from gcs.mavlink.signing_key import SigningKeyError, key_fingerprint, parse_signing_key
 
 PROG = "flypend-sim"
 CONFIG_KEYS = (

@@ -38,8 +38,9 @@ from typing import Any
 import numpy as np
 from scipy.linalg import solve_continuous_are
 
+from gcs.core.geofence import LOWEST_FLIGHT_Z_M, Geofence
 from gcs.core.knock import KNOCK_DURATION_S
-from gcs.metrics import Geofence, SettlingBands
+from gcs.metrics import SettlingBands
 from motion_capture.frames import euler_to_quat, quat_to_euler
 from vehicle_sim.params import SimParams
 
@@ -263,8 +264,7 @@ def simulate_ideal_knocks(
         sim.set_attitude_targets(*ctrl.commands(sim))
         sim.step(1)
         pos = sim.pos_m
-        outside |= (np.abs(pos[:, :2]) > fence.xy_max_m).any(axis=1)
-        outside |= (pos[:, 2] < fence.z_min_m) | (pos[:, 2] > fence.z_max_m)
+        outside |= ~fence.contains_rows(pos, z_min_m=LOWEST_FLIGHT_Z_M)
     settled = (np.abs(sim.rs_m) <= SettlingBands().pendulum_m).all(axis=1)
     return ~sim.fallen & ~outside & settled
 

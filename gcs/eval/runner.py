@@ -41,6 +41,7 @@ import numpy as np
 from gcs.config import FlypendConfig
 from gcs.control.config import ControllerConfig
 from gcs.control.types import AttitudeCommand, Measurement
+from gcs.core.geofence import LOWEST_FLIGHT_Z_M, Geofence
 from gcs.core.profiles import (
     NOISE_PAPER,
     START_HOVER,
@@ -52,7 +53,7 @@ from gcs.core.profiles import (
 from gcs.eval.host_pauses import HostPauses, PauseSchedule
 from gcs.eval.link_model import CommandLink
 from gcs.eval.mocap_model import MocapModel
-from gcs.metrics import FlightLog, Geofence, compute_metrics
+from gcs.metrics import FlightLog, compute_metrics
 from gcs.scenarios import Scenario, get_scenario
 from gcs.telemetry import Telemetry, TelemetryFrame
 from motion_capture import frames
@@ -376,7 +377,9 @@ class Lockstep:
         if recorder is not None:
             age_s = (step - arrival.captured_step) * dt
             recorder.frame(meas, ref.pos_m, cmd, self.ctrl, truth, age_s)
-        if self.stop_early and (truth.fallen or not _inside(truth.pos_m, self.fence)):
+        if self.stop_early and (
+            truth.fallen or not self.fence.contains(truth.pos_m, z_min_m=LOWEST_FLIGHT_Z_M)
+        ):
             self.stopped = True
         return truth
 
@@ -423,12 +426,6 @@ def _clone_sim(sim: QuadPendulumSim) -> QuadPendulumSim | None:
     same = a.t_s == b.t_s and np.array_equal(a.pos_m, b.pos_m) and a.r_m == b.r_m
     same = same and np.array_equal(sim.state_vector(), clone.state_vector())
     return clone if same else None
-
-
-def _inside(pos_m: np.ndarray, fence: Geofence) -> bool:
-    x, y, z = pos_m
-    inside_xy = abs(x) <= fence.xy_max_m and abs(y) <= fence.xy_max_m
-    return inside_xy and fence.z_min_m <= z <= fence.z_max_m
 
 
 class FrameCollector:
