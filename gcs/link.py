@@ -48,12 +48,12 @@ from gcs.link_records import (
     LinkCounters,
     PendingCommand,
     PendingParam,
-    StatusText,
     VehicleInfo,
     VehicleStatus,
     result_name,
 )
 from gcs.mavlink.signing_key import parse_signing_key, validate_key
+from gcs.mavlink.status_text import StatusText
 from motion_capture import frames
 from vehicle_sim.mavlink_datagram import DatagramParser
 
@@ -462,10 +462,7 @@ class MavLink:
         self.status.landed_state = msg.landed_state
 
     def _on_statustext(self, msg: Any, now_s: float) -> None:
-        text = msg.text
-        if isinstance(text, bytes | bytearray):
-            text = text.decode("utf-8", "replace")
-        self.statustexts.append(StatusText(now_s, msg.severity, text.rstrip("\x00")))
+        self.statustexts.append(StatusText.heard(now_s, msg.severity, msg.text))
 
     # -- sending ----------------------------------------------------------------------------
 

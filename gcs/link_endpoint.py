@@ -14,11 +14,12 @@ import os
 import re
 import socket
 import stat
-from dataclasses import dataclass
 
 os.environ["MAVLINK20"] = "1"  # before pymavlink.mavutil is imported, or signing breaks
 
 from pymavlink import mavutil
+
+from gcs.mavlink.endpoint import LISTENING_KINDS, Endpoint
 
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = 190
@@ -32,27 +33,11 @@ class LinkError(Exception):
 # --- Connection strings ------------------------------------------------------------------
 
 _NET_SCHEMES = ("udpin", "udpout", "udp", "udpbcast", "tcp", "tcpin")
-_LISTENING_SCHEMES = ("udpin", "udp", "tcpin")
 _CONN_HELP = (
     "expected udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT "
     "or a serial device such as /dev/ttyUSB0:921600"
 )
 _SERIAL_RE = re.compile(r"^(?P<dev>.+?)(?:[:,](?P<baud>\d+))?$")
-
-
-@dataclass(frozen=True)
-class Endpoint:
-    """A parsed connection string: a network endpoint or a serial device."""
-
-    kind: str  # one of _NET_SCHEMES, or "serial"
-    host: str = ""
-    port: int = 0
-    device: str = ""
-    baud: int = 0
-
-    @property
-    def listening(self) -> bool:
-        return self.kind in _LISTENING_SCHEMES
 
 
 def parse_endpoint(conn: str) -> Endpoint:
@@ -87,7 +72,7 @@ def _parse_net(conn: str, scheme: str, rest: str) -> Endpoint:
         raise LinkError(
             f"bad connection string {conn!r}: port {port_text!r} is not a number"
         ) from None
-    lowest = 0 if scheme in _LISTENING_SCHEMES else 1
+    lowest = 0 if scheme in LISTENING_KINDS else 1
     if not lowest <= port <= 65535:
         raise LinkError(f"bad connection string {conn!r}: port must be in {lowest}..65535")
     return Endpoint(kind=scheme, host=host, port=port)

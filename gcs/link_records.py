@@ -135,10 +135,3 @@ class PendingParam:
         if self.requested is None:
             return True
         return math.isclose(self.value, self.requested, rel_tol=1e-6, abs_tol=1e-6)
-
-
-@dataclass(frozen=True)
-class StatusText:
-    t_s: float
-    severity: int
-    text: str

@@ -12,7 +12,8 @@ import math
 from dataclasses import dataclass, field
 
 from gcs.core.geofence import Geofence
-from motion_capture.addresses import SourceFilter, parse_host_port
+from gcs.mavlink.endpoint import parse_host_port
+from motion_capture.addresses import SourceFilter
 
 RERUN_MODES = ("auto", "spawn", "connect", "serve", "save", "off")
 MOCAP_TIME_BASES = ("frame", "arrival")

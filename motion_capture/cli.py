@@ -40,8 +40,8 @@ from typing import NoReturn, TextIO
 
 import numpy as np
 
+from gcs.mavlink.endpoint import parse_host_port, resolve_udp
 from motion_capture import frames
-from motion_capture.addresses import parse_host_port, resolve_udp
 from motion_capture.emitter import MocapNoise, MocapSampler, MocapStream, ViconEmitter
 from motion_capture.libmocap import KNOWN_SYSTEMS, LibMotionCaptureSource, MocapBackendError
 from motion_capture.receiver import (

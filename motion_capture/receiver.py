@@ -31,7 +31,8 @@ from collections.abc import Callable, Collection
 from dataclasses import asdict, dataclass
 from typing import Protocol, runtime_checkable
 
-from motion_capture.addresses import Endpoint, SourceFilter, resolve_udp
+from gcs.mavlink.endpoint import Endpoint, resolve_udp
+from motion_capture.addresses import SourceFilter
 from motion_capture.vicon_udp import (
     DEFAULT_PORT,
     MALFORMED_KINDS,

@@ -228,7 +228,7 @@ def _stream_options(args: argparse.Namespace, cfg: dict[str, Any], pick, default
     if mocap_out == "off":
         mocap_out = None
     elif mocap_out is not None:
-        from motion_capture.addresses import parse_host_port
+        from gcs.mavlink.endpoint import parse_host_port
 
         try:
             parse_host_port(mocap_out)

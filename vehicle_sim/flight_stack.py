@@ -17,6 +17,7 @@ from typing import Protocol
 
 import numpy as np
 
+from gcs.mavlink.status_text import StatusText
 from motion_capture import frames
 from vehicle_sim.setpoint import AttitudeSetpoint
 from vehicle_sim.sim_params import ParamTable
@@ -76,12 +77,6 @@ class VehicleCommand:
     body_rates_rad_s: np.ndarray | None = None
 
 
-@dataclass(frozen=True)
-class StatusText:
-    severity: int
-    text: str
-
-
 class FlightStack:
     """Common state and behaviour; subclasses define modes and rules."""
 
@@ -119,7 +114,7 @@ class FlightStack:
         return texts
 
     def say(self, severity: int, text: str) -> None:
-        self._texts.append(StatusText(severity, text[:50]))
+        self._texts.append(StatusText.said(severity, text))
 
     @property
     def custom_mode(self) -> int:

@@ -37,6 +37,7 @@ from pymavlink import mavutil
 if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "2.0") != "2.0":  # imported before us
     mavutil.set_dialect(mavutil.current_dialect)
 
+from gcs.mavlink.status_text import StatusText
 from motion_capture import frames
 from motion_capture.emitter import LatencyQueue
 from vehicle_sim.flight_stack import (
@@ -140,7 +141,9 @@ class Link:
 
 
 @dataclass
-class Arrival:
+class ReceivedMessage:
+    """A MAVLink message and the link it came in on, held for the link latency."""
+
     link: Link
     msg: Any
 
@@ -166,7 +169,7 @@ class MavlinkVehicle:
         self._knock = knock
         self.signing_counters = SigningCounters()
         self.links: list[Link] = []
-        self._queue: LatencyQueue[Arrival] = LatencyQueue(link_latency_s)
+        self._queue: LatencyQueue[ReceivedMessage] = LatencyQueue(link_latency_s)
         self.counters: Counter[str] = Counter()
         try:
             for i, url in enumerate(endpoints):
@@ -235,7 +238,7 @@ class MavlinkVehicle:
                     continue
                 link.received += 1
                 count += 1
-                self._queue.push(t_s, Arrival(link, msg))
+                self._queue.push(t_s, ReceivedMessage(link, msg))
         return count
 
     def _receive_datagrams(self, link: Link, t_s: float) -> int:
@@ -264,7 +267,7 @@ class MavlinkVehicle:
                     continue
                 link.received += 1
                 count += 1
-                self._queue.push(t_s, Arrival(link, msg))
+                self._queue.push(t_s, ReceivedMessage(link, msg))
                 if conn.udp_server and link.peer is None:
                     link.peer = address  # the station: the only one this link answers
                     conn.clients = {address}
@@ -479,8 +482,9 @@ class MavlinkVehicle:
     # --- sending --------------------------------------------------------------------
 
     def _text(self, severity: int, text: str) -> None:
+        payload = StatusText.said(severity, text).payload()
         for link in self.links:
-            link.conn.mav.statustext_send(severity, text[:50].encode("ascii", errors="replace"))
+            link.conn.mav.statustext_send(severity, payload)
 
     def _flush_texts(self) -> None:
         for text in self.stack.take_texts():

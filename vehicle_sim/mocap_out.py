@@ -13,7 +13,7 @@ import socket
 from collections.abc import Callable
 
 from gcs.core.profiles import NoiseProfile
-from motion_capture.addresses import resolve_udp
+from gcs.mavlink.endpoint import resolve_udp
 from motion_capture.emitter import (
     DEFAULT_RATE_HZ,
     MocapSampler,
