@@ -10,7 +10,8 @@ import pytest
 
 from gcs.control.config import ControllerConfig, DelayCompensationConfig
 from gcs.control.delay_estimator import LoopDelayEstimator
-from gcs.eval.runner import FrameCollector, run_scenario
+from gcs.eval.frame_collector import FrameCollector
+from gcs.eval.runner import run_scenario
 
 PERIOD_S = 0.01
 

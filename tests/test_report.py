@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from gcs.eval import sweep_cli
-from gcs.eval.report import FrameCollector
+from gcs.eval.frame_collector import FrameCollector
 from gcs.eval.runner import run_scenario
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

@@ -14,7 +14,6 @@ matplotlib is the optional extra `[plots]`; it is imported only here, and a miss
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from gcs.config import FlypendConfig
+from gcs.eval.frame_collector import FrameCollector
 from gcs.eval.progress import parallel_map
 from gcs.eval.runner import run_scenario
 
@@ -44,57 +44,6 @@ def _pyplot() -> Any:
             f"the report needs matplotlib ({exc}); install it with pip install 'flypend[plots]'"
         ) from None
     return plt
-
-
-class FrameCollector:
-    """A stand-in for `Telemetry` that keeps the frames in memory (for one run)."""
-
-    enabled = True
-
-    def __init__(self) -> None:
-        self.frames: list[Any] = []
-        self.events: list[tuple[float, str]] = []
-
-    def log_frame(self, frame: Any) -> None:
-        self.frames.append(frame)
-
-    def log_event(self, t_s: float, text: str, level: str = "INFO") -> None:
-        self.events.append((t_s, text))
-
-    def close(self) -> None:
-        pass
-
-    def series(self) -> dict[str, np.ndarray]:
-        """Arrays over frames (SI units; NaN where a frame lacks a value)."""
-        f = self.frames
-
-        def col(get: Any) -> np.ndarray:
-            out = []
-            for frame in f:
-                try:
-                    value = get(frame)
-                except (KeyError, TypeError):
-                    value = None
-                out.append(math.nan if value is None else float(value))
-            return np.array(out, dtype=float)
-
-        series = {
-            "t_s": col(lambda x: x.t_s),
-            "r_m": col(lambda x: x.true_r_m),
-            "s_m": col(lambda x: x.true_s_m),
-            "cmd_roll_rad": col(lambda x: x.cmd_roll_rad),
-            "cmd_pitch_rad": col(lambda x: x.cmd_pitch_rad),
-            "roll_rad": col(lambda x: x.roll_rad),
-            "pitch_rad": col(lambda x: x.pitch_rad),
-        }
-        for i, axis in enumerate("xyz"):
-            series[f"{axis}_m"] = col(lambda x, i=i: x.true_pos_m[i])
-            series[f"{axis}_ref_m"] = col(lambda x, i=i: x.ref_pos_m[i])
-        for name in ("r_z3", "s_z3", "x_z3", "y_z3"):
-            series[f"est_{name}"] = col(lambda x, n=name: x.estimates[n])
-            series[f"true_{name}"] = col(lambda x, n=name: x.true_estimates[n])
-        series["knock_force_x_N"] = col(lambda x: x.true_disturbance_force_N[0])
-        return series
 
 
 @dataclass(frozen=True)

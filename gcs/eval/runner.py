@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import math
 import multiprocessing
 import os
 import time
@@ -50,6 +49,7 @@ from gcs.core.profiles import (
     StartState,
     parse_latency,
 )
+from gcs.eval.frame_collector import FrameCollector
 from gcs.eval.host_pauses import HostPauses, PauseSchedule
 from gcs.eval.link_model import CommandLink
 from gcs.eval.mocap_model import MocapModel
@@ -426,53 +426,6 @@ def _clone_sim(sim: QuadPendulumSim) -> QuadPendulumSim | None:
     same = a.t_s == b.t_s and np.array_equal(a.pos_m, b.pos_m) and a.r_m == b.r_m
     same = same and np.array_equal(sim.state_vector(), clone.state_vector())
     return clone if same else None
-
-
-class FrameCollector:
-    """A stand-in for `Telemetry` that keeps the frames in memory, for plots and studies:
-    `run_scenario(..., telemetry=collector)` then `collector.columns()`."""
-
-    enabled = True
-
-    def __init__(self) -> None:
-        self.frames: list[TelemetryFrame] = []
-        self.events: list[tuple[float, str, str]] = []
-
-    def log_frame(self, frame: TelemetryFrame) -> None:
-        self.frames.append(frame)
-
-    def log_event(self, t_s: float, text: str, level: str = "INFO") -> None:
-        self.events.append((t_s, text, level))
-
-    def close(self) -> None:
-        pass
-
-    def columns(self) -> dict[str, np.ndarray]:
-        """One array per quantity: the scalar fields, `pos_m` etc. as (n, 3), and
-        `est/<key>`, `true/<key>` for the controller's estimates and their truth."""
-        frames = self.frames
-        out: dict[str, np.ndarray] = {}
-        if not frames:
-            return out
-        for name in (
-            "t_s", "r_m", "s_m", "cmd_roll_rad", "cmd_pitch_rad", "cmd_yaw_rad",
-            "cmd_thrust_norm", "roll_rad", "pitch_rad", "true_r_m", "true_s_m", "frame_age_s",
-        ):  # fmt: skip
-            out[name] = np.array([_nan(getattr(f, name)) for f in frames])
-        for name in ("pos_m", "ref_pos_m", "true_pos_m", "true_disturbance_force_N"):
-            out[name] = np.array(
-                [np.full(3, math.nan) if getattr(f, name) is None else getattr(f, name)
-                 for f in frames], dtype=float
-            )  # fmt: skip
-        for prefix, attr in (("est", "estimates"), ("true", "true_estimates")):
-            keys = sorted({k for f in frames for k in getattr(f, attr)})
-            for key in keys:
-                out[f"{prefix}/{key}"] = np.array([_nan(getattr(f, attr).get(key)) for f in frames])
-        return out
-
-
-def _nan(value: float | None) -> float:
-    return math.nan if value is None else float(value)
 
 
 class _Recorder:
