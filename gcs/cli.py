@@ -21,23 +21,21 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
+
+from gcs.core.cli_toolkit import (
+    EXIT_INTERRUPTED,
+    CliParser,
+    UsageError,
+    report_internal_error,
+    report_usage,
+)
 
 PROG = "flypend-gcs"
-EXIT_USAGE = 2
-
-
-class UsageError(Exception):
-    """Bad flags, configuration or environment: one line, exit 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        raise UsageError(message)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(
+    p = CliParser(
         prog=PROG,
         description="Balance an inverted pendulum on a quadrotor: motion capture in, "
         "cascade ADRC (or LQR), SET_ATTITUDE_TARGET out over MAVLink, live Rerun telemetry.",
@@ -328,16 +326,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return run(argv)
     except UsageError as exc:
-        print(f"{PROG}: error: {exc}".splitlines()[0], file=sys.stderr)
-        return EXIT_USAGE
+        return report_usage(PROG, exc)
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except Exception as exc:
-        if os.environ.get("FLYPEND_DEBUG"):
-            raise
-        print(f"{PROG}: internal error: {exc!r}".splitlines()[0], file=sys.stderr)
-        return 1
+        return report_internal_error(PROG, exc)
 
 
 if __name__ == "__main__":

@@ -16,18 +16,20 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
 from gcs.config import ConfigError, load_config
-from gcs.core.profiles import NOISE_OFF, NOISE_PAPER, NoiseProfile, parse_latency
+from gcs.core import cli_toolkit
+from gcs.core.profiles import parse_latency
 from gcs.eval.find_max import find_max_impulse, find_max_latency
+from gcs.eval.flag_values import parse_noise, tau_hat
 from gcs.eval.host_pauses import HostPauses
+from gcs.eval.metrics_table import format_table
 from gcs.eval.runner import CONTROLLERS, RunSpec, run_many
 from gcs.results import check_results_dir, write_result
 from gcs.scenarios import SCENARIO_NAMES, get_scenario
@@ -36,91 +38,8 @@ from gcs.telemetry import TelemetryError
 PROG = "flypend-eval"
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        print(f"{PROG}: error: {message} (see {PROG} --help)", file=sys.stderr)
-        raise SystemExit(2)
-
-
-def _non_negative(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(value) and value >= 0.0):
-        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
-    return value
-
-
-def _latency(text: str) -> str:
-    try:
-        parse_latency(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-    return text
-
-
-def _tau_hat(text: str) -> str | float:
-    if text.strip().lower() == "match":
-        return "match"
-    value = _non_negative(text)
-    if value > 500.0:
-        raise argparse.ArgumentTypeError(f"τ̂ must be at most 500 ms, got {text!r}")
-    return value
-
-
-def _noise(text: str) -> str:
-    parse_noise(text)
-    return text
-
-
-def parse_noise(text: str) -> NoiseProfile:
-    """`paper`, `off`, or `MM,DEG` (one sigma per axis)."""
-    key = text.strip().lower()
-    if key == "paper":
-        return NOISE_PAPER
-    if key == "off":
-        return NOISE_OFF
-    try:
-        mm, deg = (float(v) for v in key.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"bad noise {text!r}: expected paper, off or MM,DEG such as 0.5,0.2"
-        ) from None
-    if not (math.isfinite(mm) and math.isfinite(deg) and mm >= 0.0 and deg >= 0.0):
-        raise argparse.ArgumentTypeError(f"bad noise {text!r}: sigmas must be >= 0")
-    return NoiseProfile(mm / 1e3, math.radians(deg))
-
-
-def _host_pauses(text: str) -> float:
-    value = _non_negative(text)
-    if value > 50.0:
-        raise argparse.ArgumentTypeError(f"host pauses must be at most 50 per s, got {text!r}")
-    return value
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if not 0 <= value < 2**63:
-        raise argparse.ArgumentTypeError(f"seed must be in 0..2^63-1, got {text!r}")
-    return value
-
-
-def _workers(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"need at least 1 worker, got {text!r}")
-    return value
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(
+    p = cli_toolkit.CliParser(
         prog=PROG,
         description=(
             "Fly scenarios in lockstep (simulator, mocap, controller and link in one process, "
@@ -143,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--latency",
-        type=_latency,
+        type=cli_toolkit.checked_by(parse_latency),
         default="paper",
         metavar="paper|ideal|MS",
         help="paper = 10 ms mocap + 30 ms link; ideal = none; MS = total ms split 1:3 "
@@ -156,7 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--tau-hat",
-        type=_tau_hat,
+        type=tau_hat,
         default=None,
         metavar="MS|match",
         help="the compensation's latency estimate τ̂ in ms (where the in-flight estimate "
@@ -165,15 +84,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--knock-impulse",
-        type=_non_negative,
+        type=cli_toolkit.non_negative,
         default=None,
         metavar="NS",
         help="impulse of the knocks in N·s (default 0.01)",
     )
-    p.add_argument("--seed", type=_seed, default=0, help="mocap noise seed (default 0)")
+    p.add_argument("--seed", type=cli_toolkit.seed, default=0, help="mocap noise seed (default 0)")
     p.add_argument(
         "--noise",
-        type=_noise,
+        type=cli_toolkit.checked_by(parse_noise),
         default="paper",
         metavar="paper|off|MM,DEG",
         help="mocap noise: paper = 0.5 mm and 0.2° per axis (default), off, or one sigma "
@@ -181,7 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--host-pauses",
-        type=_host_pauses,
+        type=cli_toolkit.number(0.0, 50.0),
         default=0.0,
         metavar="HZ",
         help="pause the station this often per second, 15 ms + an exponential of mean "
@@ -213,7 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--workers",
-        type=_workers,
+        type=cli_toolkit.count,
         default=None,
         help="processes to run on (default: 2, or 1 on a 1-core machine)",
     )
@@ -274,56 +193,6 @@ def _check_writable(path: str) -> None:
             raise TelemetryError(f"cannot write recording {path}: {exc.strerror}") from None
 
 
-def _clean(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
-_TABLE = (
-    ("scenario", "scenario", "{}"),
-    ("controller", "ctrl", "{}"),
-    ("balanced", "balanced", "{}"),
-    ("settling_time_s", "settle_s", "{:.2f}"),
-    ("x_mae_mm", "x_mae", "{:.1f}"),
-    ("y_mae_mm", "y_mae", "{:.1f}"),
-    ("r_mae_mm", "r_mae", "{:.1f}"),
-    ("s_mae_mm", "s_mae", "{:.1f}"),
-    ("track_rmse_mm", "trk_rmse", "{:.1f}"),
-    ("track_max_mm", "trk_max", "{:.1f}"),
-    ("knock_peak_r_mm", "knk_r", "{:.1f}"),
-    ("knock_peak_x_mm", "knk_x", "{:.1f}"),
-    ("knock_recovery_s", "knk_rec_s", "{:.2f}"),
-    ("max_tilt_deg", "tilt_deg", "{:.1f}"),
-    ("sim_seconds", "sim_s", "{:.1f}"),
-    ("wall_seconds", "wall_s", "{:.2f}"),
-)
-
-
-def format_table(rows: list[dict[str, Any]]) -> str:
-    columns = list(_TABLE)
-    for extra, title, fmt in (
-        ("knock_max_impulse_Ns", "max_J_Ns", "{:.4f}"),
-        ("max_latency_ms", "max_lat_ms", "{:.1f}"),
-    ):
-        if any(extra in row for row in rows):
-            columns.append((extra, title, fmt))
-    cells = [[title for _, title, _ in columns]]
-    for row in rows:
-        line = []
-        for key, _, fmt in columns:
-            value = row.get(key)
-            line.append("-" if value is None else fmt.format(value))
-        cells.append(line)
-    widths = [max(len(r[i]) for r in cells) for i in range(len(columns))]
-    lines = []
-    for r in cells:
-        pairs = enumerate(zip(r, widths, strict=True))
-        parts = [c.rjust(w) if i > 1 else c.ljust(w) for i, (c, w) in pairs]
-        lines.append("  ".join(parts).rstrip())
-    return "\n".join(lines)
-
-
 SUBCOMMANDS = ("sweep", "report")
 
 
@@ -334,24 +203,16 @@ def main(argv: list[str] | None = None) -> int:
         from gcs.eval.sweep_cli import main as sweep_main
 
         return sweep_main(argv)
-    args = build_parser().parse_args(argv)
+    args = cli_toolkit.parse_or_exit(build_parser(), PROG, argv)
     try:
         return _main(args, argv)
     except (ConfigError, TelemetryError, ValueError) as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
+        return cli_toolkit.report_usage(PROG, exc)
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
-        return 130
+        return cli_toolkit.EXIT_INTERRUPTED
     except Exception as exc:  # a bug: one line, unless asked for the traceback
-        if os.environ.get("FLYPEND_DEBUG"):
-            raise
-        print(
-            f"{PROG}: internal error: {type(exc).__name__}: {exc} "
-            "(FLYPEND_DEBUG=1 shows the traceback)",
-            file=sys.stderr,
-        )
-        return 1
+        return cli_toolkit.report_internal_error(PROG, exc)
 
 
 def _main(args: argparse.Namespace, argv: list[str]) -> int:
@@ -399,7 +260,7 @@ def _main(args: argparse.Namespace, argv: list[str]) -> int:
 
     start = time.perf_counter()
     results = run_many(jobs, args.workers, fn=_do_job)
-    rows = [{k: _clean(v) for k, v in row.items()} for row in results]
+    rows = [cli_toolkit.clean_json(row) for row in results]
     wall = time.perf_counter() - start
     if args.json or args.results_dir:
         document = {

@@ -29,56 +29,18 @@ import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
 from gcs.config import ConfigError, load_config
+from gcs.core import cli_toolkit
 from gcs.core.profiles import parse_latency
 from gcs.eval import sweeps
+from gcs.eval.flag_values import tau_hat
+from gcs.eval.sweep_summary import format_summary
 from gcs.results import check_results_dir, write_result
 from gcs.scenarios import SCENARIO_NAMES
 
 PROG = "flypend-eval"
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        print(f"{self.prog}: error: {message} (see {self.prog} --help)", file=sys.stderr)
-        raise SystemExit(2)
-
-
-def _number(low: float = 0.0, high: float = math.inf, *, strict: bool = False) -> Any:
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-        ok = math.isfinite(value) and (value > low if strict else value >= low) and value <= high
-        if not ok:
-            bound = ">" if strict else ">="
-            raise argparse.ArgumentTypeError(f"expected a number {bound} {low:g} and <= {high:g}")
-        return value
-
-    return parse
-
-
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected at least 1, got {text!r}")
-    return value
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if not 0 <= value < 2**63:
-        raise argparse.ArgumentTypeError(f"seed must be in 0..2^63-1, got {text!r}")
-    return value
 
 
 def _case(text: str) -> sweeps.ControlCase:
@@ -86,14 +48,6 @@ def _case(text: str) -> sweeps.ControlCase:
         return sweeps.parse_case(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def _latency(text: str) -> str:
-    try:
-        parse_latency(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-    return text
 
 
 def _range_ms(text: str) -> tuple[float, float]:
@@ -107,16 +61,16 @@ def _range_ms(text: str) -> tuple[float, float]:
     return lo, hi
 
 
-def _tau_hat(text: str) -> str | float:
-    if text.strip().lower() == "match":
-        return "match"
-    return _number(0.0, 500.0)(text)
+_number = cli_toolkit.number
+_latency = cli_toolkit.checked_by(parse_latency)
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--seed", type=_seed, default=0, help="seed of noise and draws (default 0)")
+    p.add_argument(
+        "--seed", type=cli_toolkit.seed, default=0, help="seed of noise and draws (default 0)"
+    )
     p.add_argument("--config", metavar="FILE", help="flypend TOML configuration")
-    p.add_argument("--workers", type=_count, default=None, help="processes (default 2)")
+    p.add_argument("--workers", type=cli_toolkit.count, default=None, help="processes (default 2)")
     p.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
     p.add_argument("--out", metavar="DIR", help="write DIR/<sweep>.json and DIR/<sweep>.csv")
     p.add_argument("--json", action="store_true", help="print the whole JSON document")
@@ -129,10 +83,12 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog=PROG, description="Sweeps over the lockstep evaluator and paper-style report.")
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    p = cli_toolkit.CliParser(
+        prog=PROG, description="Sweeps over the lockstep evaluator and paper-style report."
+    )
+    sub = p.add_subparsers(dest="command", required=True, parser_class=cli_toolkit.CliParser)
     sweep = sub.add_parser("sweep", help="latency, knock impulse or Monte Carlo sweep")
-    kinds = sweep.add_subparsers(dest="sweep", required=True, parser_class=_Parser)
+    kinds = sweep.add_subparsers(dest="sweep", required=True, parser_class=cli_toolkit.CliParser)
 
     lat = kinds.add_parser("latency", help="where each controller stops balancing")
     lat.add_argument(
@@ -142,7 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--max-ms", type=_number(0.0, 1000.0), default=150.0, help="last latency (default 150)"
     )
     lat.add_argument(
-        "--step-ms", type=_number(0.0, 1000.0, strict=True), default=10.0, help="(default 10)"
+        "--step-ms", type=_number(0.0, 1000.0, above_low=True), default=10.0, help="(default 10)"
     )
     lat.add_argument(
         "--scenarios",
@@ -161,7 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     lat.add_argument(
         "--tau-hat",
-        type=_tau_hat,
+        type=tau_hat,
         default=None,
         metavar="MS|match",
         help="compensation estimate τ̂: ms, or match = each run's latency (default: config, 40)",
@@ -191,14 +147,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     knock.add_argument(
         "--hi",
-        type=_number(0.0, 1.0, strict=True),
+        type=_number(0.0, 1.0, above_low=True),
         default=0.02,
         metavar="NS",
         help="first upper bracket of the bisection (doubles while it balances; default 0.02)",
     )
     knock.add_argument(
         "--tol",
-        type=_number(0.0, 1.0, strict=True),
+        type=_number(0.0, 1.0, above_low=True),
         default=0.0005,
         metavar="NS",
         help="bisection resolution (default 0.0005)",
@@ -211,14 +167,14 @@ def build_parser() -> argparse.ArgumentParser:
     _common(knock)
 
     mc = kinds.add_parser("montecarlo", help="success rate over drawn vehicles")
-    mc.add_argument("-n", "--flights", type=_count, default=200, help="(default 200)")
+    mc.add_argument("-n", "--flights", type=cli_toolkit.count, default=200, help="(default 200)")
     mc.add_argument(
         "--cases", nargs="+", type=_case, default=None, metavar="CASE", help="default adrc lqr"
     )
     mc.add_argument("--scenario", choices=SCENARIO_NAMES, default="hover", help="(default hover)")
     mc.add_argument(
         "--duration",
-        type=_number(0.0, 600.0, strict=True),
+        type=_number(0.0, 600.0, above_low=True),
         default=None,
         metavar="S",
         help="flight length (default: the scenario's, 30 s for hover)",
@@ -232,7 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     mc.add_argument(
         "--tau-hat",
-        type=_tau_hat,
+        type=tau_hat,
         default=None,
         metavar="MS|match",
         help="compensation estimate τ̂: ms, or match = each flight's drawn latency "
@@ -268,25 +224,28 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NS",
         help="the paper scenario's knock in N·s (default 0.01)",
     )
-    rep.add_argument("--seed", type=_seed, default=0, help="mocap noise seed (default 0)")
+    rep.add_argument(
+        "--seed", type=cli_toolkit.seed, default=0, help="mocap noise seed (default 0)"
+    )
     rep.add_argument("--config", metavar="FILE", help="flypend TOML configuration")
-    rep.add_argument("--workers", type=_count, default=None, help="processes (default 2)")
+    rep.add_argument(
+        "--workers", type=cli_toolkit.count, default=None, help="processes (default 2)"
+    )
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(argv)
+    args = cli_toolkit.parse_or_exit(build_parser(), PROG, argv)
     try:
         if args.command == "report":
             return _report(args)
         return _sweep(args, argv)
     except (ConfigError, ValueError, OSError) as exc:
-        print(f"{PROG}: error: {exc}".splitlines()[0], file=sys.stderr)
-        return 2
+        return cli_toolkit.report_usage(PROG, exc)
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
-        return 130
+        return cli_toolkit.EXIT_INTERRUPTED
 
 
 def _sweep(args: argparse.Namespace, argv: list[str]) -> int:
@@ -350,11 +309,11 @@ def _sweep(args: argparse.Namespace, argv: list[str]) -> int:
     if args.csv:
         sweeps.write_csv(doc["runs"], args.csv)
     if args.results_dir:
-        summary = _clean({k: v for k, v in doc.items() if k != "runs"})
+        summary = cli_toolkit.clean_json({k: v for k, v in doc.items() if k != "runs"})
         path = write_result(args.results_dir, f"sweep-{name}", summary, [PROG, *argv])
         print(f"results written to {path}", file=sys.stderr)
     if args.json:
-        json.dump(_clean(doc), sys.stdout, indent=2)
+        json.dump(cli_toolkit.clean_json(doc), sys.stdout, indent=2)
         sys.stdout.write("\n")
     else:
         print(format_summary(doc))
@@ -363,121 +322,8 @@ def _sweep(args: argparse.Namespace, argv: list[str]) -> int:
     return 0
 
 
-def _clean(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _clean(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_clean(v) for v in value]
-    return value
-
-
 def _write_json(path: Path, doc: dict[str, Any]) -> None:
-    path.write_text(json.dumps(_clean(doc), indent=2) + "\n", encoding="utf-8")
-
-
-def _fmt(value: Any, spec: str = "{:.4g}") -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, bool):
-        return "yes" if value else "no"
-    if isinstance(value, float):
-        return spec.format(value)
-    return str(value)
-
-
-def format_summary(doc: dict[str, Any]) -> str:
-    """A few readable lines per sweep (the JSON has everything)."""
-    lines: list[str] = []
-    kind = doc["sweep"]
-    if kind == "latency":
-        lines.append(
-            "balanced latency band around the paper's 40 ms (τ̂ "
-            f"{doc['settings']['tau_hat_ms']}): lowest and highest balanced, first failure above"
-        )
-        lines.append(f"{'case':<12} {'scenario':<10} {'from_ms':>7} {'to_ms':>6} {'fails_at':>8}")
-        for row in doc["limits"]:
-            lines.append(
-                f"{row['case']:<12} {row['scenario']:<10} "
-                f"{_fmt(row['min_balanced_latency_ms'], '{:.0f}'):>7} "
-                f"{_fmt(row['max_balanced_latency_ms'], '{:.0f}'):>6} "
-                f"{_fmt(row['first_unbalanced_above_ms'], '{:.0f}'):>8}"
-            )
-    elif kind == "knock":
-        b = doc["ideal_bound"]
-        lines.append(
-            f"ideal bound: closed form {b['closed_form_Ns']:.4f} N·s (a_max {b['a_max_m_s2']:g} "
-            f"m/s²); planar numeric {b['planar_linear_Ns']:.4f} linear / "
-            f"{b['planar_nonlinear_Ns']:.4f} nonlinear; simulated delay-free "
-            f"{_fmt(b['simulated_Ns'])} N·s (± {b['simulated_resolution_Ns']:.4f})"
-        )
-        if b.get("closed_form_at_tilt_limit_Ns") is not None:
-            lines.append(
-                f"closed form at the controllers' {b['tilt_limit_deg']:g}° tilt limit: "
-                f"{b['closed_form_at_tilt_limit_Ns']:.4f} N·s"
-            )
-        lines.append(f"{'case':<12} {'max_J_Ns':>9} {'/closed':>8} {'/simulated':>10} {'runs':>5}")
-        for row in doc["controllers"]:
-            lines.append(
-                f"{row['case']:<12} {_fmt(row['knock_max_impulse_Ns'], '{:.4f}'):>9} "
-                f"{_fmt(row['ratio_to_closed_form'], '{:.2f}'):>8} "
-                f"{_fmt(row['ratio_to_simulated_ideal'], '{:.2f}'):>10} "
-                f"{row['bisection_runs']:>5}"
-            )
-    else:
-        s = doc["settings"]
-        lines.append(
-            f"{s['flights']} flights of {s['scenario']} ({s['duration_s']:g} s), "
-            f"latency {s['ranges']['latency_ms']} ms, ±{100 * s['ranges']['physical_rel']:.0f} % "
-            f"physical, ±{100 * s['ranges']['hover_thrust_rel']:.0f} % hover thrust, "
-            f"τ̂ {s['tau_hat_ms']} ms"
-        )
-        lines.append(
-            f"{'case':<12} {'success':>8} {'r_mae p50/p95':>14} {'x_mae p50/p95':>14} "
-            f"{'settle p50/p95':>15}"
-        )
-        for row in doc["summary"]:
-            m = row["metrics"]
-
-            def pair(key: str, metrics: dict[str, Any] = m) -> str:
-                d = metrics[key]
-                return f"{_fmt(d['median'], '{:.1f}')}/{_fmt(d['p95'], '{:.1f}')}"
-
-            rate = row["success_rate"]
-            lines.append(
-                f"{row['case']:<12} {_fmt(100 * rate if rate is not None else None, '{:.1f}'):>7}% "
-                f"{pair('r_mae_mm'):>14} {pair('x_mae_mm'):>14} {pair('settling_time_s'):>15}"
-            )
-        for row in doc["summary"]:
-            split = row.get("draws_balanced_vs_failed", {})
-            if not row["failed_flights"] or not split:
-                continue
-            parts = []
-            for key, label, scale in (
-                ("latency_ms", "latency ms", 1.0),
-                ("hover_error_rel", "hover-thrust error %", 100.0),
-                ("pendulum_length_m", "L mm", 1e3),
-                ("vehicle_mass_kg", "mass g", 1e3),
-                ("pos_sigma_mm", "noise mm", 1.0),
-            ):
-                d = split[key]
-                if d["failed_mean"] is None or d["balanced_mean"] is None:
-                    parts.append(f"{label} -")
-                    continue
-                bad, ok = scale * d["failed_mean"], scale * d["balanced_mean"]
-                parts.append(f"{label} {bad:.3g} (balanced {ok:.3g})")
-            lines.append(f"  {row['case']} failed flights' means: " + ", ".join(parts))
-        for row in doc["summary"]:
-            cells = [
-                f"{b['from_ms']:.0f}-{b['to_ms']:.0f}: "
-                + ("-" if b["success_rate"] is None else f"{100 * b['success_rate']:.0f}%")
-                for b in row.get("success_by_latency_ms", [])
-            ]
-            if cells:
-                lines.append(f"  {row['case']} success by latency (ms): " + ", ".join(cells))
-    lines.append(f"{len(doc['runs'])} runs in {doc['wall_seconds']:.1f} s wall")
-    return "\n".join(lines)
+    path.write_text(json.dumps(cli_toolkit.clean_json(doc), indent=2) + "\n", encoding="utf-8")
 
 
 def _report(args: argparse.Namespace) -> int:
@@ -494,8 +340,7 @@ def _report(args: argparse.Namespace) -> int:
             knock_impulse_Ns=args.knock_impulse,
         )
     except report.MatplotlibMissingError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
+        return cli_toolkit.report_usage(PROG, exc)
     for path in paths:
         print(path)
     return 0
