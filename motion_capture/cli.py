@@ -25,97 +25,46 @@ station does not use), so the station can fly real firmware without a lab.
 from __future__ import annotations
 
 import argparse
-import errno
-import json
 import math
 import os
 import select
-import socket
 import sys
 import time
-from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import NoReturn, TextIO
+from typing import TextIO
 
-import numpy as np
-
-from gcs.mavlink.endpoint import parse_host_port, resolve_udp
-from motion_capture import frames
+from gcs.core.cli_toolkit import (
+    EXIT_INTERRUPTED,
+    CliParser,
+    UsageError,
+    count,
+    fraction,
+    key_value,
+    non_negative,
+    positive,
+    report_usage,
+)
+from gcs.mavlink.endpoint import parse_host_port
 from motion_capture.emitter import MocapNoise, MocapSampler, MocapStream, ViconEmitter
 from motion_capture.libmocap import KNOWN_SYSTEMS, LibMotionCaptureSource, MocapBackendError
+from motion_capture.listen_view import RateMeter, counters_line, frame_json, frame_text
 from motion_capture.receiver import (
     DEFAULT_BIND,
     MocapSource,
-    ReceivedFrame,
-    ReceiverCounters,
     ViconReceiver,
 )
+from motion_capture.sample_signal import DEFAULT_DEST, dest_warning, test_signal
 from motion_capture.sources import VICON_UDP
 from motion_capture.vicon_udp import BLOCK_SIZES, DEFAULT_PORT
 
 PROG = "flypend-mocap"
-RATE_WINDOW_S = 1.0
 NOISE_CHOICES = {"off": MocapNoise(0.0, 0.0), "paper": MocapNoise(0.0005, math.radians(0.2))}
 
 
-class UsageError(Exception):
-    """A bad flag or value: one line on stderr, exit 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        raise UsageError(message)
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be at least 1")
-    return value
-
-
-def _fraction(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be in 0..1")
-    return value
-
-
-def _non_negative(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(value) and value >= 0.0):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number >= 0")
-    return value
-
-
-def _positive(text: str) -> float:
-    value = _non_negative(text)
-    if value == 0.0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be positive")
-    return value
-
-
-def _key_value(text: str) -> tuple[str, str]:
-    key, sep, value = text.partition("=")
-    if not sep or not key:
-        raise argparse.ArgumentTypeError(f"{text!r} is not KEY=VALUE")
-    return key, value
-
-
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog=PROG, description="Look at (or emit) a Vicon UDP object stream.")
+    parser = CliParser(prog=PROG, description="Look at (or emit) a Vicon UDP object stream.")
     sub = parser.add_subparsers(
-        dest="command", metavar="{listen,emit,sitl-truth}", parser_class=_Parser
+        dest="command", metavar="{listen,emit,sitl-truth}", parser_class=CliParser
     )
     sub.required = True
 
@@ -130,7 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="accept datagrams only from this sender (others counted)",
     )
     listen.add_argument(
-        "--count", type=_positive_int, metavar="N", help="stop after N frames (default: Ctrl-C)"
+        "--count", type=count, metavar="N", help="stop after N frames (default: Ctrl-C)"
     )
     listen.add_argument("--json", action="store_true", help="one JSON object per frame and line")
     listen.add_argument(
@@ -142,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--host", metavar="HOST", help="the mocap server, for --system other than vicon-udp"
     )
     listen.add_argument(
-        "--option", action="append", default=[], metavar="KEY=VALUE", type=_key_value,
+        "--option", action="append", default=[], metavar="KEY=VALUE", type=key_value,
         help="a libmotioncapture option (repeatable), e.g. rigid_bodies=... for mock",
     )  # fmt: skip
 
@@ -153,16 +102,16 @@ def build_parser() -> argparse.ArgumentParser:
         "port: a warning says so; IPv6 as [::1]:PORT)",
     )  # fmt: skip
     emit.add_argument("--bind", metavar="HOST:PORT", help="send from this address")
-    emit.add_argument("--rate", type=_positive, default=100.0, metavar="HZ", help="default 100")
-    emit.add_argument("--count", type=_positive_int, metavar="N", help="stop after N frames")
+    emit.add_argument("--rate", type=positive, default=100.0, metavar="HZ", help="default 100")
+    emit.add_argument("--count", type=count, metavar="N", help="stop after N frames")
     emit.add_argument(
         "--noise", choices=sorted(NOISE_CHOICES), default="off",
         help="off, or paper (0.5 mm, 0.2 deg per axis)",
     )  # fmt: skip
-    emit.add_argument("--latency-ms", type=_non_negative, default=0.0, metavar="MS")
-    emit.add_argument("--drop", type=_fraction, default=0.0, metavar="P", help="frame drop prob.")
+    emit.add_argument("--latency-ms", type=non_negative, default=0.0, metavar="MS")
+    emit.add_argument("--drop", type=fraction, default=0.0, metavar="P", help="frame drop prob.")
     emit.add_argument(
-        "--occlusion", type=_fraction, default=0.0, metavar="P", help="per-object occlusion prob."
+        "--occlusion", type=fraction, default=0.0, metavar="P", help="per-object occlusion prob."
     )
     emit.add_argument("--seed", type=int, default=0)
     emit.add_argument(
@@ -184,76 +133,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--dest", default=f"127.0.0.1:{DEFAULT_PORT}", metavar="HOST:PORT",
         help=f"where to send (default 127.0.0.1:{DEFAULT_PORT}, the station's default)",
     )  # fmt: skip
-    truth.add_argument("--rate", type=_positive, default=100.0, metavar="HZ", help="default 100")
+    truth.add_argument("--rate", type=positive, default=100.0, metavar="HZ", help="default 100")
     truth.add_argument("--object", default="quad", metavar="NAME", help="default quad")
     truth.add_argument(
-        "--duration", type=_positive, metavar="S", help="stop after S seconds (default: Ctrl-C)"
+        "--duration", type=positive, metavar="S", help="stop after S seconds (default: Ctrl-C)"
     )
     return parser
 
 
 # --- listen ------------------------------------------------------------------------------
-
-
-def frame_json(received: ReceivedFrame) -> str:
-    objects = {
-        name: {"pos_m": obj.pos_m.tolist(), "quat_wxyz": obj.quat_wxyz.tolist()}
-        for name, obj in received.frame.objects.items()
-    }
-    return json.dumps(
-        {"frame": received.frame.frame_number, "t_recv": received.t_recv_s, "objects": objects}
-    )
-
-
-_ALWAYS_SHOWN = ("received", "decoded", "malformed", "filtered", "foreign", "lost", "restarts")
-
-
-def counters_line(c: ReceiverCounters) -> str:
-    """The main counters always, every other one (malformed by rule, ...) when non-zero."""
-    values = c.as_dict()
-    shown = [f"{k} {values[k]}" for k in _ALWAYS_SHOWN]
-    shown += [f"{k} {v}" for k, v in values.items() if k not in _ALWAYS_SHOWN and v]
-    return "  ".join(shown)
-
-
-def frame_text(received: ReceivedFrame, rate_hz: float | None, c: ReceiverCounters) -> str:
-    rate = f"{rate_hz:7.1f} Hz" if rate_hz is not None else "      - Hz"
-    objs = received.frame.objects
-    lines = [
-        f"frame {received.frame.frame_number:>10}  t {received.t_recv_s:.6f} s  {rate}  "
-        f"{len(objs)} objects  | lost {c.lost}  malformed {c.malformed}  filtered {c.filtered}"
-        f"  restarts {c.restarts}"
-    ]
-    width = max((len(n) for n in objs), default=0)
-    for name, obj in objs.items():
-        x, y, z = obj.pos_m
-        q = obj.quat_wxyz
-        roll, pitch, yaw = (math.degrees(a) for a in frames.quat_to_euler(q))
-        lines.append(
-            f"  {name:<{width}}  pos_m ({x:+.4f}, {y:+.4f}, {z:+.4f})"
-            f"  quat_wxyz ({q[0]:+.5f}, {q[1]:+.5f}, {q[2]:+.5f}, {q[3]:+.5f})"
-            f"  rpy_deg ({roll:+.2f}, {pitch:+.2f}, {yaw:+.2f})"
-        )
-    return "\n".join(lines)
-
-
-@dataclass
-class RateMeter:
-    """Frames per second over the last `window_s` of receive times."""
-
-    window_s: float = RATE_WINDOW_S
-
-    def __post_init__(self) -> None:
-        self._times: deque[float] = deque()
-
-    def add(self, t_s: float) -> float | None:
-        times = self._times
-        times.append(t_s)
-        while times and times[0] < t_s - self.window_s:
-            times.popleft()
-        if len(times) < 2 or times[-1] <= times[0]:
-            return None
-        return (len(times) - 1) / (times[-1] - times[0])
 
 
 def open_listener(args: argparse.Namespace, err: TextIO) -> MocapSource:
@@ -318,55 +206,10 @@ def listen(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
 # --- emit --------------------------------------------------------------------------------
 
 
-def test_signal(t_s: float, vehicle: str, pendulum: str) -> dict:
-    """A vehicle on a 0.5 m circle (20 s period) at 0.8 m, its pendulum leaning 20 mm."""
-    phase = 2.0 * math.pi * t_s / 20.0
-    pos = np.array([0.5 * math.cos(phase), 0.5 * math.sin(phase), 0.8])
-    q = frames.euler_to_quat(0.05 * math.sin(phase), 0.05 * math.cos(phase), 0.1 * phase)
-    pivot = pos + frames.rotate(q, np.array([0.0, 0.0, 0.07]))
-    lean = np.array([0.02 * math.cos(3 * phase), -0.015 * math.sin(3 * phase)])
-    L = 0.39
-    rod = np.array([lean[0], lean[1], math.sqrt(L * L - lean @ lean)]) / L
-    axis = np.cross([0.0, 0.0, 1.0], rod)
-    q_p = frames.quat_from_axis_angle(axis, math.asin(min(1.0, float(np.linalg.norm(axis)))))
-    return {vehicle: (pos, q), pendulum: (pivot + L * rod, q_p)}
-
-
-DEFAULT_DEST = f"127.0.0.1:{DEFAULT_PORT}"
-
-
-def _dest_warning(dest: str, explicit: bool) -> str | None:
-    """A warning when the test signal may reach a ground station as if it were the tracker."""
-    try:
-        endpoint = resolve_udp(dest)
-    except ValueError:
-        return None  # ViconEmitter reports the bad address
-    in_use = False
-    if endpoint.host in ("127.0.0.1", "::1", "localhost"):
-        probe = socket.socket(endpoint.family, socket.SOCK_DGRAM)
-        try:
-            probe.bind(endpoint.sockaddr)
-        except OSError as exc:
-            in_use = exc.errno == errno.EADDRINUSE
-        finally:
-            probe.close()
-    if in_use:
-        return (
-            f"warning: {dest} is in use by a listener (a ground station?): it will receive this"
-            " test signal unless it already streams from another sender"
-        )
-    if not explicit:
-        return (
-            f"warning: no --dest, sending to {dest}, the ground station's default mocap port;"
-            " a station started there would take this test signal for its tracker"
-        )
-    return None
-
-
 def emit(args: argparse.Namespace, out: TextIO, err: TextIO) -> int:
     explicit = args.dest is not None
     args.dest = args.dest if explicit else DEFAULT_DEST
-    warning = _dest_warning(args.dest, explicit)
+    warning = dest_warning(args.dest, explicit)
     if warning is not None:
         print(f"{PROG}: {warning}", file=err, flush=True)
     sampler = MocapSampler(NOISE_CHOICES[args.noise], args.drop, args.occlusion, args.seed)
@@ -439,10 +282,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             return sitl_truth(args, err)
         return emit(args, out, err)
     except UsageError as exc:
-        print(f"{PROG}: error: {exc}", file=err)
-        return 2
+        return report_usage(PROG, exc, err)
     except KeyboardInterrupt:
-        return 130
+        return EXIT_INTERRUPTED
     except BrokenPipeError:
         # the reader went away (e.g. piped into head): stop quietly
         devnull = os.open(os.devnull, os.O_WRONLY)

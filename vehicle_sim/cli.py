@@ -21,48 +21,22 @@ import math
 import os
 import signal
 import sys
-import tomllib
 from collections.abc import Sequence
-from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
+from gcs.core.cli_toolkit import CliParser, UsageError, report_internal_error, report_usage
 from gcs.core.knock import parse_knock
 from gcs.core.profiles import parse_latency
 from gcs.mavlink.signing_key import SigningKeyError, key_fingerprint, parse_signing_key
+from vehicle_sim.options_file import as_list, picker, read_options_file
 
 PROG = "flypend-sim"
-CONFIG_KEYS = (
-    "mavlink",
-    "mocap_out",
-    "start",
-    "autopilot",
-    "latency",
-    "noise_mm",
-    "seed",
-    "knock",
-    "signing_key",
-    "speed",
-    "max_catchup_ms",
-    "station_sysid",
-    "hil",
-    "frame",
-    "hil_timeout_s",
-)
 # What the bundled autopilot model needs and real firmware brings itself.
 NOT_WITH_HIL = ("autopilot", "signing_key", "speed", "max_catchup_ms", "station_sysid")
 
 
-class UsageError(Exception):
-    """A bad flag, value or configuration file: one line, exit 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        raise UsageError(message)
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(
+    p = CliParser(
         prog=PROG,
         description="Quadrotor with an inverted pendulum that speaks MAVLink like a PX4 "
         "(or ArduPilot) vehicle and streams Vicon-format poses of itself.",
@@ -148,44 +122,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _read_config(path: str) -> dict[str, Any]:
-    try:
-        with Path(path).open("rb") as f:
-            table = tomllib.load(f)
-    except OSError as exc:
-        raise UsageError(f"cannot read config {path!r}: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise UsageError(f"config {path!r} is not valid TOML: {exc}") from None
-    except UnicodeDecodeError as exc:
-        raise UsageError(
-            f"config {path!r} is not a TOML text file (not UTF-8 at byte {exc.start})"
-        ) from None
-    for key in table:
-        if key not in CONFIG_KEYS:
-            raise UsageError(
-                f"config {path!r}: unknown key {key!r} (known: {', '.join(CONFIG_KEYS)})"
-            )
-    return table
-
-
-def _as_list(value: Any, key: str) -> list[str]:
-    if isinstance(value, str):
-        return [value]
-    if isinstance(value, list) and all(isinstance(v, str) for v in value):
-        return list(value)
-    raise UsageError(f"config key {key!r} must be a string or a list of strings")
-
-
-def _typed(value: Any, key: str, kind: type) -> Any:
-    if kind is float and isinstance(value, int | float) and not isinstance(value, bool):
-        return float(value)
-    if kind is int and isinstance(value, int) and not isinstance(value, bool):
-        return value
-    if kind is str and isinstance(value, str):
-        return value
-    raise UsageError(f"config key {key!r} must be a {kind.__name__}, got {value!r}")
-
-
 _NET_SCHEMES = ("udpin", "udpout", "udp", "udpbcast", "tcp", "tcpin")
 _LISTENING = ("udpin", "udp", "tcpin")
 
@@ -208,20 +144,6 @@ def _check_mavlink_url(url: str) -> None:
         raise UsageError(f"--mavlink {url!r}: port {port} is not in {lowest}..65535")
 
 
-def _picker(args: argparse.Namespace, cfg: dict[str, Any]):
-    """`pick(name, kind, default)`: the flag, else the config key (typed), else the default."""
-
-    def pick(name: str, kind: type, default: Any) -> Any:
-        flag = getattr(args, name)
-        if flag is not None:
-            return flag
-        if name in cfg:
-            return _typed(cfg[name], name, kind)
-        return default
-
-    return pick
-
-
 def _stream_options(args: argparse.Namespace, cfg: dict[str, Any], pick, default_mocap_out):
     """What the bundled model and --hil share: the mocap destination, latency and knocks."""
     mocap_out = pick("mocap_out", str, default_mocap_out)
@@ -241,7 +163,7 @@ def _stream_options(args: argparse.Namespace, cfg: dict[str, Any], pick, default
         latency = parse_latency(str(latency_value))
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    knock_texts = args.knock or (_as_list(cfg["knock"], "knock") if "knock" in cfg else [])
+    knock_texts = args.knock or (as_list(cfg["knock"], "knock") if "knock" in cfg else [])
     try:
         knocks = tuple(parse_knock(k) for k in knock_texts)
     except ValueError as exc:
@@ -254,17 +176,17 @@ def options_from_args(argv: Sequence[str] | None):
     from vehicle_sim.realtime import DEFAULT_MAVLINK, DEFAULT_MOCAP_OUT, SimOptions
 
     args = build_parser().parse_args(argv)
-    cfg = _read_config(args.config) if args.config else {}
+    cfg = read_options_file(args.config) if args.config else {}
     if args.hil is not None or "hil" in cfg:
         return _hil_options(args, cfg)
     for name in ("frame", "hil_timeout_s"):
         if getattr(args, name) is not None or name in cfg:
             raise UsageError(f"--{name.replace('_', '-')} needs --hil")
 
-    pick = _picker(args, cfg)
+    pick = picker(args, cfg)
 
     mavlink = args.mavlink or (
-        _as_list(cfg["mavlink"], "mavlink") if "mavlink" in cfg else list(DEFAULT_MAVLINK)
+        as_list(cfg["mavlink"], "mavlink") if "mavlink" in cfg else list(DEFAULT_MAVLINK)
     )
     if "off" in mavlink:
         if len(mavlink) > 1:
@@ -323,13 +245,13 @@ def _hil_options(args: argparse.Namespace, cfg: dict[str, Any]):
     if start != "ground":
         raise UsageError("--hil starts on the ground (the firmware arms and takes off)")
 
-    pick = _picker(args, cfg)
+    pick = picker(args, cfg)
 
     try:
         mode = parse_hil_mode(pick("hil", str, ""))
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    mavlink = args.mavlink or (_as_list(cfg["mavlink"], "mavlink") if "mavlink" in cfg else [])
+    mavlink = args.mavlink or (as_list(cfg["mavlink"], "mavlink") if "mavlink" in cfg else [])
     if mavlink == ["off"]:
         mavlink = []
     mocap_out, latency, knocks = _stream_options(args, cfg, pick, DEFAULT_MOCAP_OUT)
@@ -378,8 +300,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         options = options_from_args(argv)
     except UsageError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
+        return report_usage(PROG, exc)
 
     from vehicle_sim.hil.options import HilOptions
 
@@ -402,16 +323,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:  # bad connection strings, ports in use, unresolvable hosts
         for s, handler in previous.items():
             signal.signal(s, handler)
-        print(f"{PROG}: error: cannot open endpoints: {exc}".splitlines()[0], file=sys.stderr)
-        return 2
+        return report_usage(PROG, f"cannot open endpoints: {exc}")
     try:
         print(startup_line(options), flush=True)
         sim.run(lambda: stop["signal"] is not None)
     except Exception as exc:
-        if os.environ.get("FLYPEND_DEBUG"):
-            raise
-        print(f"{PROG}: internal error: {exc!r}".splitlines()[0], file=sys.stderr)
-        return 1
+        return report_internal_error(PROG, exc)
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
