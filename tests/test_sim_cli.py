@@ -11,7 +11,7 @@ import pytest
 from test_sim_harness import parse_summary, start_sim
 
 from vehicle_sim.cli import main, options_from_args
-from vehicle_sim.realtime import DEFAULT_MAVLINK, DEFAULT_MOCAP_OUT
+from vehicle_sim.sim_options import DEFAULT_MAVLINK, DEFAULT_MOCAP_OUT
 
 # Each test here runs flypend-sim in real time over loopback sockets.
 pytestmark = pytest.mark.realtime

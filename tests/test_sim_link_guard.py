@@ -16,7 +16,7 @@ from test_sim_harness import Client, free_udp_port, start_sim
 
 from gcs.sim_launcher import sim_command
 from gcs.sim_launcher import start_sim as launch_sim
-from vehicle_sim.realtime import SimOptions
+from vehicle_sim.sim_options import SimOptions
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink.dialects.v20 import common as mavlink2

@@ -173,7 +173,7 @@ def _stream_options(args: argparse.Namespace, cfg: dict[str, Any], pick, default
 
 def options_from_args(argv: Sequence[str] | None):
     """Parse flags (and `--config`) into `SimOptions`; UsageError for anything bad."""
-    from vehicle_sim.realtime import DEFAULT_MAVLINK, DEFAULT_MOCAP_OUT, SimOptions
+    from vehicle_sim.sim_options import DEFAULT_MAVLINK, DEFAULT_MOCAP_OUT, SimOptions
 
     args = build_parser().parse_args(argv)
     cfg = read_options_file(args.config) if args.config else {}
@@ -235,7 +235,7 @@ def options_from_args(argv: Sequence[str] | None):
 
 def _hil_options(args: argparse.Namespace, cfg: dict[str, Any]):
     from vehicle_sim.hil.options import HilOptions, parse_hil_mode
-    from vehicle_sim.realtime import DEFAULT_MOCAP_OUT, PAPER_NOISE, PAPER_NOISE_MM
+    from vehicle_sim.sim_options import DEFAULT_MOCAP_OUT, PAPER_NOISE, PAPER_NOISE_MM
 
     for name in NOT_WITH_HIL:
         if getattr(args, name) is not None or name in cfg:

@@ -3,13 +3,12 @@
 `MavlinkVehicle` speaks MAVLink 2 as system 1, component 1 over any number of pymavlink
 connections. It is driven from the simulation loop and never blocks:
 
-- `receive(t_s)` drains every link (non-blocking) into a delay line (the command-link
-  latency: everything the vehicle receives arrives `link_latency_s` later, in order).
-  A UDP link is read datagram by datagram (`vehicle_sim.mavlink_datagram`): a partial frame in
-  one datagram never swallows the next, so junk cannot delay a command by more than the
-  time it takes to read it;
+- `receive(t_s)` drains every link (non-blocking, `vehicle_sim.vehicle_link`) into a
+  delay line (the command-link latency: everything the vehicle receives arrives
+  `link_latency_s` later, in order);
 - `process(t_s, truth)` handles what has arrived by then, dispatching by type;
-- `send_telemetry(t_s, truth)` sends the streams that are due, per link.
+- `send_telemetry(t_s, truth)` sends the streams that are due, per link
+  (`vehicle_sim.telemetry_streams` packs each message).
 
 What the vehicle *does* (modes, arming, set-points, failsafes) is the `FlightStack`'s;
 this module turns it into and out of messages. W <-> NED/FRD only through
@@ -25,10 +24,8 @@ from __future__ import annotations
 
 import math
 import os
-import socket
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 os.environ["MAVLINK20"] = "1"
@@ -38,7 +35,6 @@ if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "2.0") != "2.0":  # importe
     mavutil.set_dialect(mavutil.current_dialect)
 
 from gcs.mavlink.status_text import StatusText
-from motion_capture import frames
 from motion_capture.emitter import LatencyQueue
 from vehicle_sim.flight_stack import (
     FORCE_MAGIC,
@@ -49,21 +45,22 @@ from vehicle_sim.flight_stack import (
     FlightStack,
     VehicleState,
 )
-from vehicle_sim.link_binding import pin_udpout
-from vehicle_sim.mavlink_datagram import DatagramParser
 from vehicle_sim.setpoint import Rejection, addressed_to, decode_set_attitude_target
 from vehicle_sim.signing import SigningCounters, enable_signing
 from vehicle_sim.sim_params import ParamTable
+from vehicle_sim.telemetry_streams import (
+    DEFAULT_STREAMS_HZ,
+    MIN_INTERVAL_S,
+    STREAMABLE,
+    send_autopilot_version,
+    send_stream_message,
+)
+from vehicle_sim.vehicle_link import Link, ReceivedMessage
 
 mavlink = mavutil.mavlink
 
 SYSTEM_ID = 1
 COMPONENT_ID = 1
-MAV_TYPE_QUADROTOR = 2
-MAX_MESSAGES_PER_POLL = 500
-MAX_DATAGRAMS_PER_POLL = 256
-UDP_MAX_DATAGRAM_BYTES = 65535
-UDP_RECEIVE_BUFFER_BYTES = 4 << 20
 
 MAV_CMD_NAV_LAND = 21
 MAV_CMD_DO_SET_MODE = 176
@@ -74,78 +71,6 @@ MAV_CMD_REQUEST_MESSAGE = 512
 MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 MAV_CMD_USER_1 = 31010
 MSG_SET_MODE = 11
-
-# Default stream rates (Hz) of every link, docs/conventions.md, "MAVLink".
-DEFAULT_STREAMS_HZ: dict[int, float] = {
-    mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
-    mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE: 50.0,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
-    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0,
-    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
-}
-# Messages that can also be streamed or requested once.
-STREAMABLE = frozenset(DEFAULT_STREAMS_HZ) | {
-    mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET,
-    mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
-}
-MIN_INTERVAL_S = 0.001
-
-# Sensors reported healthy in SYS_STATUS: gyro, accel, mag, baro, angular rate and
-# attitude control, motor outputs, AHRS, external (motion-capture) position.
-_SENSORS = (
-    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
-    | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
-    | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-    | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-    | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-    | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-    | mavlink.MAV_SYS_STATUS_AHRS
-    | mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION
-)
-_CAPABILITIES = (
-    mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-)
-# flypend's "board": a fixed uid so that clients can tell vehicles apart by their id.
-_UID = 0x464C5950454E4400  # "FLYPEND\0"
-
-
-def _sw_version(major: int, minor: int, patch: int) -> int:
-    return (major << 24) | (minor << 16) | (patch << 8) | 255  # 255: FIRMWARE_VERSION_TYPE_OFFICIAL
-
-
-@dataclass
-class Link:
-    """One pymavlink connection and its own stream schedule."""
-
-    url: str
-    conn: Any
-    intervals_s: dict[int, float | None] = field(default_factory=dict)
-    next_due_s: dict[int, float] = field(default_factory=dict)
-    received: int = 0
-    bad_data: int = 0
-    parser: DatagramParser | None = None  # UDP links: parsed datagram by datagram
-    peer: tuple[Any, ...] | None = None  # a listening UDP link's station, once it spoke
-
-    def set_interval(self, msg_id: int, interval_s: float | None, t_s: float) -> None:
-        self.intervals_s[msg_id] = interval_s
-        if interval_s is not None:
-            self.next_due_s[msg_id] = t_s
-        else:
-            self.next_due_s.pop(msg_id, None)
-
-
-@dataclass
-class ReceivedMessage:
-    """A MAVLink message and the link it came in on, held for the link latency."""
-
-    link: Link
-    msg: Any
 
 
 class MavlinkVehicle:
@@ -173,26 +98,11 @@ class MavlinkVehicle:
         self.counters: Counter[str] = Counter()
         try:
             for i, url in enumerate(endpoints):
-                conn = connect(
-                    url,
-                    source_system=SYSTEM_ID,
-                    source_component=COMPONENT_ID,
-                    autoreconnect=True,
-                )
+                ids = {"source_system": SYSTEM_ID, "source_component": COMPONENT_ID}
+                conn = connect(url, autoreconnect=True, **ids)
                 if signing_key is not None:
                     enable_signing(conn, signing_key, self.signing_counters, link_id=i)
-                link = Link(url, conn)
-                if isinstance(conn, mavutil.mavudp):
-                    try:
-                        pin_udpout(conn)
-                    except Exception:  # unresolvable host, port out of range
-                        conn.close()
-                        raise
-                    link.parser = DatagramParser(conn.mav)
-                    # Room for a burst (the kernel caps it at net.core.rmem_max).
-                    conn.port.setsockopt(
-                        socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER_BYTES
-                    )
+                link = Link.around(url, conn)
                 for msg_id, rate_hz in DEFAULT_STREAMS_HZ.items():
                     link.set_interval(msg_id, 1.0 / rate_hz, 0.0)
                 self.links.append(link)
@@ -221,60 +131,9 @@ class MavlinkVehicle:
         """Drain every link without blocking; returns the number of messages read."""
         count = 0
         for link in self.links:
-            if link.parser is not None:
-                count += self._receive_datagrams(link, t_s)
-                continue
-            for _ in range(MAX_MESSAGES_PER_POLL):
-                try:
-                    msg = link.conn.recv_msg()
-                except Exception:  # a broken link must not stop the vehicle
-                    self.counters["link_errors"] += 1
-                    break
-                if msg is None:
-                    break
-                if msg.get_type() == "BAD_DATA":
-                    link.bad_data += 1
-                    self.counters["bad_data"] += 1
-                    continue
-                link.received += 1
-                count += 1
+            for msg in link.read(self.counters):
                 self._queue.push(t_s, ReceivedMessage(link, msg))
-        return count
-
-    def _receive_datagrams(self, link: Link, t_s: float) -> int:
-        conn = link.conn
-        sock = conn.port
-        parse = link.parser.parse
-        count = 0
-        for _ in range(MAX_DATAGRAMS_PER_POLL):
-            try:
-                data, address = sock.recvfrom(UDP_MAX_DATAGRAM_BYTES)
-            except (BlockingIOError, InterruptedError, ConnectionRefusedError):
-                break  # nothing pending, or the station not listening (yet, or any more)
-            except OSError:
-                self.counters["link_errors"] += 1
-                break
-            if conn.udp_server and link.peer is not None and address != link.peer:
-                self.counters["other_senders"] += 1
-                continue
-            result = parse(data)
-            if result.truncated:
-                self.counters["truncated"] += 1
-            bad = result.parse_errors
-            for msg in result.messages:
-                if msg.get_type() == "BAD_DATA":
-                    bad += 1
-                    continue
-                link.received += 1
                 count += 1
-                self._queue.push(t_s, ReceivedMessage(link, msg))
-                if conn.udp_server and link.peer is None:
-                    link.peer = address  # the station: the only one this link answers
-                    conn.clients = {address}
-                    conn.clients_last_alive = {address: 0.0}
-            if bad:
-                link.bad_data += bad
-                self.counters["bad_data"] += bad
         return count
 
     def process(self, t_s: float, truth: Callable[[], VehicleState]) -> int:
@@ -379,7 +238,10 @@ class MavlinkVehicle:
         elif cmd == MAV_CMD_REQUEST_MESSAGE:
             result, after = self._request_message(link, p[0], t_s, truth)
         elif cmd == MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            result, after = MAV_RESULT_ACCEPTED, lambda: self._send_autopilot_version(link)
+            result, after = (
+                MAV_RESULT_ACCEPTED,
+                lambda: send_autopilot_version(link.conn.mav, self.stack),
+            )
         elif cmd == MAV_CMD_USER_1 and self._knock is not None:
             axis = int(p[1]) if math.isfinite(p[1]) else -1
             target = int(p[2]) if math.isfinite(p[2]) else 0
@@ -516,59 +378,7 @@ class MavlinkVehicle:
         return sent
 
     def _send_one(self, link: Link, msg_id: int, t_s: float, truth: VehicleState) -> None:
-        mav = link.conn.mav
-        ms = round(t_s * 1000) & 0xFFFFFFFF
-        if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
-            mav.heartbeat_send(
-                MAV_TYPE_QUADROTOR,
-                self.stack.autopilot_id,
-                self.stack.base_mode,
-                self.stack.custom_mode,
-                self.stack.system_status,
-            )
-        elif msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
-            mav.sys_status_send(_SENSORS, _SENSORS, _SENSORS, 150, 16200, -1, -1, 0, 0, 0, 0, 0, 0)
-        elif msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
-            roll, pitch, yaw = frames.euler_w_to_ned(*frames.quat_to_euler(truth.quat_wxyz))
-            p, q, r = frames.w_to_ned(truth.omega_b_rad_s)  # type: ignore[attr-defined]
-            mav.attitude_send(ms, roll, pitch, yaw, p, q, r)
-        elif msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            qw, qx, qy, qz = frames.quat_w_to_ned(truth.quat_wxyz)
-            p, q, r = frames.w_to_ned(truth.omega_b_rad_s)  # type: ignore[attr-defined]
-            mav.attitude_quaternion_send(ms, qw, qx, qy, qz, p, q, r)
-        elif msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            x, y, z = frames.w_to_ned(truth.pos_m)
-            vx, vy, vz = frames.w_to_ned(truth.vel_m_s)
-            mav.local_position_ned_send(ms, x, y, z, vx, vy, vz)
-        elif msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            mav.extended_sys_state_send(
-                mavlink.MAV_VTOL_STATE_UNDEFINED, self.stack.landed_state(truth)
-            )
-        elif msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET:
-            self._send_attitude_target(mav, ms)
-        elif msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            self._send_autopilot_version(link)
-
-    def _send_attitude_target(self, mav: Any, ms: int) -> None:
-        sp = self.stack.setpoint
-        if sp is None:
-            return
-        q = frames.quat_w_to_ned(sp.quat_wxyz) if sp.quat_wxyz is not None else [1.0, 0, 0, 0]
-        rates = (
-            frames.w_to_ned(sp.body_rates_rad_s) if sp.body_rates_rad_s is not None else [0.0] * 3
-        )
-        mav.attitude_target_send(ms, sp.type_mask, q, rates[0], rates[1], rates[2], sp.thrust)
-
-    def _send_autopilot_version(self, link: Link) -> None:
-        if self.stack.name == "ardupilot":
-            version = _sw_version(4, 5, 7)
-            caps = _CAPABILITIES | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
-        else:
-            version = _sw_version(1, 15, 4)
-            caps = _CAPABILITIES | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-        link.conn.mav.autopilot_version_send(
-            caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, _UID
-        )
+        send_stream_message(link.conn.mav, msg_id, t_s, self.stack, truth)
 
     def close(self) -> None:
         for link in self.links:

@@ -22,20 +22,17 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from gcs.core.knock import (
-    AXES,
     KNOCK_DURATION_S,
-    Knock,
     KnockSchedule,
     axis_name,
     axis_tuple,
     check_impulse,
 )
-from gcs.core.profiles import START_HOVER, LatencyProfile, NoiseProfile, parse_latency
+from gcs.core.profiles import START_HOVER
 from motion_capture import frames
 from vehicle_sim.ardupilot import ArduCopterFlightStack, add_ardupilot_params
 from vehicle_sim.flight_stack import (
@@ -49,73 +46,23 @@ from vehicle_sim.mocap_out import MocapOut
 from vehicle_sim.pacing import Pacer, PacingStats
 from vehicle_sim.params import SimParams
 from vehicle_sim.px4 import Px4FlightStack, add_px4_params
-from vehicle_sim.sim_params import MAV_PARAM_TYPE_INT32, Param, ParamTable
+from vehicle_sim.sim_knobs import SimKnobs
+from vehicle_sim.sim_options import SimOptions
+from vehicle_sim.sim_params import ParamTable
 from vehicle_sim.vehicle import GroundTruth, QuadPendulumSim
 
-DEFAULT_MAVLINK = ("udpout:127.0.0.1:14540", "udpout:127.0.0.1:14550")
-DEFAULT_MOCAP_OUT = "127.0.0.1:51001"
-STARTS = ("hover", "ground")
-AUTOPILOTS = ("px4", "ardupilot")
 STACK_PERIOD_STEPS = 4
 SETPOINT_IDS = frozenset({82})  # SET_ATTITUDE_TARGET
 COMMAND_IDS = frozenset({75, 76, 11})  # COMMAND_INT, COMMAND_LONG, SET_MODE
 STAND_RELEASE_HEIGHT_M = 0.3
 STOP_CATCHUP_WALL_S = 0.2
-# The paper's profile: 0.5 mm and 0.2° per axis; --noise-mm scales both together.
-PAPER_NOISE = NoiseProfile()
-PAPER_NOISE_MM = PAPER_NOISE.pos_sigma_m * 1000.0
-
-
-@dataclass(frozen=True)
-class SimOptions:
-    """Everything `flypend-sim` can be told (CLI flags and `--config` keys)."""
-
-    mavlink: tuple[str, ...] = DEFAULT_MAVLINK
-    mocap_out: str | None = DEFAULT_MOCAP_OUT
-    start: str = "hover"
-    autopilot: str = "px4"
-    latency: LatencyProfile = field(default_factory=lambda: parse_latency("paper"))
-    noise_mm: float = PAPER_NOISE_MM
-    seed: int = 0
-    knocks: tuple[Knock, ...] = ()
-    signing_key: bytes | None = None
-    speed: float = 1.0
-    # Missed physics run after a host pause, at most (wall ms); the rest is slipped.
-    max_catchup_ms: float = 1000.0
-    # Take messages only from this MAVLink system id (its station); None: from any.
-    station_sysid: int | None = None
-
-    def __post_init__(self) -> None:
-        if self.start not in STARTS:
-            raise ValueError(f"start must be one of {', '.join(STARTS)}, got {self.start!r}")
-        if self.autopilot not in AUTOPILOTS:
-            raise ValueError(
-                f"autopilot must be one of {', '.join(AUTOPILOTS)}, got {self.autopilot!r}"
-            )
-        if not (math.isfinite(self.noise_mm) and 0.0 <= self.noise_mm <= 100.0):
-            raise ValueError(f"noise must be 0..100 mm, got {self.noise_mm!r}")
-        if not (math.isfinite(self.speed) and 0.01 <= self.speed <= 100.0):
-            raise ValueError(f"speed must be 0.01..100, got {self.speed!r}")
-        if not (math.isfinite(self.max_catchup_ms) and 1.0 <= self.max_catchup_ms <= 10_000.0):
-            raise ValueError(f"max_catchup_ms must be 1..10000, got {self.max_catchup_ms!r}")
-        if self.station_sysid is not None and (
-            isinstance(self.station_sysid, bool)
-            or not isinstance(self.station_sysid, int)
-            or not 1 <= self.station_sysid <= 255
-        ):
-            raise ValueError(f"station_sysid must be an integer 1-255, got {self.station_sysid!r}")
-
-    @property
-    def noise(self) -> NoiseProfile:
-        scale = self.noise_mm / PAPER_NOISE_MM
-        return NoiseProfile(PAPER_NOISE.pos_sigma_m * scale, PAPER_NOISE.rot_sigma_rad * scale)
 
 
 def _tick_of(t_s: float | None, dt_s: float) -> int | None:
     return None if t_s is None else math.ceil(t_s / dt_s - 1e-6)
 
 
-class RealtimeSimulator:
+class RealtimeSimulator(SimKnobs):
     """The simulated vehicle as a process: build it, `run(should_stop)`, `close()`."""
 
     def __init__(
@@ -198,114 +145,6 @@ class RealtimeSimulator:
             sim.reset((0.0, 0.0, 0.0), 0.0, 0.0, landed=True)
             sim.hold_pendulum(True)
         sim.set_armed(False)
-
-    def _add_knob_params(self) -> None:
-        o = self.options
-        lat = o.latency
-        noise = o.noise
-        self.param_table.add(
-            Param(
-                "SIM_MOCAP_LAT_MS",
-                lat.mocap_s * 1e3,
-                min_value=0.0,
-                max_value=1000.0,
-                description="mocap latency, ms",
-                on_set=self._set_mocap_latency,
-            )
-        )
-        self.param_table.add(
-            Param(
-                "SIM_LINK_LAT_MS",
-                lat.link_s * 1e3,
-                min_value=0.0,
-                max_value=1000.0,
-                description="command-link latency, ms",
-                on_set=self._set_link_latency,
-            )
-        )
-        self.param_table.add(
-            Param(
-                "SIM_NOISE_MM",
-                noise.pos_sigma_m * 1e3,
-                min_value=0.0,
-                max_value=100.0,
-                description="mocap position noise, mm",
-                on_set=self._set_noise_mm,
-            )
-        )
-        self.param_table.add(
-            Param(
-                "SIM_NOISE_DEG",
-                math.degrees(noise.rot_sigma_rad),
-                min_value=0.0,
-                max_value=10.0,
-                description="mocap rotation noise, deg",
-                on_set=self._set_noise_deg,
-            )
-        )
-        self.param_table.add(
-            Param(
-                "SIM_KNOCK_J",
-                0.0,
-                min_value=-10.0,
-                max_value=10.0,
-                description="set: knock the pendulum now, N s",
-                on_set=self._knock_param,
-            )
-        )
-        self.param_table.add(
-            Param("SIM_KNOCK_AX", 0, MAV_PARAM_TYPE_INT32, 0, 2, "knock axis 0 x, 1 y, 2 z")
-        )
-        for axis in AXES:
-            self.param_table.add(
-                Param(
-                    f"SIM_WIND_{axis.upper()}",
-                    0.0,
-                    min_value=-20.0,
-                    max_value=20.0,
-                    description=f"wind force on the vehicle along {axis}, N",
-                    on_set=lambda _value: self._set_wind(),
-                )
-            )
-
-    def _set_mocap_latency(self, ms: float) -> None:
-        if self.mocap is not None:
-            self.mocap.latency_s = ms / 1000.0
-
-    def _set_link_latency(self, ms: float) -> None:
-        if self.vehicle is not None:
-            self.vehicle.link_latency_s = ms / 1000.0
-
-    def _set_noise_mm(self, mm: float) -> None:
-        if self.mocap is not None:
-            self.mocap.set_noise(pos_sigma_m=mm / 1000.0)
-
-    def _set_noise_deg(self, deg: float) -> None:
-        if self.mocap is not None:
-            self.mocap.set_noise(rot_sigma_rad=math.radians(deg))
-
-    def _set_wind(self) -> None:
-        wind = [self.param_table.value(f"SIM_WIND_{a.upper()}") for a in AXES]
-        self.sim.set_wind(np.array(wind))
-
-    def _knock_param(self, impulse_Ns: float) -> None:
-        if impulse_Ns != 0.0:
-            refusal = self.knock(impulse_Ns, AXES[int(self.param_table.value("SIM_KNOCK_AX"))])
-            if refusal is not None:
-                self.stack.say(MAV_SEVERITY_CRITICAL, refusal)
-
-    def _knock_command(self, impulse_Ns: float, axis_index: int, target: int) -> str | None:
-        """MAV_CMD_USER_1: param1 J (0: SIM_KNOCK_J), param2 axis (0 x, 1 y, 2 z; other:
-        SIM_KNOCK_AX), param3 target (0 pendulum, 1 vehicle)."""
-        if not math.isfinite(impulse_Ns) or impulse_Ns == 0.0:
-            impulse_Ns = self.param_table.value("SIM_KNOCK_J")
-        if impulse_Ns == 0.0:
-            return "knock refused: no impulse (param1 or SIM_KNOCK_J)"
-        if axis_index not in (0, 1, 2):
-            axis_index = int(self.param_table.value("SIM_KNOCK_AX"))
-        if target not in (0, 1):
-            return f"knock refused: target {target} is not 0 or 1"
-        return self.knock(impulse_Ns, AXES[axis_index], "vehicle" if target else "pendulum")
 
     # --- disturbances ---------------------------------------------------------------
 
