@@ -22,7 +22,6 @@ from __future__ import annotations
 import contextlib
 import datetime as _dt
 import json
-import math
 import os
 import sys
 from collections.abc import Iterator
@@ -33,6 +32,7 @@ from typing import Any, BinaryIO, TextIO
 import numpy as np
 from numpy.typing import ArrayLike
 
+from gcs.core.cli_toolkit import clean_json
 from gcs.frame_store import FrameStore
 
 
@@ -247,13 +247,6 @@ def atomic_write(path: str | Path) -> Iterator[BinaryIO]:
 
 
 def write_json(path: str | Path, data: dict[str, Any]) -> None:
-    def clean(value: Any) -> Any:
-        if isinstance(value, float) and not math.isfinite(value):
-            return None
-        if isinstance(value, np.generic):
-            return clean(value.item())
-        return value
-
-    text = json.dumps({k: clean(v) for k, v in data.items()}, indent=2) + "\n"
+    text = json.dumps(clean_json(data), indent=2) + "\n"
     with atomic_write(path) as fh:
         fh.write(text.encode("utf-8"))

@@ -15,6 +15,8 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any, NoReturn, TextIO, TypeVar
 
+import numpy as np
+
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 DEBUG_ENV = "FLYPEND_DEBUG"
@@ -169,8 +171,10 @@ def key_value(text: str) -> tuple[str, str]:
 
 
 def clean_json(value: Any) -> Any:
-    """`value` with every non-finite float (NaN, ±inf) as None, through dicts and lists,
-    so the document is strict JSON."""
+    """`value` with every non-finite float (NaN, ±inf) as None and numpy scalars as Python
+    numbers, through dicts and lists, so the document is strict JSON."""
+    if isinstance(value, np.generic):
+        value = value.item()
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, dict):

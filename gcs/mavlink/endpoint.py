@@ -68,4 +68,5 @@ def resolve_udp(text: str, *, passive: bool = False) -> Endpoint:
     except (socket.gaierror, UnicodeError) as exc:
         raise ValueError(f"bad address {text!r}: cannot resolve {host!r} ({exc})") from None
     family, _, _, _, sockaddr = infos[0]
-    return Endpoint("udp", sockaddr[0], sockaddr[1], text=text, family=family, sockaddr=sockaddr)
+    kind = "udpin" if passive else "udpout"
+    return Endpoint(kind, sockaddr[0], sockaddr[1], text=text, family=family, sockaddr=sockaddr)
