@@ -32,15 +32,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs import signing
 from gcs.attitude_target import pack_attitude_target
-from gcs.link_endpoint import (
-    DEFAULT_SERIAL_BAUD,
-    GCS_COMPONENT_ID,
-    GCS_SYSTEM_ID,
-    Endpoint,
-    LinkError,
-    open_connection,
-    parse_endpoint,
-)
+from gcs.link_endpoint import GCS_COMPONENT_ID, GCS_SYSTEM_ID, open_connection
 from gcs.link_identity import AUTOPILOT_NAMES, VehicleIdentity  # noqa: F401 (re-export)
 from gcs.link_records import (
     LANDED_STATE_NAMES,
@@ -52,6 +44,7 @@ from gcs.link_records import (
     VehicleStatus,
     result_name,
 )
+from gcs.mavlink.endpoint import DEFAULT_SERIAL_BAUD, Endpoint, LinkError, parse_endpoint
 from gcs.mavlink.signing_key import parse_signing_key, validate_key
 from gcs.mavlink.status_text import StatusText
 from motion_capture import frames

@@ -27,6 +27,7 @@ from typing import Any
 from gcs.core.cli_toolkit import CliParser, UsageError, report_internal_error, report_usage
 from gcs.core.knock import parse_knock
 from gcs.core.profiles import parse_latency
+from gcs.mavlink.endpoint import LISTENING_KINDS, NET_KINDS
 from gcs.mavlink.signing_key import SigningKeyError, key_fingerprint, parse_signing_key
 from vehicle_sim.options_file import as_list, picker, read_options_file
 
@@ -122,15 +123,11 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-_NET_SCHEMES = ("udpin", "udpout", "udp", "udpbcast", "tcp", "tcpin")
-_LISTENING = ("udpin", "udp", "tcpin")
-
-
 def _check_mavlink_url(url: str) -> None:
     """A network endpoint's port must be one a socket can use (pymavlink would fail later,
     after the ready line, on the first send)."""
     scheme, sep, rest = url.strip().partition(":")
-    if not sep or scheme.lower() not in _NET_SCHEMES:
+    if not sep or scheme.lower() not in NET_KINDS:
         return  # a serial device or a pymavlink form checked when it is opened
     host, sep, port_text = rest.rpartition(":")
     if not sep or not host:
@@ -139,7 +136,7 @@ def _check_mavlink_url(url: str) -> None:
         port = int(port_text)
     except ValueError:
         raise UsageError(f"--mavlink {url!r}: port {port_text!r} is not a number") from None
-    lowest = 0 if scheme.lower() in _LISTENING else 1
+    lowest = 0 if scheme.lower() in LISTENING_KINDS else 1
     if not lowest <= port <= 65535:
         raise UsageError(f"--mavlink {url!r}: port {port} is not in {lowest}..65535")
 
