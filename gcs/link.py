@@ -32,15 +32,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs import signing
 from gcs.attitude_target import pack_attitude_target
-from gcs.link_endpoint import (
-    DEFAULT_SERIAL_BAUD,
-    GCS_COMPONENT_ID,
-    GCS_SYSTEM_ID,
-    Endpoint,
-    LinkError,
-    open_connection,
-    parse_endpoint,
-)
+from gcs.link_endpoint import GCS_COMPONENT_ID, GCS_SYSTEM_ID, open_connection
 from gcs.link_identity import AUTOPILOT_NAMES, VehicleIdentity  # noqa: F401 (re-export)
 from gcs.link_records import (
     LANDED_STATE_NAMES,
@@ -48,11 +40,13 @@ from gcs.link_records import (
     LinkCounters,
     PendingCommand,
     PendingParam,
-    StatusText,
     VehicleInfo,
     VehicleStatus,
     result_name,
 )
+from gcs.mavlink.endpoint import DEFAULT_SERIAL_BAUD, Endpoint, LinkError, parse_endpoint
+from gcs.mavlink.signing_key import parse_signing_key, validate_key
+from gcs.mavlink.status_text import StatusText
 from motion_capture import frames
 from vehicle_sim.mavlink_datagram import DatagramParser
 
@@ -124,7 +118,7 @@ class MavLink:
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         """`vehicle_sysid`: only a heartbeat of this system id selects the vehicle."""
-        key = signing.validate_key(signing_key) if signing_key is not None else None
+        key = validate_key(signing_key) if signing_key is not None else None
         self.counters = LinkCounters()
         self.notices: deque[StatusText] = deque(maxlen=50)  # the link's own warnings
         # Called with (now_s, text) for each notice (the station logs them as events).
@@ -461,10 +455,7 @@ class MavLink:
         self.status.landed_state = msg.landed_state
 
     def _on_statustext(self, msg: Any, now_s: float) -> None:
-        text = msg.text
-        if isinstance(text, bytes | bytearray):
-            text = text.decode("utf-8", "replace")
-        self.statustexts.append(StatusText(now_s, msg.severity, text.rstrip("\x00")))
+        self.statustexts.append(StatusText.heard(now_s, msg.severity, msg.text))
 
     # -- sending ----------------------------------------------------------------------------
 
@@ -853,18 +844,6 @@ class MavLink:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-parse_signing_key = signing.parse_signing_key
-
-
-def __getattr__(name: str) -> Any:
-    # EngageSequence lives in gcs.engage (which imports this module); re-export it lazily.
-    if name in ("EngageSequence", "EngageState"):
-        from gcs import engage
-
-        return getattr(engage, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 __all__ = [

@@ -35,7 +35,9 @@ from typing import Any
 from gcs.config_loader import ConfigError, build, read_toml
 from gcs.control.reference import Circle, Hover, SmoothStep
 from gcs.control.types import RefSample
-from gcs.scenarios import SCENARIO_NAMES, Knock, Scenario, full_laps, get_scenario
+from gcs.core.geofence import Geofence
+from gcs.core.knock import Knock
+from gcs.scenarios import SCENARIO_NAMES, Scenario, full_laps, get_scenario
 
 DEFAULT_MOVE_S = 4.0
 DEFAULT_TAIL_S = 10.0
@@ -201,7 +203,7 @@ FENCE_MARGIN_M = 0.1
 
 
 def mission_problem(
-    mission: Scenario, geofence: Any, *, floor_z_m: float = 0.0, landed_height_m: float = 0.15
+    mission: Scenario, geofence: Geofence, *, floor_z_m: float = 0.0, landed_height_m: float = 0.15
 ) -> str | None:
     """Why `mission` cannot be flown inside `geofence` above the floor, or None.
 
@@ -251,22 +253,3 @@ def knock_command_params(knock: Knock) -> list[tuple[float, ...]]:
         if abs(impulse_Ns) > 1e-12:
             out.append((impulse_Ns, float(index), 0.0, 0.0, 0.0, 0.0, 0.0))
     return out
-
-
-class KnockSchedule:
-    """Hands out each knock once, when the mission clock passes its time."""
-
-    def __init__(self, knocks: Sequence[Knock]) -> None:
-        self._knocks = sorted(knocks, key=lambda k: k.t_s)
-        self._next = 0
-
-    @property
-    def remaining(self) -> int:
-        return len(self._knocks) - self._next
-
-    def due(self, mission_time_s: float) -> list[Knock]:
-        out = []
-        while self._next < len(self._knocks) and self._knocks[self._next].t_s <= mission_time_s:
-            out.append(self._knocks[self._next])
-            self._next += 1
-        return out

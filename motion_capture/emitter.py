@@ -25,8 +25,8 @@ from typing import Any, Generic, Protocol, TypeVar
 
 import numpy as np
 
+from gcs.mavlink.endpoint import resolve_udp
 from motion_capture import frames
-from motion_capture.addresses import resolve_udp
 from motion_capture.vicon_udp import DEFAULT_PORT, ViconFrame, encode, object_from_pose
 
 Pose = tuple[Sequence[float], Sequence[float]]  # (pos_m, quat_wxyz) in W
@@ -35,7 +35,7 @@ DEFAULT_RATE_HZ = 100.0
 
 
 class PoseNoise(Protocol):
-    """Per-axis one-sigma noise (`vehicle_sim.profiles.NoiseProfile` has this shape)."""
+    """Per-axis one-sigma noise (`gcs.core.profiles.NoiseProfile` has this shape)."""
 
     pos_sigma_m: float
     rot_sigma_rad: float

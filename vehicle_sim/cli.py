@@ -22,48 +22,23 @@ import math
 import os
 import signal
 import sys
-import tomllib
 from collections.abc import Sequence
-from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
-from vehicle_sim.disturbances import parse_knock
-from vehicle_sim.profiles import parse_latency
-from vehicle_sim.signing import SigningKeyError, key_fingerprint, parse_signing_key
+from gcs.core.cli_toolkit import CliParser, UsageError, report_internal_error, report_usage
+from gcs.core.knock import parse_knock
+from gcs.core.profiles import parse_latency
+from gcs.mavlink.endpoint import LISTENING_KINDS, NET_KINDS
+from gcs.mavlink.signing_key import SigningKeyError, key_fingerprint, parse_signing_key
+from vehicle_sim.options_file import as_list, picker, read_options_file
 
 PROG = "flypend-sim"
-CONFIG_KEYS = (
-    "mavlink",
-    "mocap_out",
-    "start",
-    "autopilot",
-    "latency",
-    "noise_mm",
-    "seed",
-    "knock",
-    "signing_key",
-    "speed",
-    "max_catchup_ms",
-    "station_sysid",
-    "hil",
-    "frame",
-    "hil_timeout_s",
-)
 # What the bundled autopilot model needs and real firmware brings itself.
 NOT_WITH_HIL = ("autopilot", "signing_key", "max_catchup_ms", "station_sysid")
 
 
-class UsageError(Exception):
-    """A bad flag, value or configuration file: one line, exit 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:
-        raise UsageError(message)
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(
+    p = CliParser(
         prog=PROG,
         description="Quadrotor with an inverted pendulum that speaks MAVLink like a PX4 "
         "(or ArduPilot) vehicle and streams Vicon-format poses of itself.",
@@ -149,53 +124,11 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _read_config(path: str) -> dict[str, Any]:
-    try:
-        with Path(path).open("rb") as f:
-            table = tomllib.load(f)
-    except OSError as exc:
-        raise UsageError(f"cannot read config {path!r}: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise UsageError(f"config {path!r} is not valid TOML: {exc}") from None
-    except UnicodeDecodeError as exc:
-        raise UsageError(
-            f"config {path!r} is not a TOML text file (not UTF-8 at byte {exc.start})"
-        ) from None
-    for key in table:
-        if key not in CONFIG_KEYS:
-            raise UsageError(
-                f"config {path!r}: unknown key {key!r} (known: {', '.join(CONFIG_KEYS)})"
-            )
-    return table
-
-
-def _as_list(value: Any, key: str) -> list[str]:
-    if isinstance(value, str):
-        return [value]
-    if isinstance(value, list) and all(isinstance(v, str) for v in value):
-        return list(value)
-    raise UsageError(f"config key {key!r} must be a string or a list of strings")
-
-
-def _typed(value: Any, key: str, kind: type) -> Any:
-    if kind is float and isinstance(value, int | float) and not isinstance(value, bool):
-        return float(value)
-    if kind is int and isinstance(value, int) and not isinstance(value, bool):
-        return value
-    if kind is str and isinstance(value, str):
-        return value
-    raise UsageError(f"config key {key!r} must be a {kind.__name__}, got {value!r}")
-
-
-_NET_SCHEMES = ("udpin", "udpout", "udp", "udpbcast", "tcp", "tcpin")
-_LISTENING = ("udpin", "udp", "tcpin")
-
-
 def _check_mavlink_url(url: str) -> None:
     """A network endpoint's port must be one a socket can use (pymavlink would fail later,
     after the ready line, on the first send)."""
     scheme, sep, rest = url.strip().partition(":")
-    if not sep or scheme.lower() not in _NET_SCHEMES:
+    if not sep or scheme.lower() not in NET_KINDS:
         return  # a serial device or a pymavlink form checked when it is opened
     host, sep, port_text = rest.rpartition(":")
     if not sep or not host:
@@ -204,23 +137,9 @@ def _check_mavlink_url(url: str) -> None:
         port = int(port_text)
     except ValueError:
         raise UsageError(f"--mavlink {url!r}: port {port_text!r} is not a number") from None
-    lowest = 0 if scheme.lower() in _LISTENING else 1
+    lowest = 0 if scheme.lower() in LISTENING_KINDS else 1
     if not lowest <= port <= 65535:
         raise UsageError(f"--mavlink {url!r}: port {port} is not in {lowest}..65535")
-
-
-def _picker(args: argparse.Namespace, cfg: dict[str, Any]):
-    """`pick(name, kind, default)`: the flag, else the config key (typed), else the default."""
-
-    def pick(name: str, kind: type, default: Any) -> Any:
-        flag = getattr(args, name)
-        if flag is not None:
-            return flag
-        if name in cfg:
-            return _typed(cfg[name], name, kind)
-        return default
-
-    return pick
 
 
 def _stream_options(args: argparse.Namespace, cfg: dict[str, Any], pick, default_mocap_out):
@@ -229,7 +148,7 @@ def _stream_options(args: argparse.Namespace, cfg: dict[str, Any], pick, default
     if mocap_out == "off":
         mocap_out = None
     elif mocap_out is not None:
-        from motion_capture.addresses import parse_host_port
+        from gcs.mavlink.endpoint import parse_host_port
 
         try:
             parse_host_port(mocap_out)
@@ -242,7 +161,7 @@ def _stream_options(args: argparse.Namespace, cfg: dict[str, Any], pick, default
         latency = parse_latency(str(latency_value))
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    knock_texts = args.knock or (_as_list(cfg["knock"], "knock") if "knock" in cfg else [])
+    knock_texts = args.knock or (as_list(cfg["knock"], "knock") if "knock" in cfg else [])
     try:
         knocks = tuple(parse_knock(k) for k in knock_texts)
     except ValueError as exc:
@@ -252,20 +171,20 @@ def _stream_options(args: argparse.Namespace, cfg: dict[str, Any], pick, default
 
 def options_from_args(argv: Sequence[str] | None):
     """Parse flags (and `--config`) into `SimOptions`; UsageError for anything bad."""
-    from vehicle_sim.realtime import DEFAULT_MAVLINK, DEFAULT_MOCAP_OUT, SimOptions
+    from vehicle_sim.sim_options import DEFAULT_MAVLINK, DEFAULT_MOCAP_OUT, SimOptions
 
     args = build_parser().parse_args(argv)
-    cfg = _read_config(args.config) if args.config else {}
+    cfg = read_options_file(args.config) if args.config else {}
     if args.hil is not None or "hil" in cfg:
         return _hil_options(args, cfg)
     for name in ("frame", "hil_timeout_s"):
         if getattr(args, name) is not None or name in cfg:
             raise UsageError(f"--{name.replace('_', '-')} needs --hil")
 
-    pick = _picker(args, cfg)
+    pick = picker(args, cfg)
 
     mavlink = args.mavlink or (
-        _as_list(cfg["mavlink"], "mavlink") if "mavlink" in cfg else list(DEFAULT_MAVLINK)
+        as_list(cfg["mavlink"], "mavlink") if "mavlink" in cfg else list(DEFAULT_MAVLINK)
     )
     if "off" in mavlink:
         if len(mavlink) > 1:
@@ -314,7 +233,7 @@ def options_from_args(argv: Sequence[str] | None):
 
 def _hil_options(args: argparse.Namespace, cfg: dict[str, Any]):
     from vehicle_sim.hil.options import HilOptions, parse_hil_mode
-    from vehicle_sim.realtime import DEFAULT_MOCAP_OUT, PAPER_NOISE, PAPER_NOISE_MM
+    from vehicle_sim.sim_options import DEFAULT_MOCAP_OUT, PAPER_NOISE, PAPER_NOISE_MM
 
     for name in NOT_WITH_HIL:
         if getattr(args, name) is not None or name in cfg:
@@ -324,13 +243,13 @@ def _hil_options(args: argparse.Namespace, cfg: dict[str, Any]):
     if start != "ground":
         raise UsageError("--hil starts on the ground (the firmware arms and takes off)")
 
-    pick = _picker(args, cfg)
+    pick = picker(args, cfg)
 
     try:
         mode = parse_hil_mode(pick("hil", str, ""))
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    mavlink = args.mavlink or (_as_list(cfg["mavlink"], "mavlink") if "mavlink" in cfg else [])
+    mavlink = args.mavlink or (as_list(cfg["mavlink"], "mavlink") if "mavlink" in cfg else [])
     if mavlink == ["off"]:
         mavlink = []
     for url in mavlink:
@@ -340,7 +259,7 @@ def _hil_options(args: argparse.Namespace, cfg: dict[str, Any]):
     if not (math.isfinite(noise_mm) and 0.0 <= noise_mm <= 100.0):
         raise UsageError(f"--noise-mm must be 0..100, got {noise_mm!r}")
     scale = noise_mm / PAPER_NOISE_MM
-    from vehicle_sim.profiles import NoiseProfile
+    from gcs.core.profiles import NoiseProfile
 
     default_frame = "plus" if mode.name == "ardupilot-json" else "x"
     try:
@@ -366,7 +285,7 @@ def startup_line(options) -> str:
     signing = (
         "off" if options.signing_key is None else f"on(key {key_fingerprint(options.signing_key)})"
     )
-    knocks = ",".join(f"{k.t_s:g}:{k.impulse_Ns:g}:{k.axis}" for k in options.knocks) or "none"
+    knocks = ",".join(f"{k.t_s:g}:{k.impulse_Ns:g}:{k.axis_name}" for k in options.knocks) or "none"
     station = "any" if options.station_sysid is None else options.station_sysid
     return (
         f"{PROG} ready: autopilot={options.autopilot} sysid=1 compid=1 "
@@ -382,8 +301,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         options = options_from_args(argv)
     except UsageError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
+        return report_usage(PROG, exc)
 
     from vehicle_sim.hil.options import HilOptions
 
@@ -406,16 +324,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:  # bad connection strings, ports in use, unresolvable hosts
         for s, handler in previous.items():
             signal.signal(s, handler)
-        print(f"{PROG}: error: cannot open endpoints: {exc}".splitlines()[0], file=sys.stderr)
-        return 2
+        return report_usage(PROG, f"cannot open endpoints: {exc}")
     try:
         print(startup_line(options), flush=True)
         sim.run(lambda: stop["signal"] is not None)
     except Exception as exc:
-        if os.environ.get("FLYPEND_DEBUG"):
-            raise
-        print(f"{PROG}: internal error: {exc!r}".splitlines()[0], file=sys.stderr)
-        return 1
+        return report_internal_error(PROG, exc)
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)

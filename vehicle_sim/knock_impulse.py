@@ -7,9 +7,11 @@ command per axis, must carry the rest of the earlier one so no impulse is lost.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
-from vehicle_sim.disturbances import KNOCK_DURATION_S, axis_vector, check_impulse
+from gcs.core.knock import KNOCK_DURATION_S, axis_tuple, check_impulse
 
 TARGETS = ("pendulum", "vehicle")
 
@@ -36,9 +38,12 @@ class KnockApplier:
             return "knock refused: the pendulum is on its stand"
         return None
 
-    def apply(self, t_s: float, impulse_Ns: float, axis: str, target: str = "pendulum") -> None:
-        """Knock now (the caller has checked `refusal`)."""
-        impulse = axis_vector(axis) * impulse_Ns
+    def apply(
+        self, t_s: float, impulse_Ns: float, axis: str | Sequence[float], target: str = "pendulum"
+    ) -> None:
+        """Knock now along `axis` ("x", "y", "z" or a 3-vector; the caller has checked
+        `refusal`)."""
+        impulse = np.array(axis_tuple(axis)) * impulse_Ns
         active = self._active.get(target)
         if active is not None and t_s < active[0] + self.duration_s - 1e-9:
             remaining = (active[0] + self.duration_s - t_s) / self.duration_s

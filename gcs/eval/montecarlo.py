@@ -18,13 +18,13 @@ from typing import Any
 import numpy as np
 
 from gcs.config import FlypendConfig
+from gcs.core.profiles import NoiseProfile, parse_latency
 from gcs.eval.progress import Progress, parallel_map
 from gcs.eval.runner import RunSpec
 from gcs.eval.sweep_runs import ControlCase, Job, config_tau_hat_ms, resolve_tau_hat_s, run_job
 from gcs.metrics import METRIC_KEYS
 from gcs.scenarios import Scenario, get_scenario
 from vehicle_sim.params import PendulumParams, SimParams, VehicleParams
-from vehicle_sim.profiles import NoiseProfile, parse_latency
 
 
 @dataclass(frozen=True)

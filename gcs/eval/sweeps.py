@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from gcs.config import FlypendConfig
+from gcs.core.profiles import LatencyProfile, parse_latency
 from gcs.eval.find_max import bisect_max
 from gcs.eval.ideal_bound import ideal_bound
 from gcs.eval.montecarlo import (
@@ -41,7 +42,6 @@ from gcs.eval.sweep_runs import (
     write_csv,
 )
 from gcs.scenarios import get_scenario
-from vehicle_sim.profiles import LatencyProfile, parse_latency
 
 __all__ = [
     "CASE_NAMES",

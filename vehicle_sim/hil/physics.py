@@ -13,13 +13,13 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from gcs.core.knock import Knock, KnockSchedule, axis_name
 from motion_capture import frames
-from vehicle_sim.disturbances import Knock, KnockSchedule
 from vehicle_sim.hil.motor_model import MotorLayout, ThrustCurve
 from vehicle_sim.knock_impulse import KnockApplier
 from vehicle_sim.mocap_out import MocapOut
@@ -62,7 +62,7 @@ class HilPhysics:
         self.layout = layout
         self.curve = curve
         self.mocap = mocap
-        self.knocks = KnockSchedule(list(knocks))
+        self.knocks = KnockSchedule(knocks, t0_s=None)
         self._log = log
         self.sim = QuadPendulumSim(params)
         self.sim.reset((0.0, 0.0, 0.0), 0.0, 0.0, landed=True)
@@ -173,7 +173,7 @@ class HilPhysics:
                 self.stand_released_at_s = t
                 self.knocks.start(t)
                 self._log(f"sim: stand released the pendulum at t={t:.3f} s")
-        for knock in self.knocks.pop_due(t):
+        for knock in self.knocks.due(t):
             self._knock(knock)
         if self.mocap is not None:
             nxt = self.mocap.next_event_s()
@@ -190,14 +190,18 @@ class HilPhysics:
         if refusal is not None:
             self._log(f"sim: scheduled {refusal}")
 
-    def knock_now(self, impulse_Ns: float, axis: str, target: str = "pendulum") -> str | None:
+    def knock_now(
+        self, impulse_Ns: float, axis: str | Sequence[float], target: str = "pendulum"
+    ) -> str | None:
         """Knock at the current physics time; a one-line refusal when it cannot be taken."""
         refusal = self._knocker.refusal(impulse_Ns, target)
         if refusal is not None:
             return refusal
         self._knocker.apply(self.t_s, impulse_Ns, axis, target)
         self.knocks_delivered += 1
-        self._log(f"sim: knock {impulse_Ns:g} Ns along {axis} ({target}) at t={self.t_s:.3f} s")
+        self._log(
+            f"sim: knock {impulse_Ns:g} Ns along {axis_name(axis)} ({target}) at t={self.t_s:.3f} s"
+        )
         return None
 
 
