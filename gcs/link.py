@@ -31,7 +31,6 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs import signing
-from gcs.attitude_target import pack_attitude_target
 from gcs.link_endpoint import (
     DEFAULT_SERIAL_BAUD,
     GCS_COMPONENT_ID,
@@ -53,6 +52,12 @@ from gcs.link_records import (
     VehicleStatus,
     result_name,
 )
+from gcs.mavlink.setpoint import (
+    AttitudeTarget,
+    ThrustSemantics,
+    thrust_semantics_for,
+)
+from gcs.mavlink.setpoint import encode as encode_setpoint
 from motion_capture import frames
 from vehicle_sim.mavlink_datagram import DatagramParser
 
@@ -61,8 +66,6 @@ LINK_LOST_AFTER_S = 3.0
 # A set-point stream with a gap longer than this counts as broken (PX4 wants > 2 Hz).
 SETPOINT_STREAM_GAP_S = 0.5
 
-# SET_ATTITUDE_TARGET type_mask: ignore the three body rates -> attitude + thrust.
-ATTITUDE_THRUST_TYPE_MASK = 7
 
 # Datagrams from other addresses than the vehicle's are parsed at most at this rate (per
 # second, all such senders together, in bursts of at most OTHER_SENDERS_BURST), enough to
@@ -247,7 +250,7 @@ class MavLink:
     @property
     def thrust_field(self) -> str:
         """Which AttitudeCommand field goes into SET_ATTITUDE_TARGET.thrust."""
-        if self.vehicle is not None and self.vehicle.autopilot == "ardupilot":
+        if self.thrust_semantics is ThrustSemantics.LEVEL:
             return "thrust_norm_level"
         return "thrust_norm"
 
@@ -508,41 +511,36 @@ class MavLink:
             return 1, 1  # PX4's and ArduPilot's default ids
         return self.vehicle.system_id, self.vehicle.component_id
 
+    @property
+    def thrust_semantics(self) -> ThrustSemantics:
+        """How the vehicle reads SET_ATTITUDE_TARGET's thrust (PX4's until it is known)."""
+        vehicle = self.vehicle
+        return thrust_semantics_for(vehicle.autopilot if vehicle is not None else None)
+
     def send_attitude_target(self, cmd: AttitudeCommandLike) -> bool:
-        """SET_ATTITUDE_TARGET (mask 7): attitude in NED/FRD and the autopilot's thrust.
+        """`cmd` encoded in the vehicle's thrust semantics, sent (`send_setpoint`).
 
         Returns False (and counts `invalid_setpoints`) for a non-finite command, which is
         dropped rather than sent.
         """
-        thrust = float(getattr(cmd, self.thrust_field))
-        q = cmd.quat_wxyz
-        w, x, y, z = q.tolist() if isinstance(q, np.ndarray) else (float(v) for v in q)
-        norm = math.hypot(w, x, y, z)  # plain floats: this is the command path
-        if not (math.isfinite(thrust) and math.isfinite(norm) and norm > 0.0):
+        target = encode_setpoint(cmd, self.thrust_semantics)
+        if target is None:
             self.counters.invalid_setpoints += 1
             return False
-        if w < 0.0:
-            norm = -norm
-        thrust = min(1.0, max(0.0, thrust))
+        return self.send_setpoint(target)
+
+    def send_setpoint(self, target: AttitudeTarget) -> bool:
+        """SET_ATTITUDE_TARGET (mask 7) as encoded by `gcs.mavlink.setpoint`."""
         ts, tc = self._target()
-        # W/B -> NED/FRD is (w, x, -y, -z) (`frames.quat_w_to_ned`)
-        q_ned = (w / norm, x / norm, -y / norm, -z / norm)
         mav = self._mav
         if self.signed:
             mav.set_attitude_target_send(
-                self.time_boot_ms(), ts, tc, ATTITUDE_THRUST_TYPE_MASK, q_ned, 0.0, 0.0, 0.0, thrust
-            )
+                self.time_boot_ms(), ts, tc, target.type_mask, target.q_ned, 0.0, 0.0, 0.0,
+                target.thrust,
+            )  # fmt: skip
         else:  # the same bytes without pymavlink's per-message objects (`attitude_target.py`)
-            frame = pack_attitude_target(
-                mav.seq,
-                mav.srcSystem,
-                mav.srcComponent,
-                self.time_boot_ms(),
-                ts,
-                tc,
-                ATTITUDE_THRUST_TYPE_MASK,
-                q_ned,
-                thrust,
+            frame = target.frame(
+                mav.seq, mav.srcSystem, mav.srcComponent, self.time_boot_ms(), ts, tc
             )
             self._conn.write(frame)
             mav.seq = (mav.seq + 1) % 256
