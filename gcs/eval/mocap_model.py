@@ -1,11 +1,10 @@
-"""The motion-capture side of the lockstep loop: truth -> Vicon datagram -> Measurement.
+"""The motion-capture side of the lockstep loop: truth -> Vicon datagram -> decoded frame.
 
 Each camera frame samples both rigid bodies from the simulator's ground truth with the
 seeded noise of `motion_capture.emitter.MocapSampler`, goes through the real codec
 (`encode` / `decode`, millimetres and Vicon Euler angles) and arrives `latency_steps`
-physics steps later, where `motion_capture.pendulum.observe` turns it into what the
-controller sees. Time is counted in integer physics steps so that runs are exact and
-reproducible; the measurement is stamped with its arrival time, as the station does.
+physics steps later, as the decoded frame the station core (`gcs.station.core`) takes.
+Time is counted in integer physics steps so that runs are exact and reproducible.
 """
 
 from __future__ import annotations
@@ -13,18 +12,18 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 
-from gcs.control.types import Measurement
 from motion_capture.emitter import MocapSampler, poses_from_truth
-from motion_capture.pendulum import MocapConfig, observe
-from motion_capture.vicon_udp import decode, encode
+from motion_capture.pendulum import MocapConfig
+from motion_capture.vicon_udp import ViconFrame, decode, encode
 from vehicle_sim.profiles import NoiseProfile
 
 
 @dataclass(frozen=True)
 class Arrival:
-    """A measurement and the camera exposure it came from (for frame-age telemetry)."""
+    """A decoded frame, when it arrived and the camera exposure it came from."""
 
-    measurement: Measurement
+    frame: ViconFrame
+    arrived_step: int
     captured_step: int
 
 
@@ -68,22 +67,13 @@ class MocapModel:
         return self._in_flight[0][0] if self._in_flight else None
 
     def arrivals(self, step: int) -> list[Arrival]:
-        """The measurements that reach the station at or before `step`."""
+        """The frames that reach the station at or before `step`."""
         out = []
         queue = self._in_flight
         while queue and queue[0][0] <= step:
             arrive, captured, datagram = queue.popleft()
-            obs = observe(decode(datagram).objects, self.config)
-            if obs is None:
+            frame = decode(datagram)
+            if self.config.vehicle_object not in frame.objects:
                 self.frames_lost += 1
-                continue
-            meas = Measurement(
-                arrive * self.dt_s,
-                obs.pos_m,
-                obs.quat_wxyz,
-                obs.r_m,
-                obs.s_m,
-                pendulum_valid=obs.pendulum_seen,
-            )
-            out.append(Arrival(meas, captured))
+            out.append(Arrival(frame, arrive, captured))
         return out

@@ -5,11 +5,13 @@ runs in one `QuadPendulumSim.step(n)` call; the events are
 
 - a camera frame every `1 / station.mocap_rate_hz` (100 Hz): both bodies sampled from the
   truth with seeded noise, encoded as a Vicon datagram (`mocap_model.py`);
-- its arrival at the station `latency.mocap_s` later: decoded, `observe()`d, stamped with
-  the arrival time and given to the controller, which schedules its own loops from those
-  stamps; the scenario's reference is sampled at the same time;
-- the command link (`link_model.py`, `station.link_rate_hz`, 50 Hz) sending the newest
-  command, which reaches the vehicle `latency.link_s` later;
+- its arrival at the station `latency.mocap_s` later: decoded and stepped through the
+  station's own core (`gcs.station.core.StationCore`: stamping, the plausibility gate,
+  the supervisor, the reference, the command choice, the `station.link_rate_hz` rate gate
+  and the SET_ATTITUDE_TARGET encoding), started in the mission at time 0;
+- the command link (`link_model.py`) carrying the encoded set-point, which reaches the
+  vehicle `latency.link_s` later and is decoded there as the vehicle decodes it
+  (`vehicle_sim.setpoint`);
 - the scenario's knocks (`apply_impulse` on the pendulum's centre of mass);
 - with `host_pauses` (`host_pauses.py`), the station's pauses: no frame is read and no
   command written until each ends, then the newest frame that arrived meanwhile.
@@ -40,12 +42,17 @@ import numpy as np
 
 from gcs.config import FlypendConfig
 from gcs.control.config import ControllerConfig
+from gcs.control.protocol import CONTROLLERS, Controller
 from gcs.control.types import AttitudeCommand, Measurement
 from gcs.eval.host_pauses import HostPauses, PauseSchedule
 from gcs.eval.link_model import CommandLink
 from gcs.eval.mocap_model import MocapModel
+from gcs.mavlink.setpoint import ThrustSemantics
+from gcs.mavlink.setpoint import decode as decode_setpoint
 from gcs.metrics import FlightLog, Geofence, compute_metrics
 from gcs.scenarios import Scenario, get_scenario
+from gcs.station.core import StationCore
+from gcs.supervisor import LinkState
 from gcs.telemetry import Telemetry, TelemetryFrame
 from motion_capture import frames
 from vehicle_sim.params import SimParams
@@ -57,9 +64,14 @@ from vehicle_sim.profiles import (
     StartState,
     parse_latency,
 )
+from vehicle_sim.setpoint import Rejection, decode_set_attitude_target
 from vehicle_sim.vehicle import QuadPendulumSim
 
-CONTROLLERS = ("adrc", "lqr")
+# The simulated vehicle's link: always up, armed, in the station's control mode.
+_LINK_UP = LinkState(heartbeat_age_s=0.0, armed=True, engaged=True, in_control=True, landed=False)
+# The simulator's vehicle reads SET_ATTITUDE_TARGET's thrust as PX4 does.
+_SIM_SEMANTICS = ThrustSemantics.TILTED
+_TARGET_IDS = (1, 1)
 
 
 @dataclass
@@ -77,28 +89,18 @@ class RunResult:
         return {"scenario": self.scenario, "controller": self.controller, **self.metrics}
 
 
-def make_controller(kind: str, config: ControllerConfig) -> Any:
-    """A `CascadeADRC` or `LQRController` on `config` (its `controller` field set to kind)."""
-    if kind not in CONTROLLERS:
-        raise ValueError(f"unknown controller {kind!r} (known: {', '.join(CONTROLLERS)})")
-    config = dataclasses.replace(config, controller=kind)
-    if kind == "adrc":
-        from gcs.control.cascade import CascadeADRC
-
-        return CascadeADRC(config)
-    from gcs.control.lqr import LQRController
-
-    return LQRController(config)
-
-
 def controller_config(
     base: ControllerConfig,
+    kind: str | None = None,
     *,
     delay_comp: bool = True,
     tau_hat_s: float | None = None,
     hover_thrust_norm: float | None = None,
 ) -> ControllerConfig:
-    """`base` with the evaluator's overrides: compensation off, τ̂, hover-thrust estimate."""
+    """`base` with the evaluator's overrides: the controller kind, compensation off, τ̂,
+    hover-thrust estimate."""
+    if kind is not None and kind not in CONTROLLERS:
+        raise ValueError(f"unknown controller {kind!r} (known: {', '.join(CONTROLLERS)})")
     delay = base.delay
     if not delay_comp:
         delay = dataclasses.replace(delay, method="none")
@@ -107,7 +109,8 @@ def controller_config(
     altitude = base.altitude
     if hover_thrust_norm is not None:
         altitude = dataclasses.replace(altitude, hover_thrust_norm=float(hover_thrust_norm))
-    return dataclasses.replace(base, delay=delay, altitude=altitude)
+    controller = base.controller if kind is None else kind
+    return dataclasses.replace(base, controller=controller, delay=delay, altitude=altitude)
 
 
 def _as_flypend_config(config: FlypendConfig | ControllerConfig | None) -> FlypendConfig:
@@ -230,11 +233,13 @@ class Lockstep:
         flypend = _as_flypend_config(config)
         self.control = controller_config(
             flypend.control,
+            controller,
             delay_comp=delay_comp,
             tau_hat_s=tau_hat_s,
             hover_thrust_norm=hover_thrust_norm,
         )
-        self.ctrl = make_controller(controller, self.control)
+        flypend = dataclasses.replace(flypend, control=self.control)
+        self.core = StationCore(flypend, scenario, semantics=_SIM_SEMANTICS, airborne=True)
         station = flypend.station
         self.dt = dt = params.dt_s
         self.sim = QuadPendulumSim(params, seed=seed)
@@ -248,9 +253,8 @@ class Lockstep:
             seed=seed,
             drop_prob=mocap_drop_prob,
         )
-        self.link = CommandLink(
-            max(1, _steps(1.0 / station.link_rate_hz, dt)), _steps(self.profile.link_s, dt)
-        )
+        self.link = CommandLink(_steps(self.profile.link_s, dt))
+        self.setpoints_rejected = 0
         self.knocks = [(_steps(k.t_s, dt), k) for k in scenario.knocks]
         self.pauses = PauseSchedule(host_pauses, seed, dt) if host_pauses is not None else None
         self._held: Any | None = None
@@ -263,6 +267,15 @@ class Lockstep:
         self.stopped = False
         self.wall_s = 0.0
         self._events_done_at: int | None = None
+
+    @property
+    def ctrl(self) -> Controller:
+        """The station core's controller."""
+        return self.core.controller
+
+    @ctrl.setter
+    def ctrl(self, controller: Controller) -> None:
+        self.core.controller = controller
 
     @property
     def done(self) -> bool:
@@ -322,15 +335,14 @@ class Lockstep:
         )
 
     def _events(self) -> None:
-        step, sim, mocap, link, dt = self.step, self.sim, self.mocap, self.link, self.dt
+        step, sim, mocap, dt = self.step, self.sim, self.mocap, self.dt
         recorder = self.recorder
         while self.knocks and self.knocks[0][0] <= step:
             knock = self.knocks.pop(0)[1]
             sim.apply_impulse(knock.impulse_vec_Ns, knock.duration_s, target="pendulum")
             if recorder is not None:
                 recorder.event(step * dt, f"knock {knock.impulse_Ns:g} N·s along {knock.axis}")
-        for cmd in link.deliveries(step):
-            sim.set_attitude_target(cmd.quat_wxyz, cmd.thrust_norm)
+        self._deliver(step)
         truth = None
         if step >= mocap.next_capture_step:
             truth = sim.truth()
@@ -349,17 +361,27 @@ class Lockstep:
         for arrival in arrivals:
             truth = self._serve(step, arrival, truth)
         # a zero-latency link delivers in the same step
-        for cmd in link.deliveries(step):
-            sim.set_attitude_target(cmd.quat_wxyz, cmd.thrust_norm)
+        self._deliver(step)
+
+    def _deliver(self, step: int) -> None:
+        """The set-points that reach the vehicle now, decoded as the vehicle decodes them."""
+        for payload in self.link.deliveries(step):
+            setpoint = decode_set_attitude_target(decode_setpoint(payload))
+            if isinstance(setpoint, Rejection):
+                self.setpoints_rejected += 1
+                continue
+            self.sim.set_attitude_target(setpoint.quat_wxyz, setpoint.thrust)
 
     def _serve(self, step: int, arrival: Any, truth: Any) -> Any:
-        """The controller's turn for one measurement; returns the truth at `step`."""
-        sim, link, dt, recorder = self.sim, self.link, self.dt, self.recorder
-        meas = arrival.measurement
-        ref = self.scenario.reference.sample(meas.t_s)
-        cmd = self.ctrl.update(meas, ref)
-        link.offer(step, cmd)
-        self.ctrl.complete_sample()
+        """The station core's turn for one frame; returns the truth at `step`."""
+        sim, dt, recorder = self.sim, self.dt, self.recorder
+        out = self.core.step(arrival.frame, step * dt, _LINK_UP)
+        if out.setpoint is not None:
+            time_boot_ms = round(step * dt * 1e3)
+            self.link.send(step, out.setpoint.payload(time_boot_ms, *_TARGET_IDS))
+        meas, ref, cmd = out.measurement, out.reference, out.command
+        if meas is None or ref is None or cmd is None:
+            return truth  # a dropout: nothing measured, nothing logged
         if truth is None:
             truth = sim.truth()
         self.log.append(
