@@ -87,9 +87,9 @@ def _same_command(a: Any, b: Any) -> bool:
 def replay(recording: Recording, before_each: Callable[[], None] | None = None) -> np.ndarray:
     """Seconds per update of a fresh controller fed the recording; raises RuntimeError if
     any command differs from the recorded one."""
-    from gcs.eval.runner import make_controller
+    from gcs.control.protocol import make_controller
 
-    ctrl = make_controller(recording.controller, recording.config)
+    ctrl = make_controller(recording.config)
     calls = recording.calls
     clock = time.perf_counter
     times = np.empty(len(calls))

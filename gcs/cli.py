@@ -250,7 +250,6 @@ def run(argv: Sequence[str] | None = None) -> int:
         telemetry_sink=resolve_rerun(config.station.rerun, str(run_files.rrd)),
         signing_key=key,
         signing_key_text=args.signing_key,
-        no_pendulum=args.no_pendulum,
         sim=_sim_request(args) if args.sim else None,
         handle_signals=True,
     )

@@ -115,13 +115,13 @@ def test_the_fit_runs_after_the_command_and_the_caller_cannot_change_the_result(
     # `complete_sample`; a caller that never calls it gets it at the next `update`. Both
     # must command exactly the same: fly a closed loop at 80 ms (so the horizon moves)
     # and replay its measurements into a fresh controller without the call.
-    import gcs.eval.runner as runner
+    import gcs.station.core as core
 
-    make = runner.make_controller
+    make = core.make_controller
     flown = []
 
-    def recording(kind_: str, config: ControllerConfig):
-        ctrl = make(kind_, config)
+    def recording(config: ControllerConfig):
+        ctrl = make(config)
         update = ctrl.update
 
         def record(meas, ref):
@@ -133,11 +133,11 @@ def test_the_fit_runs_after_the_command_and_the_caller_cannot_change_the_result(
         recording.config = config
         return ctrl
 
-    monkeypatch.setattr(runner, "make_controller", recording)
+    monkeypatch.setattr(core, "make_controller", recording)
     result = run_scenario("hover", kind, "80", 0)
     assert result.metrics["balanced"] and len(flown) > 1000
 
-    replay = make(kind, recording.config)
+    replay = make(recording.config)
     horizons = []
     for meas, ref, sent in flown:
         cmd = replay.update(meas, ref)

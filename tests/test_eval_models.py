@@ -5,38 +5,23 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gcs.control.types import AttitudeCommand
 from gcs.eval.find_max import bisect_max
 from gcs.eval.link_model import CommandLink
 from gcs.eval.mocap_model import MocapModel
-from motion_capture.pendulum import MocapConfig
+from motion_capture.pendulum import MocapConfig, observe
 from vehicle_sim.profiles import NOISE_OFF, NOISE_PAPER
 from vehicle_sim.vehicle import QuadPendulumSim
 
 
-def _cmd(t: float) -> AttitudeCommand:
-    return AttitudeCommand(t, np.array([1.0, 0, 0, 0]), 0.0, 0.0, 0.0, 0.6, 0.6)
-
-
-def test_link_sends_at_most_one_command_per_period_and_delivers_after_latency():
-    link = CommandLink(period_steps=20, latency_steps=30)
-    sent = [step for step in range(0, 200, 10) if link.offer(step, _cmd(step * 1e-3))]
-    assert sent == list(range(0, 200, 20))
+def test_link_delivers_each_payload_after_the_latency_in_order():
+    link = CommandLink(latency_steps=30)
+    for step in range(0, 100, 20):
+        link.send(step, bytes([step]))
     assert link.deliveries(29) == []
-    (first,) = link.deliveries(30)
-    assert first.t_s == 0.0
+    assert link.deliveries(30) == [bytes([0])]
     assert link.next_delivery_step() == 50
-    assert [c.t_s for c in link.deliveries(1000)] == pytest.approx([s * 1e-3 for s in sent[1:]])
-
-
-def test_link_keeps_its_grid_and_reanchors_after_a_gap():
-    link = CommandLink(period_steps=20, latency_steps=0)
-    assert link.offer(5, _cmd(0))
-    assert not link.offer(15, _cmd(0))
-    assert link.offer(25, _cmd(0))  # grid 5, 25, 45 ...
-    assert link.offer(100, _cmd(0))  # after a gap: sends at once, new grid 100, 120
-    assert not link.offer(110, _cmd(0))
-    assert link.offer(120, _cmd(0))
+    assert link.deliveries(1000) == [bytes([s]) for s in range(20, 100, 20)]
+    assert link.sent == 5
 
 
 def test_mocap_measures_the_truth_through_the_codec_after_the_latency():
@@ -50,12 +35,12 @@ def test_mocap_measures_the_truth_through_the_codec_after_the_latency():
     assert model.next_capture_step == 10
     assert model.arrivals(9) == []
     (arrival,) = model.arrivals(10)
-    meas = arrival.measurement
-    assert meas.t_s == pytest.approx(0.010) and arrival.captured_step == 0
-    np.testing.assert_allclose(meas.pos_m, truth.pos_m, atol=1e-9)
-    assert meas.r_m == pytest.approx(truth.r_m, abs=1e-9)
-    assert meas.s_m == pytest.approx(truth.s_m, abs=1e-9)
-    assert meas.pendulum_valid
+    obs = observe(arrival.frame.objects, MocapConfig())
+    assert arrival.arrived_step == 10 and arrival.captured_step == 0
+    np.testing.assert_allclose(obs.pos_m, truth.pos_m, atol=1e-9)
+    assert obs.r_m == pytest.approx(truth.r_m, abs=1e-9)
+    assert obs.s_m == pytest.approx(truth.s_m, abs=1e-9)
+    assert obs.pendulum_seen
 
 
 def test_mocap_noise_is_seeded_and_of_the_profile_size():
@@ -70,7 +55,7 @@ def test_mocap_noise_is_seeded_and_of_the_profile_size():
         for k in range(400):
             model.capture(10 * k, truth)
             (arrival,) = model.arrivals(10 * k)
-            out.append(arrival.measurement.pos_m - truth.pos_m)
+            out.append(observe(arrival.frame.objects, MocapConfig()).pos_m - truth.pos_m)
         return np.array(out)
 
     a, b, c = errors(1), errors(1), errors(2)

@@ -11,6 +11,7 @@ from gcs.control.reference import Hover
 from gcs.eval.find_max import find_max_impulse, find_max_latency
 from gcs.eval.runner import Lockstep, RunSpec, run_many, run_scenario
 from gcs.metrics import METRIC_KEYS
+from gcs.mocap_gate import GateLimits
 from gcs.scenarios import Knock, Scenario
 from tests.test_telemetry import read_recording
 from vehicle_sim.profiles import NOISE_OFF
@@ -47,10 +48,12 @@ def test_adrc_hover_beats_the_papers_table_ii(adrc_hover):
 def test_log_is_the_truth_once_per_mocap_frame(adrc_hover):
     log = adrc_hover.log
     t = log.t_s
-    # the first frame arrives 10 ms after the first exposure; then one every 10 ms
-    assert t[0] == pytest.approx(0.010)
+    # the first frame arrives 10 ms after the first exposure, then one every 10 ms; the
+    # station's plausibility gate holds the first `acquire_frames` while it confirms the track
+    held = GateLimits().acquire_frames
+    assert t[0] == pytest.approx(0.010 * (1 + held))
     np.testing.assert_allclose(np.diff(t), 0.010, atol=1e-12)
-    assert len(log) == 3000
+    assert len(log) == 3000 - held
     np.testing.assert_array_equal(log.ref_pos_m, np.tile(HOVER_M, (len(log), 1)))
 
 

@@ -51,7 +51,11 @@ def _fly(
 ):
     config = load_config(_config_file(tmp_path))
 
-    config = with_overrides(config, station={"hover_thrust_norm": SimParams().hover_thrust_norm})
+    config = with_overrides(
+        config,
+        station={"hover_thrust_norm": SimParams().hover_thrust_norm},
+        control={"no_pendulum": no_pendulum},
+    )
     plan = FlightPlan(
         config=config,
         mission=load_mission(str(mission), duration_s),
@@ -60,7 +64,6 @@ def _fly(
         echo=None,
         wrap_mocap=wrap_mocap,
         on_start=on_start,
-        no_pendulum=no_pendulum,
         max_wall_s=120.0,
     )
     return fly(plan), plan.run_files
@@ -216,6 +219,7 @@ def test_busy_poll_flies_polling_awake_before_the_frames(tmp_path):
     config = with_overrides(
         load_config(_config_file(tmp_path, "busy_poll_ms = 4\n")),
         station={"hover_thrust_norm": SimParams().hover_thrust_norm},
+        control={"no_pendulum": True},
     )
     plan = FlightPlan(
         config=config,
@@ -224,7 +228,6 @@ def test_busy_poll_flies_polling_awake_before_the_frames(tmp_path):
         sim=SimRequest(seed=3),
         echo=None,
         on_start=lambda station, _sim: stations.append(station),
-        no_pendulum=True,
         max_wall_s=120.0,
     )
     result = fly(plan)
