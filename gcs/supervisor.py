@@ -212,10 +212,12 @@ class Supervisor:
             self._lean_rad = math.asin(min(1.0, lean))
 
     def start_in_mission(self, t_s: float) -> None:
-        """Begin in the mission at `t_s`, armed and in the air with the link up: the
-        lockstep evaluator's start (its vehicle hovers at the mission's start with the
-        pendulum up). The failsafes run from here as in any flight."""
+        """Begin in the mission at `t_s`, armed and in the air with the link up and both
+        bodies just seen: the lockstep evaluator's start (its vehicle hovers at the
+        mission's start with the pendulum up). The failsafes run from here as in any
+        flight."""
         self._t0_s = t_s
+        self._vehicle.last_s = self._pendulum.last_s = t_s
         self._link_seen = True
         self._link = LinkState(heartbeat_age_s=0.0, armed=True, engaged=True, in_control=True)
         self.phase = Phase.MISSION

@@ -240,6 +240,7 @@ class Lockstep:
         )
         flypend = dataclasses.replace(flypend, control=self.control)
         self.core = StationCore(flypend, scenario, semantics=_SIM_SEMANTICS, airborne=True)
+        self.core.start(0.0, _LINK_UP)
         station = flypend.station
         self.dt = dt = params.dt_s
         self.sim = QuadPendulumSim(params, seed=seed)

@@ -80,7 +80,9 @@ class GroundStation(FlightEnd):
         *,
         telemetry: Any | None = None,
         clock: Callable[[], float] = time.monotonic,
+        core: StationCore | None = None,
     ) -> None:
+        """`core`: the station core to fly (default: one on the settings, from preflight)."""
         self.settings = settings
         cfg = settings.config
         self.config = cfg
@@ -88,7 +90,7 @@ class GroundStation(FlightEnd):
         self.mocap = mocap
         self.clock = clock
         self.mission = settings.mission
-        self.core = StationCore(cfg, self.mission, semantics=link.thrust_semantics)
+        self.core = core or StationCore(cfg, self.mission, semantics=link.thrust_semantics)
         self.supervisor = self.core.supervisor
         self.require_pendulum = self.core.require_pendulum
         self.gate = self.core.gate
