@@ -26,13 +26,12 @@ import re
 from enum import StrEnum
 from typing import TYPE_CHECKING
 
-from gcs.link import (
+from gcs.link_records import PendingCommand, PendingParam
+from gcs.station.link_commands import (
     ARDUCOPTER_MODE_GUIDED_NOGPS,
     GUID_OPTIONS_THRUST_BIT,
     MAV_RESULT_TEMPORARILY_REJECTED,
     PX4_MAIN_MODE_OFFBOARD,
-    PendingCommand,
-    PendingParam,
 )
 
 if TYPE_CHECKING:

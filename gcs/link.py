@@ -15,18 +15,15 @@ from __future__ import annotations
 
 import contextlib
 import io
-import math
 import os
-import struct
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 os.environ["MAVLINK20"] = "1"  # before pymavlink.mavutil is imported, or signing breaks
 
-import numpy as np
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -53,66 +50,34 @@ from gcs.link_records import (
     result_name,
 )
 from gcs.mavlink.setpoint import (
-    AttitudeTarget,
     ThrustSemantics,
-    thrust_semantics_for,
 )
-from gcs.mavlink.setpoint import encode as encode_setpoint
-from motion_capture import frames
+from gcs.station.link_commands import (  # noqa: F401 (the link's constants, re-exported)
+    ARDUCOPTER_MODE_GUIDED_NOGPS,
+    ARDUCOPTER_MODE_LAND,
+    GUID_OPTIONS_THRUST_BIT,
+    MAV_RESULT_IN_PROGRESS,
+    MAV_RESULT_TEMPORARILY_REJECTED,
+    PX4_MAIN_MODE_OFFBOARD,
+    LinkCommands,
+)
+from gcs.station.link_reading import (  # noqa: F401 (the link's constants, re-exported)
+    HEARTBEAT_PERIOD_S,
+    LINK_LOST_AFTER_S,
+    MAX_DATAGRAMS_PER_POLL,
+    OTHER_SENDERS_BURST,
+    OTHER_SENDERS_RATE_HZ,
+    SETPOINT_STREAM_GAP_S,
+    UDP_MAX_DATAGRAM_BYTES,
+    LinkReading,
+)
+from gcs.station.link_sending import AttitudeCommandLike, LinkSending  # noqa: F401
 from vehicle_sim.mavlink_datagram import DatagramParser
-
-HEARTBEAT_PERIOD_S = 1.0
-LINK_LOST_AFTER_S = 3.0
-# A set-point stream with a gap longer than this counts as broken (PX4 wants > 2 Hz).
-SETPOINT_STREAM_GAP_S = 0.5
-
-
-# Datagrams from other addresses than the vehicle's are parsed at most at this rate (per
-# second, all such senders together, in bursts of at most OTHER_SENDERS_BURST), enough to
-# count and report who they are; the rest are counted and dropped unread. Parsing costs
-# 5-80 us a datagram: the cap keeps a flood's share of a poll under ~2 ms.
-OTHER_SENDERS_RATE_HZ = 200.0
-OTHER_SENDERS_BURST = 20.0
-# Datagrams read per poll, at most: a flood cannot stall the loop.
-MAX_DATAGRAMS_PER_POLL = 256
-UDP_MAX_DATAGRAM_BYTES = 65535
-
-PX4_MAIN_MODE_OFFBOARD = 6
-ARDUCOPTER_MODE_GUIDED_NOGPS = 20
-ARDUCOPTER_MODE_LAND = 9
-# ArduPilot GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET's thrust is thrust, not a climb rate.
-GUID_OPTIONS_THRUST_BIT = 8
-PX4_FORCE_ARM_MAGIC = 21196
-ARDUPILOT_FORCE_ARM_MAGIC = 2989
-
-MAV_RESULT_TEMPORARILY_REJECTED = mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
-MAV_RESULT_IN_PROGRESS = mavlink2.MAV_RESULT_IN_PROGRESS
-
-# struct codes of integer parameter types, for PX4's bytewise encoding into the float.
-_INT_PARAM_CODES = {
-    mavlink2.MAV_PARAM_TYPE_UINT8: "<B",
-    mavlink2.MAV_PARAM_TYPE_INT8: "<b",
-    mavlink2.MAV_PARAM_TYPE_UINT16: "<H",
-    mavlink2.MAV_PARAM_TYPE_INT16: "<h",
-    mavlink2.MAV_PARAM_TYPE_UINT32: "<I",
-    mavlink2.MAV_PARAM_TYPE_INT32: "<i",
-}
-_NAN21 = [math.nan] + [0.0] * 20
-
-
-class AttitudeCommandLike(Protocol):
-    """What `send_attitude_target` reads from `gcs.control.types.AttitudeCommand`."""
-
-    t_s: float
-    quat_wxyz: Any
-    thrust_norm: float
-    thrust_norm_level: float
-
 
 # --- The link ------------------------------------------------------------------------------
 
 
-class MavLink:
+class MavLink(LinkReading, LinkSending, LinkCommands):
     """MAVLink 2 link of the ground station (system 255, component 190)."""
 
     def __init__(
@@ -295,524 +260,6 @@ class MavLink:
             self._advance_pending(now_s)
         return n_read
 
-    def _read_stream(self, now_s: float) -> int:
-        """A byte stream (serial, TCP): frames may span reads, pymavlink keeps the buffer."""
-        n_read = 0
-        recv = self._conn.recv
-        parse = self._mav.parse_buffer
-        for _ in range(256):  # bounded: a flood cannot stall the loop
-            try:
-                data = recv(4096) if self._stream else recv()
-            except OSError:
-                data = b""
-            if not data:
-                break
-            try:
-                msgs = parse(data)
-            except Exception:  # robust parsing returns BAD_DATA; anything else is still bad
-                self._datagrams.reset()
-                self.counters.bad_data += 1
-                continue
-            if msgs:
-                for msg in msgs:
-                    self._dispatch(msg, now_s, None)
-                n_read += len(msgs)
-        return n_read
-
-    def _read_datagrams(self, now_s: float) -> int:
-        """UDP: each datagram parsed on its own (`vehicle_sim.mavlink_datagram`), by sender.
-
-        Once the vehicle's address is known, datagrams from other addresses are read at
-        most at OTHER_SENDERS_RATE_HZ (to count and report who they are) and otherwise
-        dropped unread, so a flood costs a recvfrom each and never reaches the parser.
-        """
-        udp = self._udp
-        sock = udp.port
-        counters = self.counters
-        parse = self._datagrams.parse
-        n_read = 0
-        for _ in range(MAX_DATAGRAMS_PER_POLL):
-            try:
-                data, address = sock.recvfrom(UDP_MAX_DATAGRAM_BYTES)
-            except OSError:  # EAGAIN: nothing pending; ECONNREFUSED: no peer listening yet
-                break
-            counters.datagrams += 1
-            vehicle_address = self.identity.address
-            if vehicle_address is not None and address != vehicle_address:
-                counters.other_senders += 1
-                if not self._take_other_budget(now_s):
-                    counters.other_senders_dropped += 1
-                    continue
-            result = parse(data)
-            if result.truncated:
-                counters.truncated += 1
-            counters.bad_data += result.parse_errors
-            valid = False
-            for msg in result.messages:
-                if self._dispatch(msg, now_s, address):
-                    valid = True
-            n_read += len(result.messages)
-            if valid and udp.udp_server and self.identity.address is None:
-                udp.clients.add(address)  # replies go to whoever speaks MAVLink, until locked
-                udp.clients_last_alive[address] = time.time()
-        return n_read
-
-    def _take_other_budget(self, now_s: float) -> bool:
-        last = self._other_budget_s
-        self._other_budget_s = now_s
-        if last is not None and now_s > last:
-            self._other_budget = min(
-                OTHER_SENDERS_BURST, self._other_budget + (now_s - last) * OTHER_SENDERS_RATE_HZ
-            )
-        if self._other_budget >= 1.0:
-            self._other_budget -= 1.0
-            return True
-        return False
-
-    def _on_vehicle_address(self, address: tuple[Any, ...] | None) -> None:
-        """Send only to the vehicle from now on (pymavlink sends to every sender)."""
-        udp = self._udp
-        if udp is None or address is None:
-            return
-        if udp.udp_server:
-            udp.clients.clear()
-            udp.clients.add(address)
-            udp.clients_last_alive = {address: time.time()}
-        elif udp.broadcast:
-            udp.last_address = address
-
-    def _notice(self, now_s: float, text: str) -> None:
-        self.notices.append(StatusText(now_s, mavlink2.MAV_SEVERITY_WARNING, text))
-        if self.on_notice is not None:
-            self.on_notice(now_s, text)
-
-    def _heartbeat_tick(self, now_s: float) -> None:
-        self._next_heartbeat_s = (
-            now_s + HEARTBEAT_PERIOD_S
-            if self._next_heartbeat_s is None or now_s - self._next_heartbeat_s > HEARTBEAT_PERIOD_S
-            else self._next_heartbeat_s + HEARTBEAT_PERIOD_S
-        )
-        if self.signed:
-            # Keep the signing clock near wall time (it otherwise advances one tick a packet).
-            sign = self._mav.signing
-            sign.timestamp = max(sign.timestamp, signing.wall_timestamp_10us())
-        self._mav.heartbeat_send(
-            mavlink2.MAV_TYPE_GCS,
-            mavlink2.MAV_AUTOPILOT_INVALID,
-            0,
-            0,
-            mavlink2.MAV_STATE_ACTIVE,
-        )
-        self.counters.heartbeats_sent += 1
-        if self._tlog is not None:
-            try:
-                self._tlog.flush()
-            except OSError as exc:
-                self._tlog_failed(exc)
-
-    def _dispatch(self, msg: Any, now_s: float, address: tuple[Any, ...] | None) -> bool:
-        """Handle one parsed item; True if it was a well-formed message (from anyone)."""
-        mtype = msg.get_type()
-        if mtype == "BAD_DATA":
-            if msg.reason == "Invalid signature":
-                self.counters.signing_rejects += 1
-            else:
-                self.counters.bad_data += 1
-            return False
-        self.counters.received += 1
-        if self._tlog is not None:
-            self._write_tlog(msg.get_msgbuf())
-        if msg.get_msgId() < 0:  # MAVLink_unknown
-            self.counters.unknown += 1
-            return True
-        identity = self.identity
-        if mtype == "RADIO_STATUS":  # from the radio (its own ids), not the vehicle
-            if address is None or identity.address in (None, address):
-                self.messages[mtype] = msg
-            return True
-        old_address = identity.address
-        if not identity.admit(msg, mtype, address, now_s, self.status):
-            return True
-        if identity.address != old_address:
-            self._on_vehicle_address(identity.address)
-        handler = self._handlers.get(mtype)
-        if handler is not None:
-            handler(msg, now_s)
-        self.messages[mtype] = msg
-        listeners = self._listeners.get(mtype)
-        if listeners:
-            for callback in listeners:
-                callback(msg)
-        return True
-
-    def _on_heartbeat(self, msg: Any, now_s: float) -> None:
-        st = self.status
-        st.last_heartbeat_s = now_s
-        st.link_lost = False
-        st.base_mode = msg.base_mode
-        st.custom_mode = msg.custom_mode
-        st.system_status = msg.system_status
-        st.armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
-        st.mode = mavutil.mode_string_v10(msg)
-
-    def _on_sys_status(self, msg: Any, now_s: float) -> None:
-        bit = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
-        if msg.onboard_control_sensors_present & bit:
-            self.status.prearm_ok = bool(msg.onboard_control_sensors_health & bit)
-
-    def _on_extended_sys_state(self, msg: Any, now_s: float) -> None:
-        self.status.landed_state = msg.landed_state
-
-    def _on_statustext(self, msg: Any, now_s: float) -> None:
-        text = msg.text
-        if isinstance(text, bytes | bytearray):
-            text = text.decode("utf-8", "replace")
-        self.statustexts.append(StatusText(now_s, msg.severity, text.rstrip("\x00")))
-
-    # -- sending ----------------------------------------------------------------------------
-
-    def _on_sent(self, msg: Any) -> None:
-        self.counters.sent += 1
-        if self._tlog is not None:
-            self._write_tlog(msg.get_msgbuf())
-
-    def _write_tlog(self, frame: bytes | bytearray) -> None:
-        if self._tlog_setpoints:
-            self._flush_setpoint_tlog()
-        usec = int(time.time() * 1.0e6) & ~3
-        try:
-            self._tlog.write(struct.pack(">Q", usec) + bytes(frame))  # type: ignore[union-attr]
-        except (OSError, AttributeError) as exc:  # AttributeError: it failed just before
-            self._tlog_failed(exc)
-
-    def _flush_setpoint_tlog(self) -> None:
-        """Write the set-points sent since the last tlog write (stamped when sent)."""
-        pending, self._tlog_setpoints = self._tlog_setpoints, []
-        try:
-            write = self._tlog.write  # type: ignore[union-attr]
-            for sent_s, frame in pending:
-                write(struct.pack(">Q", int(sent_s * 1.0e6) & ~3) + frame)
-        except (OSError, AttributeError) as exc:
-            self._tlog_failed(exc)
-
-    def _tlog_failed(self, exc: Exception) -> None:
-        """A tlog write failed (a full disk): the tlog stops there, the link goes on.
-        `tlog_error` tells the station, which warns and reports the file incomplete."""
-        if isinstance(exc, OSError) and self.tlog_error is None:
-            self.tlog_error = f"{self.tlog_path}: {exc.strerror or exc}"
-        tlog, self._tlog = self._tlog, None
-        self._tlog_setpoints = []
-        if tlog is not None:
-            with contextlib.suppress(OSError):
-                tlog.close()
-
-    def _target(self) -> tuple[int, int]:
-        if self.vehicle is None:
-            return 1, 1  # PX4's and ArduPilot's default ids
-        return self.vehicle.system_id, self.vehicle.component_id
-
-    @property
-    def thrust_semantics(self) -> ThrustSemantics:
-        """How the vehicle reads SET_ATTITUDE_TARGET's thrust (PX4's until it is known)."""
-        vehicle = self.vehicle
-        return thrust_semantics_for(vehicle.autopilot if vehicle is not None else None)
-
-    def send_attitude_target(self, cmd: AttitudeCommandLike) -> bool:
-        """`cmd` encoded in the vehicle's thrust semantics, sent (`send_setpoint`).
-
-        Returns False (and counts `invalid_setpoints`) for a non-finite command, which is
-        dropped rather than sent.
-        """
-        target = encode_setpoint(cmd, self.thrust_semantics)
-        if target is None:
-            self.counters.invalid_setpoints += 1
-            return False
-        return self.send_setpoint(target)
-
-    def send_setpoint(self, target: AttitudeTarget) -> bool:
-        """SET_ATTITUDE_TARGET (mask 7) as encoded by `gcs.mavlink.setpoint`."""
-        ts, tc = self._target()
-        mav = self._mav
-        if self.signed:
-            mav.set_attitude_target_send(
-                self.time_boot_ms(), ts, tc, target.type_mask, target.q_ned, 0.0, 0.0, 0.0,
-                target.thrust,
-            )  # fmt: skip
-        else:  # the same bytes without pymavlink's per-message objects (`attitude_target.py`)
-            frame = target.frame(
-                mav.seq, mav.srcSystem, mav.srcComponent, self.time_boot_ms(), ts, tc
-            )
-            self._conn.write(frame)
-            mav.seq = (mav.seq + 1) % 256
-            mav.total_packets_sent += 1
-            mav.total_bytes_sent += len(frame)
-            self.counters.sent += 1
-            if self._tlog is not None:  # written at the next poll, off the command path
-                self._tlog_setpoints.append((time.time(), frame))
-        self.counters.setpoints_sent += 1
-        self._setpoints_since_poll += 1
-        return True
-
-    def setpoint_stream_s(self, now_s: float) -> float:
-        """How long set-points have been streaming without a gap (0 if not streaming)."""
-        if self._stream_start_s is None or self._stream_last_s is None:
-            return 0.0
-        if now_s - self._stream_last_s > SETPOINT_STREAM_GAP_S:
-            return 0.0
-        return now_s - self._stream_start_s
-
-    def send_odometry(
-        self,
-        pos_m: Sequence[float],
-        quat_wxyz: Sequence[float],
-        vel_m_s: Sequence[float] | None = None,
-    ) -> bool:
-        """Forward a mocap pose (W/B) as ODOMETRY for the vehicle's estimator.
-
-        Pose frame LOCAL_FRD: W has an arbitrary heading, so after the NED flip it is an
-        earth-fixed FRD frame. Velocity frame BODY_FRD, the one both PX4 (all versions)
-        and ArduPilot accept: the world velocity, if given, is rotated into the body;
-        otherwise NaN (unknown). A non-finite pose is dropped (False, counted in
-        `invalid_odometry`).
-        """
-        p = frames.w_to_ned(pos_m)
-        q_w = np.asarray(quat_wxyz, dtype=float)
-        norm2 = float(q_w @ q_w)
-        if not (np.isfinite(p).all() and math.isfinite(norm2) and norm2 > 0.0):
-            self.counters.invalid_odometry += 1
-            return False
-        q_w = frames.quat_normalize(q_w)
-        q = frames.quat_w_to_ned(q_w)
-        if vel_m_s is None:
-            v = np.full(3, math.nan)
-        else:  # v_B = R(q)^T v_W, then B -> FRD
-            v = frames.w_to_ned(frames.rotate(frames.quat_conj(q_w), vel_m_s))
-        usec = int((self._clock() - self._t0_s) * 1.0e6)
-        self._mav.odometry_send(
-            usec,
-            mavlink2.MAV_FRAME_LOCAL_FRD,
-            mavlink2.MAV_FRAME_BODY_FRD,
-            float(p[0]),
-            float(p[1]),
-            float(p[2]),
-            [float(x) for x in q],
-            float(v[0]),
-            float(v[1]),
-            float(v[2]),
-            math.nan,
-            math.nan,
-            math.nan,
-            _NAN21,
-            _NAN21,
-            0,
-            mavlink2.MAV_ESTIMATOR_TYPE_VISION,
-        )
-        return True
-
-    # -- commands -------------------------------------------------------------------------
-
-    def command_long(
-        self,
-        cmd: int,
-        params: Sequence[float] = (),
-        timeout_s: float = 1.0,
-        retries: int = 3,
-    ) -> PendingCommand:
-        """Send COMMAND_LONG now; `poll` retries it (confirmation 1, 2...) until ACKed."""
-        values = tuple(float(p) for p in params) + (0.0,) * (7 - len(params))
-        if len(values) != 7:
-            raise ValueError(f"COMMAND_LONG takes at most 7 params, got {len(params)}")
-        pending = PendingCommand(command=cmd, params=values, timeout_s=timeout_s, retries=retries)
-        self._commands.append(pending)
-        self._send_command(pending, confirmation=0)
-        return pending
-
-    def _send_command(self, pending: PendingCommand, confirmation: int) -> None:
-        ts, tc = self._target()
-        self._mav.command_long_send(ts, tc, pending.command, confirmation & 0xFF, *pending.params)
-
-    def _on_command_ack(self, msg: Any, now_s: float) -> None:
-        if msg.target_system not in (0, GCS_SYSTEM_ID) or msg.target_component not in (
-            0,
-            GCS_COMPONENT_ID,
-        ):
-            return  # the answer to another ground station's command
-        pending = next((c for c in self._commands if c.command == msg.command), None)
-        if pending is None:
-            return
-        if msg.result == MAV_RESULT_IN_PROGRESS:
-            pending.progress = msg.progress
-            pending.deadline_s = now_s + pending.timeout_s
-            return
-        pending.result = msg.result
-        pending.done = True
-        self._commands.remove(pending)
-
-    def arm(self, force: bool = False) -> PendingCommand:
-        return self.command_long(
-            mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, self._force_magic() if force else 0.0)
-        )
-
-    def disarm(self, force: bool = False) -> PendingCommand:
-        return self.command_long(
-            mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, self._force_magic() if force else 0.0)
-        )
-
-    def _force_magic(self) -> float:
-        if self.vehicle is not None and self.vehicle.autopilot == "ardupilot":
-            return float(ARDUPILOT_FORCE_ARM_MAGIC)
-        return float(PX4_FORCE_ARM_MAGIC)
-
-    def set_mode(self, custom_mode: int, custom_sub_mode: int = 0) -> PendingCommand:
-        """MAV_CMD_DO_SET_MODE with base mode CUSTOM_MODE_ENABLED."""
-        return self.command_long(
-            mavlink2.MAV_CMD_DO_SET_MODE,
-            (mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode, custom_sub_mode),
-        )
-
-    def set_mode_offboard(self) -> PendingCommand:
-        """PX4 OFFBOARD: DO_SET_MODE param1 1, param2 6."""
-        return self.set_mode(PX4_MAIN_MODE_OFFBOARD)
-
-    def set_mode_guided_nogps(self) -> PendingCommand:
-        """ArduCopter GUIDED_NOGPS: DO_SET_MODE param1 1, param2 20."""
-        return self.set_mode(ARDUCOPTER_MODE_GUIDED_NOGPS)
-
-    def land(self) -> PendingCommand:
-        """Hand the landing to the autopilot: PX4 NAV_LAND (21), ArduCopter LAND mode."""
-        if self.vehicle is not None and self.vehicle.autopilot == "ardupilot":
-            return self.set_mode(ARDUCOPTER_MODE_LAND)
-        nan = math.nan
-        return self.command_long(mavlink2.MAV_CMD_NAV_LAND, (0, 0, 0, nan, nan, nan, nan))
-
-    def set_message_interval(self, msg_id: int, rate_hz: float) -> PendingCommand:
-        """Ask the vehicle to stream a message (MAV_CMD_SET_MESSAGE_INTERVAL); 0 Hz stops it."""
-        interval_us = -1.0 if rate_hz <= 0.0 else 1.0e6 / rate_hz
-        return self.command_long(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us))
-
-    @property
-    def in_offboard(self) -> bool:
-        return self.status.custom_mode >> 16 & 0xFF == PX4_MAIN_MODE_OFFBOARD
-
-    # -- parameters -----------------------------------------------------------------------
-
-    def request_param(self, name: str, timeout_s: float = 1.0, retries: int = 3) -> PendingParam:
-        """PARAM_REQUEST_READ; done when the matching PARAM_VALUE arrives."""
-        pending = PendingParam(
-            name=name,
-            requested=None,
-            param_type=self.param_types.get(name, mavlink2.MAV_PARAM_TYPE_REAL32),
-            timeout_s=timeout_s,
-            retries=retries,
-        )
-        self._start_param_op(pending)
-        return pending
-
-    def set_param(
-        self,
-        name: str,
-        value: float,
-        param_type: int | None = None,
-        timeout_s: float = 1.0,
-        retries: int = 3,
-    ) -> PendingParam:
-        """PARAM_SET; done when PARAM_VALUE echoes it (`accepted` if the value matches).
-
-        `param_type` defaults to the type the vehicle reported for this name (read it first
-        for integer parameters), else REAL32.
-        """
-        if param_type is None:
-            param_type = self.param_types.get(name, mavlink2.MAV_PARAM_TYPE_REAL32)
-        pending = PendingParam(
-            name=name,
-            requested=float(value),
-            param_type=param_type,
-            timeout_s=timeout_s,
-            retries=retries,
-        )
-        self._start_param_op(pending)
-        return pending
-
-    def _start_param_op(self, pending: PendingParam) -> None:
-        if len(pending.name.encode("ascii")) > 16:
-            raise ValueError(f"parameter name {pending.name!r} is longer than 16 characters")
-        previous = self._param_ops.get(pending.name)
-        if previous is not None:
-            previous.done = True
-        self._param_ops[pending.name] = pending
-        self._send_param_op(pending)
-
-    def _send_param_op(self, pending: PendingParam) -> None:
-        ts, tc = self._target()
-        name = pending.name.encode("ascii")
-        if pending.requested is None:
-            self._mav.param_request_read_send(ts, tc, name, -1)
-        else:
-            wire = self._encode_param(pending.requested, pending.param_type)
-            self._mav.param_set_send(ts, tc, name, wire, pending.param_type)
-
-    def _bytewise_params(self) -> bool:
-        # PX4 puts integer parameters bit-for-bit into the float; ArduPilot casts them.
-        return self.vehicle is None or self.vehicle.autopilot != "ardupilot"
-
-    def _encode_param(self, value: float, param_type: int) -> float:
-        code = _INT_PARAM_CODES.get(param_type)
-        if code is None or not self._bytewise_params():
-            return float(value)
-        return struct.unpack("<f", struct.pack(code, int(value)).ljust(4, b"\0"))[0]
-
-    def _decode_param(self, wire: float, param_type: int) -> float:
-        code = _INT_PARAM_CODES.get(param_type)
-        if code is None or not self._bytewise_params():
-            return float(wire)
-        raw = struct.pack("<f", wire)
-        return float(struct.unpack(code, raw[: struct.calcsize(code)])[0])
-
-    def _on_param_value(self, msg: Any, now_s: float) -> None:
-        name = msg.param_id
-        if isinstance(name, bytes | bytearray):
-            name = name.decode("ascii", "replace")
-        name = name.rstrip("\x00")
-        value = self._decode_param(msg.param_value, msg.param_type)
-        self.params[name] = value
-        self.param_types[name] = msg.param_type
-        pending = self._param_ops.pop(name, None)
-        if pending is not None:
-            pending.value = value
-            pending.done = True
-
-    # -- retries and timeouts ---------------------------------------------------------------
-
-    def _advance_pending(self, now_s: float) -> None:
-        for pending in list(self._commands):
-            if pending.deadline_s is None:
-                pending.deadline_s = now_s + pending.timeout_s
-            elif now_s >= pending.deadline_s:
-                if pending.attempts <= pending.retries:
-                    self._send_command(pending, confirmation=pending.attempts)
-                    pending.attempts += 1
-                    pending.deadline_s = now_s + pending.timeout_s
-                    self.counters.command_retries += 1
-                else:
-                    pending.done = True
-                    pending.timed_out = True
-                    self.counters.command_timeouts += 1
-                    self._commands.remove(pending)
-        for name, op in list(self._param_ops.items()):
-            if op.deadline_s is None:
-                op.deadline_s = now_s + op.timeout_s
-            elif now_s >= op.deadline_s:
-                if op.attempts <= op.retries:
-                    self._send_param_op(op)
-                    op.attempts += 1
-                    op.deadline_s = now_s + op.timeout_s
-                    self.counters.param_retries += 1
-                else:
-                    op.done = True
-                    op.timed_out = True
-                    self.counters.param_timeouts += 1
-                    del self._param_ops[name]
-
     # -- shutdown ---------------------------------------------------------------------------
 
     def _on_tcp_closed(self) -> None:
@@ -854,15 +301,6 @@ class MavLink:
 
 
 parse_signing_key = signing.parse_signing_key
-
-
-def __getattr__(name: str) -> Any:
-    # EngageSequence lives in gcs.engage (which imports this module); re-export it lazily.
-    if name in ("EngageSequence", "EngageState"):
-        from gcs import engage
-
-        return getattr(engage, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 __all__ = [

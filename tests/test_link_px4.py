@@ -14,7 +14,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.quaternion import Quaternion, QuaternionBase
 from test_link_fake_vehicle import PX4_OFFBOARD_CUSTOM_MODE, FakeVehicle, attitude_command, fly
 
-from gcs.link import EngageSequence, EngageState, MavLink, VehicleInfo
+from gcs.engage import EngageSequence, EngageState
+from gcs.link import MavLink, VehicleInfo
 from motion_capture import frames
 
 RNG = np.random.default_rng(7)
