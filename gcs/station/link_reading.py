@@ -5,7 +5,6 @@ into `gcs.link.MavLink`, whose `poll` drives it.
 
 from __future__ import annotations
 
-import math
 import os
 import time
 from typing import Any
@@ -16,7 +15,6 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs import signing
-from gcs.link_identity import AUTOPILOT_NAMES, VehicleIdentity  # noqa: F401 (re-export)
 from gcs.link_records import (
     StatusText,
 )
@@ -36,7 +34,6 @@ OTHER_SENDERS_BURST = 20.0
 # Datagrams read per poll, at most: a flood cannot stall the loop.
 MAX_DATAGRAMS_PER_POLL = 256
 UDP_MAX_DATAGRAM_BYTES = 65535
-_NAN21 = [math.nan] + [0.0] * 20
 
 
 class LinkReading:

@@ -18,7 +18,6 @@ os.environ["MAVLINK20"] = "1"  # before pymavlink.mavutil is imported, or signin
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs.link_identity import AUTOPILOT_NAMES, VehicleIdentity  # noqa: F401 (re-export)
 from gcs.mavlink.setpoint import (
     AttitudeTarget,
     ThrustSemantics,
