@@ -28,12 +28,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import math
-import multiprocessing
-import os
 import time
-from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -43,17 +38,18 @@ import numpy as np
 from gcs.config import FlypendConfig
 from gcs.control.config import ControllerConfig
 from gcs.control.protocol import CONTROLLERS, Controller
-from gcs.control.types import AttitudeCommand, Measurement
 from gcs.eval.host_pauses import HostPauses, PauseSchedule
 from gcs.eval.link_model import CommandLink
 from gcs.eval.mocap_model import MocapModel
+from gcs.eval.pool import RunSpec, default_workers, run_many  # noqa: F401 (re-export)
+from gcs.eval.recording import FrameCollector, Recorder
 from gcs.mavlink.setpoint import ThrustSemantics
 from gcs.mavlink.setpoint import decode as decode_setpoint
 from gcs.metrics import FlightLog, Geofence, compute_metrics
 from gcs.scenarios import Scenario, get_scenario
 from gcs.station.core import StationCore
 from gcs.supervisor import LinkState
-from gcs.telemetry import Telemetry, TelemetryFrame
+from gcs.telemetry import Telemetry
 from motion_capture import frames
 from vehicle_sim.params import SimParams
 from vehicle_sim.profiles import (
@@ -184,7 +180,7 @@ def run_scenario(
         )
     try:
         if telemetry is not None and telemetry.enabled:
-            run.recorder = _Recorder(telemetry, run.params)
+            run.recorder = Recorder(telemetry, run.params)
         run.advance()
     finally:
         run.recorder = None
@@ -263,7 +259,7 @@ class Lockstep:
         self.stop_early = stop_early
         self.fence = Geofence()
         self.log = FlightLog()
-        self.recorder: _Recorder | None = None
+        self.recorder: Recorder | None = None
         self.step = 0
         self.stopped = False
         self.wall_s = 0.0
@@ -452,175 +448,3 @@ def _inside(pos_m: np.ndarray, fence: Geofence) -> bool:
     x, y, z = pos_m
     inside_xy = abs(x) <= fence.xy_max_m and abs(y) <= fence.xy_max_m
     return inside_xy and fence.z_min_m <= z <= fence.z_max_m
-
-
-class FrameCollector:
-    """A stand-in for `Telemetry` that keeps the frames in memory, for plots and studies:
-    `run_scenario(..., telemetry=collector)` then `collector.columns()`."""
-
-    enabled = True
-
-    def __init__(self) -> None:
-        self.frames: list[TelemetryFrame] = []
-        self.events: list[tuple[float, str, str]] = []
-
-    def log_frame(self, frame: TelemetryFrame) -> None:
-        self.frames.append(frame)
-
-    def log_event(self, t_s: float, text: str, level: str = "INFO") -> None:
-        self.events.append((t_s, text, level))
-
-    def close(self) -> None:
-        pass
-
-    def columns(self) -> dict[str, np.ndarray]:
-        """One array per quantity: the scalar fields, `pos_m` etc. as (n, 3), and
-        `est/<key>`, `true/<key>` for the controller's estimates and their truth."""
-        frames = self.frames
-        out: dict[str, np.ndarray] = {}
-        if not frames:
-            return out
-        for name in (
-            "t_s", "r_m", "s_m", "cmd_roll_rad", "cmd_pitch_rad", "cmd_yaw_rad",
-            "cmd_thrust_norm", "roll_rad", "pitch_rad", "true_r_m", "true_s_m", "frame_age_s",
-        ):  # fmt: skip
-            out[name] = np.array([_nan(getattr(f, name)) for f in frames])
-        for name in ("pos_m", "ref_pos_m", "true_pos_m", "true_disturbance_force_N"):
-            out[name] = np.array(
-                [np.full(3, math.nan) if getattr(f, name) is None else getattr(f, name)
-                 for f in frames], dtype=float
-            )  # fmt: skip
-        for prefix, attr in (("est", "estimates"), ("true", "true_estimates")):
-            keys = sorted({k for f in frames for k in getattr(f, attr)})
-            for key in keys:
-                out[f"{prefix}/{key}"] = np.array([_nan(getattr(f, attr).get(key)) for f in frames])
-        return out
-
-
-def _nan(value: float | None) -> float:
-    return math.nan if value is None else float(value)
-
-
-class _Recorder:
-    """Builds `TelemetryFrame`s with the truth beside the controller's estimates.
-
-    The truth counterpart of the pendulum observers' total disturbance (`r_z3`, `s_z3`)
-    is the paper's Fig. 9 "calculated unmodelled dynamics": f_r = r̈ - b_r ẍ/g with r̈ and
-    ẍ the simulator's pendulum and vehicle accelerations averaged over the frame interval
-    (differences of the true ṙ and ẋ) and b_r = -¾g ζ²/(L² - s²) at the true (r, s);
-    likewise for s.
-    """
-
-    def __init__(self, telemetry: Telemetry | FrameCollector, params: SimParams) -> None:
-        self.telemetry = telemetry
-        self.L = params.pendulum.com_length_m
-        self.g = params.g_m_s2
-        self._prev: tuple[float, float, float, float, float] | None = None
-
-    def event(self, t_s: float, text: str) -> None:
-        self.telemetry.log_event(t_s, text, "WARN")
-
-    def frame(
-        self,
-        meas: Measurement,
-        ref_pos_m: np.ndarray,
-        cmd: AttitudeCommand,
-        ctrl: Any,
-        truth: Any,
-        frame_age_s: float,
-    ) -> None:
-        roll, pitch, _ = frames.quat_to_euler(meas.quat_wxyz)
-        estimates = ctrl.estimates()
-        true_estimates = {
-            "r_z1": truth.r_m,
-            "s_z1": truth.s_m,
-            "r_z2": truth.r_dot_m_s,
-            "s_z2": truth.s_dot_m_s,
-            "x_z1": float(truth.pos_m[0]),
-            "y_z1": float(truth.pos_m[1]),
-            "x_z2": float(truth.vel_m_s[0]),
-            "y_z2": float(truth.vel_m_s[1]),
-        }
-        t = truth.t_s
-        vx, vy = float(truth.vel_m_s[0]), float(truth.vel_m_s[1])
-        if self._prev is not None and t > self._prev[0]:
-            t0, rd0, sd0, vx0, vy0 = self._prev
-            h = t - t0
-            L2, g = self.L**2, self.g
-            zeta2 = max(L2 - truth.r_m**2 - truth.s_m**2, 0.25 * L2)
-            b_r = -0.75 * g * zeta2 / max(L2 - truth.s_m**2, 0.25 * L2)
-            b_s = -0.75 * g * zeta2 / max(L2 - truth.r_m**2, 0.25 * L2)
-            # r̈ and ẍ both averaged over the same frame interval
-            true_estimates["r_z3"] = (truth.r_dot_m_s - rd0) / h - b_r * (vx - vx0) / (h * g)
-            true_estimates["s_z3"] = (truth.s_dot_m_s - sd0) / h - b_s * (vy - vy0) / (h * g)
-        self._prev = (t, truth.r_dot_m_s, truth.s_dot_m_s, vx, vy)
-        self.telemetry.log_frame(
-            TelemetryFrame(
-                t_s=meas.t_s,
-                pos_m=meas.pos_m,
-                quat_wxyz=meas.quat_wxyz,
-                r_m=meas.r_m,
-                s_m=meas.s_m,
-                ref_pos_m=ref_pos_m,
-                cmd_roll_rad=cmd.roll_rad,
-                cmd_pitch_rad=cmd.pitch_rad,
-                cmd_yaw_rad=cmd.yaw_rad,
-                cmd_thrust_norm=cmd.thrust_norm,
-                cmd_thrust_level_norm=cmd.thrust_norm_level,
-                roll_rad=roll,
-                pitch_rad=pitch,
-                estimates=estimates,
-                true_estimates=true_estimates,
-                true_r_m=truth.r_m,
-                true_s_m=truth.s_m,
-                true_pos_m=truth.pos_m,
-                true_disturbance_force_N=truth.disturbance_force_N,
-                supervisor_state="balancing" if getattr(ctrl, "balancing", False) else "hover",
-                frame_age_s=frame_age_s,
-            )
-        )
-
-
-# --- many runs on a process pool ---------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class RunSpec:
-    """Arguments of one `run_scenario` call, picklable for the process pool."""
-
-    scenario: Scenario | str
-    controller: str = "adrc"
-    latency: LatencyProfile | str = "paper"
-    seed: int = 0
-    options: dict[str, Any] = field(default_factory=dict)
-
-    def run(self) -> RunResult:
-        return run_scenario(self.scenario, self.controller, self.latency, self.seed, **self.options)
-
-
-def _execute(spec: RunSpec) -> RunResult:
-    return spec.run()
-
-
-def default_workers() -> int:
-    return max(1, min(2, os.cpu_count() or 1))
-
-
-def run_many(
-    specs: Sequence[RunSpec],
-    workers: int | None = None,
-    *,
-    fn: Callable[[Any], Any] = _execute,
-) -> list[Any]:
-    """`fn(spec)` for every spec, in order, on `workers` processes (2 by default).
-
-    The workers are forked after the simulator kernel is compiled in the parent, so each
-    starts warm.
-    """
-    workers = default_workers() if workers is None else max(1, workers)
-    if workers == 1 or len(specs) <= 1:
-        return [fn(spec) for spec in specs]
-    QuadPendulumSim().step(1)  # compile (or load) the numba kernel once, before forking
-    context = multiprocessing.get_context("fork")
-    with ProcessPoolExecutor(max_workers=min(workers, len(specs)), mp_context=context) as pool:
-        return list(pool.map(fn, specs))
