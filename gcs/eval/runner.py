@@ -85,16 +85,27 @@ class RunResult:
         return {"scenario": self.scenario, "controller": self.controller, **self.metrics}
 
 
-def controller_config(
-    base: ControllerConfig,
+def evaluation_config(
+    flypend: FlypendConfig,
     kind: str | None = None,
     *,
     delay_comp: bool = True,
     tau_hat_s: float | None = None,
     hover_thrust_norm: float | None = None,
+) -> FlypendConfig:
+    """`flypend` with the evaluator's experiment settings: the controller kind, compensation
+    off, τ̂, and the hover thrust the station is told (`[station] hover_thrust_norm`, the
+    one path it takes to the controller: `gcs.station.core`)."""
+    station = flypend.station
+    if hover_thrust_norm is not None:
+        station = dataclasses.replace(station, hover_thrust_norm=float(hover_thrust_norm))
+    control = _controller_config(flypend.control, kind, delay_comp, tau_hat_s)
+    return dataclasses.replace(flypend, station=station, control=control)
+
+
+def _controller_config(
+    base: ControllerConfig, kind: str | None, delay_comp: bool, tau_hat_s: float | None
 ) -> ControllerConfig:
-    """`base` with the evaluator's overrides: the controller kind, compensation off, τ̂,
-    hover-thrust estimate."""
     if kind is not None and kind not in CONTROLLERS:
         raise ValueError(f"unknown controller {kind!r} (known: {', '.join(CONTROLLERS)})")
     delay = base.delay
@@ -102,11 +113,8 @@ def controller_config(
         delay = dataclasses.replace(delay, method="none")
     if tau_hat_s is not None:
         delay = dataclasses.replace(delay, latency_s=float(tau_hat_s))
-    altitude = base.altitude
-    if hover_thrust_norm is not None:
-        altitude = dataclasses.replace(altitude, hover_thrust_norm=float(hover_thrust_norm))
     controller = base.controller if kind is None else kind
-    return dataclasses.replace(base, controller=controller, delay=delay, altitude=altitude)
+    return dataclasses.replace(base, controller=controller, delay=delay)
 
 
 def _as_flypend_config(config: FlypendConfig | ControllerConfig | None) -> FlypendConfig:
@@ -226,17 +234,16 @@ class Lockstep:
         self.params = params = sim_params if sim_params is not None else SimParams()
         self.seed = seed
         self.delay_comp = delay_comp
-        flypend = _as_flypend_config(config)
-        self.control = controller_config(
-            flypend.control,
+        flypend = evaluation_config(
+            _as_flypend_config(config),
             controller,
             delay_comp=delay_comp,
             tau_hat_s=tau_hat_s,
             hover_thrust_norm=hover_thrust_norm,
         )
-        flypend = dataclasses.replace(flypend, control=self.control)
         self.core = StationCore(flypend, scenario, semantics=_SIM_SEMANTICS, airborne=True)
         self.core.start(0.0, _LINK_UP)
+        self.control = self.core.config.control  # what the controller flies with
         station = flypend.station
         self.dt = dt = params.dt_s
         self.sim = QuadPendulumSim(params, seed=seed)

@@ -72,6 +72,19 @@ class Outbound:
     mission_time_s: float | None = None
 
 
+def _with_hover_thrust(config: FlypendConfig) -> tuple[FlypendConfig, bool]:
+    """The one place the configured hover thrust reaches the controller: `[station]
+    hover_thrust_norm`, when set, is the vehicle's (and is not read from it while
+    engaging); otherwise the controller's default, `[control.altitude]`, until the vehicle
+    reports its own (`take_hover_thrust`)."""
+    value = config.station.hover_thrust_norm
+    if value is None:
+        return config, False
+    altitude = dataclasses.replace(config.control.altitude, hover_thrust_norm=value)
+    control = dataclasses.replace(config.control, altitude=altitude)
+    return dataclasses.replace(config, control=control), True
+
+
 class StationCore:
     """One flight's per-frame logic. `airborne=True` starts it flying the mission at
     time 0 (the lockstep evaluator's vehicle starts hovering with the pendulum up)."""
@@ -84,6 +97,7 @@ class StationCore:
         semantics: ThrustSemantics = ThrustSemantics.TILTED,
         airborne: bool = False,
     ) -> None:
+        config, self.hover_thrust_configured = _with_hover_thrust(config)
         self.config = config
         self.mission = mission
         self.semantics = semantics

@@ -81,12 +81,12 @@ class GroundStation(VehicleActions, FlightEnd):
         """`core`: the station core to fly (default: one on the settings, from preflight)."""
         self.settings = settings
         cfg = settings.config
-        self.config = cfg
         self.link = link
         self.mocap = mocap
         self.clock = clock
         self.mission = settings.mission
         self.core = core or StationCore(cfg, self.mission, semantics=link.thrust_semantics)
+        self.config = cfg = self.core.config
         self.supervisor = self.core.supervisor
         self.require_pendulum = self.core.require_pendulum
         self.gate = self.core.gate
@@ -137,7 +137,7 @@ class GroundStation(VehicleActions, FlightEnd):
         self._diagnosed = False
         self._engaged_at_s: float | None = None
         self._disarm_command: Any | None = None
-        self._hover_thrust_noted = cfg.station.hover_thrust_norm is not None
+        self._hover_thrust_noted = self.core.hover_thrust_configured
         self._handed_to_land = False
 
     @property

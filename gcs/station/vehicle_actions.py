@@ -126,7 +126,7 @@ class VehicleActions:
             self.engage = EngageSequence(
                 link,
                 arm_timeout_s=self.config.station.arm_timeout_s,
-                read_hover_thrust=self.config.station.hover_thrust_norm is None,
+                read_hover_thrust=not self.core.hover_thrust_configured,
             )
             self.engage.step(self.clock())
         elif action is Action.DISARM:
