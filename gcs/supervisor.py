@@ -22,121 +22,26 @@ Time is passed in; nothing here reads a clock or touches a socket. The station c
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass, field
-from enum import StrEnum
 
+from gcs.station.failsafes import Failsafes
+from gcs.station.supervisor_types import (  # noqa: F401 (the supervisor's vocabulary, re-exported)
+    AIRBORNE,
+    ENGAGE_REPORT_MARGIN_S,
+    TERMINAL,
+    Action,
+    BodyTrack,
+    Event,
+    LinkState,
+    Output,
+    Phase,
+    Setpoint,
+    SupervisorOutput,
+)
 from gcs.station_config import StationConfig
 
 
-class Phase(StrEnum):
-    PREFLIGHT = "preflight"
-    ARMING = "arming"
-    TAKEOFF = "takeoff"
-    WAIT_BALANCE = "wait_balance"
-    MISSION = "mission"
-    HOVER = "hover"
-    LAND = "land"
-    AUTOPILOT_LAND = "autopilot_land"
-    DISARM = "disarm"
-    DONE = "done"
-    ABORTED = "aborted"
-
-
-TERMINAL = frozenset({Phase.DONE, Phase.ABORTED})
-# The supervisor's arming deadline trails the engage sequence's, which names the reasons.
-ENGAGE_REPORT_MARGIN_S = 2.0
-# Phases in which the vehicle is (or may be) in the air under our control.
-AIRBORNE = frozenset({Phase.TAKEOFF, Phase.WAIT_BALANCE, Phase.MISSION, Phase.HOVER, Phase.LAND})
-
-
-class Output(StrEnum):
-    """What the station streams in this phase."""
-
-    NONE = "none"  # no set-points (before the link is up, autopilot landing, after the end)
-    IDLE = "idle"  # level attitude, zero thrust (on the ground)
-    CONTROL = "control"  # the controller's command for `setpoint`
-
-
-class Action(StrEnum):
-    """One-shot requests to the link or the controller."""
-
-    ENGAGE = "engage"  # start the autopilot's engage sequence (mode + arm)
-    RESET_CONTROLLER = "reset_controller"
-    DISARM = "disarm"
-    AUTOPILOT_LAND = "autopilot_land"
-
-
-@dataclass(frozen=True)
-class Event:
-    t_s: float
-    text: str
-    level: str = "info"  # "info" | "warn" | "error"
-    phase: Phase | None = None
-
-
-@dataclass(frozen=True)
-class Setpoint:
-    """A reference for the controller: position and velocity in W."""
-
-    pos_m: tuple[float, float, float]
-    vel_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
-
-
-@dataclass(frozen=True)
-class LinkState:
-    """What the station knows of the vehicle over MAVLink at this instant."""
-
-    heartbeat_age_s: float | None = None  # None: no heartbeat seen yet
-    armed: bool = False
-    landed: bool | None = None  # from EXTENDED_SYS_STATE; None when unknown
-    engaged: bool = False  # the engage sequence finished (mode set and armed)
-    engage_error: str | None = None
-    # The vehicle is in the mode the station flies it in (PX4 OFFBOARD, ArduPilot
-    # GUIDED_NOGPS); None when not known yet (no heartbeat since engaging).
-    in_control: bool | None = None
-    mode: str = ""
-
-
-@dataclass(frozen=True)
-class SupervisorOutput:
-    phase: Phase
-    output: Output
-    setpoint: Setpoint | None = None
-    mission_time_s: float | None = None  # set in MISSION: the app samples the mission there
-    balancing_allowed: bool = False
-    on_estimate: bool = False
-    actions: tuple[Action, ...] = ()
-    events: tuple[Event, ...] = ()
-
-
-@dataclass
-class _BodyTrack:
-    """Arrival times of one mocap body (for its rate) and when it was last seen."""
-
-    window_s: float
-    times: deque = field(default_factory=deque)
-    last_s: float | None = None
-
-    def seen(self, t_s: float) -> None:
-        self.last_s = t_s
-        self.times.append(t_s)
-        self._trim(t_s)
-
-    def _trim(self, now_s: float) -> None:
-        while self.times and self.times[0] <= now_s - self.window_s:
-            self.times.popleft()
-
-    def rate_hz(self, now_s: float) -> float:
-        self._trim(now_s)
-        return len(self.times) / self.window_s
-
-    def age_s(self, now_s: float) -> float:
-        return math.inf if self.last_s is None else now_s - self.last_s
-
-
-class Supervisor:
+class Supervisor(Failsafes):
     """State machine of one flight.
 
     `start_pos_m` is where the mission begins (its reference at time 0), `end_pos_m` where
@@ -168,8 +73,8 @@ class Supervisor:
         self.fell = False
         self.mission_completed = False
         self.events: list[Event] = []
-        self._vehicle = _BodyTrack(config.preflight_window_s)
-        self._pendulum = _BodyTrack(config.preflight_window_s)
+        self._vehicle = BodyTrack(config.preflight_window_s)
+        self._pendulum = BodyTrack(config.preflight_window_s)
         self._pos_m: tuple[float, float, float] | None = None
         self._lean_rad: float | None = None
         self._t0_s: float | None = None
@@ -339,98 +244,6 @@ class Supervisor:
         pos = tuple(aj + f * dj for aj, dj in zip(a, delta, strict=True))
         vel = tuple(self._ramp_speed_m_s * dj / length for dj in delta)
         return Setpoint(pos, vel), False
-
-    def _heartbeat_lost(self, link: LinkState) -> bool:
-        if link.heartbeat_age_s is None:
-            return False
-        return link.heartbeat_age_s > self.config.heartbeat_timeout_s
-
-    def _check_failsafes(self, t_s: float, link: LinkState) -> None:
-        cfg = self.config
-        if link.heartbeat_age_s is not None and not self._heartbeat_lost(link):
-            if not self._link_seen:
-                self._event(t_s, "vehicle heartbeat received")
-            self._link_seen = True
-        if self._link_seen and self._heartbeat_lost(link):
-            self._failsafe(
-                t_s, Phase.ABORTED, f"vehicle heartbeat lost for {link.heartbeat_age_s:.1f} s"
-            )
-            return
-        if self._interrupt_pending:
-            self._interrupt_pending = False
-            if not self.interrupted:
-                self.interrupted = True
-                self._event(t_s, "interrupted by the user", "warn")
-                if self.phase in AIRBORNE and self.phase is not Phase.LAND:
-                    self._go(t_s, Phase.LAND, "interrupted")
-                elif self.phase in (Phase.PREFLIGHT, Phase.ARMING):
-                    if link.armed:
-                        self._go(t_s, Phase.LAND, "interrupted while arming")
-                    else:
-                        self._go(t_s, Phase.DONE, "interrupted before take-off")
-                        return
-
-        flying = self.phase in AIRBORNE
-        if flying and not link.armed:
-            self._failsafe(t_s, Phase.DONE, "the vehicle was disarmed during the flight")
-            return
-        if flying and link.in_control is False:
-            mode = f" ({link.mode})" if link.mode else ""
-            self._failsafe(t_s, Phase.DONE, f"the vehicle left the station's control mode{mode}")
-            return
-        vehicle_age = self._vehicle.age_s(t_s)
-        pendulum_age = self._pendulum.age_s(t_s) if self.require_pendulum else 0.0
-        if flying or self.phase is Phase.ARMING:
-            missing = max(vehicle_age, pendulum_age if self._balancing_wanted() else 0.0)
-            if missing > cfg.estimate_timeout_s and not self._on_estimate:
-                self._on_estimate = True
-                body = "vehicle" if vehicle_age >= pendulum_age else "pendulum"
-                self._event(t_s, f"{body} missing from mocap: flying on the estimate", "warn")
-            elif missing <= cfg.estimate_timeout_s and self._on_estimate:
-                self._on_estimate = False
-                self._event(t_s, "mocap back")
-        if self.phase is Phase.ARMING and vehicle_age > cfg.mocap_lost_land_s:
-            if link.armed:
-                self._failsafe(t_s, Phase.DISARM, "vehicle lost from mocap while arming")
-            else:
-                self._failsafe(t_s, Phase.ABORTED, "vehicle lost from mocap while arming")
-            return
-        if not flying:
-            return
-        if vehicle_age > cfg.mocap_lost_land_s:
-            self._failsafe(
-                t_s, Phase.AUTOPILOT_LAND, f"vehicle missing from mocap for {vehicle_age:.2f} s"
-            )
-            return
-        if self._balancing_wanted() and pendulum_age > cfg.mocap_lost_land_s:
-            self._balancing_off = True
-            self._failsafe(t_s, Phase.LAND, f"pendulum missing from mocap for {pendulum_age:.2f} s")
-            return
-        fallen = self._lean_rad is not None and self._lean_rad > math.radians(cfg.fallen_lean_deg)
-        if (
-            fallen
-            and self._balancing_wanted()
-            and self.phase not in (Phase.TAKEOFF, Phase.WAIT_BALANCE, Phase.MISSION)
-        ):
-            self._balancing_off = True
-            self._event(t_s, "pendulum fallen: balancing off", "warn")
-        elif fallen and self._balancing_wanted():
-            self.fell = True
-            self._balancing_off = True
-            self._failsafe(
-                t_s, Phase.HOVER, f"pendulum fallen ({math.degrees(self._lean_rad):.0f} deg)"
-            )
-            return
-        if (
-            self._pos_m is not None
-            and self.phase is not Phase.LAND
-            and not cfg.geofence.contains(self._pos_m)
-        ):
-            x, y, z = self._pos_m
-            self._failsafe(t_s, Phase.LAND, f"geofence breach at ({x:.2f}, {y:.2f}, {z:.2f}) m")
-
-    def _balancing_wanted(self) -> bool:
-        return self.require_pendulum and not self._balancing_off
 
     def _preflight_problems(self, t_s: float, link: LinkState) -> list[str]:
         cfg = self.config
