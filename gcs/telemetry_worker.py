@@ -17,7 +17,8 @@ import signal
 import sys
 import time
 
-from gcs.telemetry import RecordReader, RerunWriter, TelemetryError
+from gcs.station.rerun_writer import RerunWriter
+from gcs.telemetry import RecordReader, TelemetryError
 
 MAX_BATCH_FRAMES = 2000
 
