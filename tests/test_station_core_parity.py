@@ -14,6 +14,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import pytest
+
 from gcs.app import GroundStation, StationSettings
 from gcs.control.reference import Hover
 from gcs.eval.runner import Lockstep
@@ -26,8 +28,10 @@ SCENARIO = Scenario("parity", 4.0, Hover((0.0, 0.0, 0.8)), knocks=(Knock(2.0, 0.
 TARGET_IDS = (1, 1)
 
 
-def _fly_lockstep(controller: str) -> tuple[Lockstep, list[tuple[Any, float]], list[bytes]]:
-    run = Lockstep(SCENARIO, controller, "paper", seed=4)
+def _fly_lockstep(
+    controller: str, drop_prob: float
+) -> tuple[Lockstep, list[tuple[Any, float]], list[bytes]]:
+    run = Lockstep(SCENARIO, controller, "paper", seed=4, mocap_drop_prob=drop_prob)
     frames: list[tuple[Any, float]] = []
     payloads: list[bytes] = []
     step, send = run.core.step, run.link.send
@@ -64,7 +68,10 @@ class _Received:
 
 
 class _ReplayMocap:
-    """Hands out the recorded frames, each at its arrival time; then stops the station."""
+    """Hands out the recorded frames, each at its arrival time; then stops the station.
+
+    Between frames it stands for `select`'s timeout: a station waiting to resend its last
+    command (a lost frame) wakes at that time with no frame."""
 
     def __init__(self, frames: list[tuple[Any, float]], clock: _Clock) -> None:
         self.frames = list(frames)
@@ -77,6 +84,10 @@ class _ReplayMocap:
                 self.clock.exhausted = True
                 self.station.request_stop()
                 self.station.request_stop()
+            return None
+        due_s = self.station.core.resend_due_s() if self.station is not None else None
+        if due_s is not None and self.clock.t_s < due_s < self.frames[0][1]:
+            self.clock.t_s = due_s
             return None
         frame, t_recv_s = self.frames.pop(0)
         self.clock.t_s = t_recv_s
@@ -141,16 +152,21 @@ def _fly_realtime(run: Lockstep, frames: list[tuple[Any, float]]) -> _FakeLink:
     return link
 
 
-def test_lockstep_and_realtime_shell_emit_byte_identical_setpoints():
-    for controller in ("adrc", "lqr"):
-        run, frames, lockstep_payloads = _fly_lockstep(controller)
-        assert not run.sim.truth().fallen and not run.stopped, controller
-        # 100 Hz frames, a 50 Hz link: one set-point every other frame
-        assert len(frames) >= 390 and len(lockstep_payloads) >= 190
-        assert len(set(lockstep_payloads)) == len(lockstep_payloads)  # every one a new command
-        link = _fly_realtime(run, frames)
-        assert link.payloads == lockstep_payloads, controller
-        assert link.knocks >= 1  # the mission's knock went out on the shell's link
-        # what the vehicle decodes is the command, to float32 precision
-        msg = decode(lockstep_payloads[-1])
-        assert msg.type_mask == 7 and 0.0 < msg.thrust < 1.0
+@pytest.mark.parametrize(("controller", "drop_prob"), [("adrc", 0.0), ("lqr", 0.0), ("adrc", 0.2)])
+def test_lockstep_and_realtime_shell_emit_byte_identical_setpoints(controller, drop_prob):
+    run, frames, lockstep_payloads = _fly_lockstep(controller, drop_prob)
+    assert not run.sim.truth().fallen and not run.stopped
+    captured = SCENARIO.duration_s * 100
+    assert len(frames) >= (1.0 - drop_prob - 0.1) * captured
+    assert len(set(lockstep_payloads)) == len(lockstep_payloads)  # every one a new encoding
+    link = _fly_realtime(run, frames)
+    assert link.payloads == lockstep_payloads
+    assert link.knocks >= 1  # the mission's knock went out on the shell's link
+    sent_on_frames = len(lockstep_payloads) - run.resends
+    if drop_prob > 0.0:
+        assert run.resends > 5  # lost frames: the last command went out again on time
+    else:
+        assert run.resends == 0 and sent_on_frames >= 190  # 100 Hz frames, a 50 Hz link
+    # what the vehicle decodes is an attitude and thrust set-point
+    msg = decode(lockstep_payloads[-1])
+    assert msg.type_mask == 7 and 0.0 < msg.thrust < 1.0

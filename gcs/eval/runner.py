@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -262,6 +263,8 @@ class Lockstep:
         self.knocks = [(_steps(k.t_s, dt), k) for k in scenario.knocks]
         self.pauses = PauseSchedule(host_pauses, seed, dt) if host_pauses is not None else None
         self._held: Any | None = None
+        self._paused_now = False
+        self.resends = 0  # set-points sent again for want of a frame
         self.end_step = _steps(scenario.duration_s, dt)
         self.stop_early = stop_early
         self.fence = Geofence()
@@ -333,6 +336,7 @@ class Lockstep:
                 link.next_delivery_step(),
                 self.knocks[0][0] if self.knocks else None,
                 self.pauses.resume_step if self._held is not None else None,
+                self._resend_due_step(),
                 self.end_step,
             )
             if s is not None
@@ -353,8 +357,9 @@ class Lockstep:
             mocap.capture(step, truth)
         arrivals = mocap.arrivals(step)
         pauses = self.pauses
+        self._paused_now = pauses is not None and pauses.paused(step)
         if pauses is not None:
-            if pauses.paused(step):
+            if self._paused_now:
                 if arrivals:
                     self._held = arrivals[-1]  # the receiver keeps only the newest frame
                 arrivals = []
@@ -362,10 +367,34 @@ class Lockstep:
                 if not arrivals:
                     arrivals = [self._held]
                 self._held = None
+        used = False
         for arrival in arrivals:
-            truth = self._serve(step, arrival, truth)
+            truth, used_now = self._serve(step, arrival, truth)
+            used = used or used_now
+        if not used and not self._paused_now:
+            self._resend(step)
         # a zero-latency link delivers in the same step
         self._deliver(step)
+
+    def _resend_due_step(self) -> int | None:
+        """When the station core is to send its last command again (no frame came)."""
+        due_s = self.core.resend_due_s()
+        if due_s is None:
+            return None
+        if self._paused_now:  # a paused station sends nothing before the pause ends
+            return self.pauses.resume_step if self.pauses is not None else None
+        return max(self.step + 1, math.ceil(due_s / self.dt - 1e-9))
+
+    def _resend(self, step: int) -> None:
+        """The realtime loop's resend when the mocap stalls (a frame lost or refused)."""
+        due_s = self.core.resend_due_s()
+        if due_s is None or step < math.ceil(due_s / self.dt - 1e-9):
+            return
+        # `due_s` within the step's rounding: the step is when the loop wakes for it
+        target = self.core.resend(max(step * self.dt, due_s))
+        if target is not None:
+            self.link.send(step, target.payload(round(step * self.dt * 1e3), *_TARGET_IDS))
+            self.resends += 1
 
     def _deliver(self, step: int) -> None:
         """The set-points that reach the vehicle now, decoded as the vehicle decodes them."""
@@ -376,8 +405,9 @@ class Lockstep:
                 continue
             self.sim.set_attitude_target(setpoint.quat_wxyz, setpoint.thrust)
 
-    def _serve(self, step: int, arrival: Any, truth: Any) -> Any:
-        """The station core's turn for one frame; returns the truth at `step`."""
+    def _serve(self, step: int, arrival: Any, truth: Any) -> tuple[Any, bool]:
+        """The station core's turn for one frame; returns the truth at `step` and whether
+        the core took the frame (not refused)."""
         sim, dt, recorder = self.sim, self.dt, self.recorder
         out = self.core.step(arrival.frame, step * dt, _LINK_UP)
         if out.setpoint is not None:
@@ -385,7 +415,7 @@ class Lockstep:
             self.link.send(step, out.setpoint.payload(time_boot_ms, *_TARGET_IDS))
         meas, ref, cmd = out.measurement, out.reference, out.command
         if meas is None or ref is None or cmd is None:
-            return truth  # a dropout: nothing measured, nothing logged
+            return truth, out.used  # a dropout: nothing measured, nothing logged
         if truth is None:
             truth = sim.truth()
         self.log.append(
@@ -404,7 +434,7 @@ class Lockstep:
             recorder.frame(meas, ref.pos_m, cmd, self.ctrl, truth, age_s)
         if self.stop_early and (truth.fallen or not _inside(truth.pos_m, self.fence)):
             self.stopped = True
-        return truth
+        return truth, True
 
     def result(self) -> RunResult:
         log = self.log
