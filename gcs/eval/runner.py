@@ -38,12 +38,14 @@ import numpy as np
 
 from gcs.config import FlypendConfig
 from gcs.control.config import ControllerConfig
-from gcs.control.protocol import CONTROLLERS, Controller
+from gcs.control.protocol import Controller
 from gcs.eval.host_pauses import HostPauses, PauseSchedule
 from gcs.eval.link_model import CommandLink
 from gcs.eval.mocap_model import MocapModel
 from gcs.eval.pool import RunSpec, default_workers, run_many  # noqa: F401 (re-export)
 from gcs.eval.recording import FrameCollector, Recorder
+from gcs.eval.run_config import as_flypend_config, evaluation_config
+from gcs.eval.snapshot import clone_sim
 from gcs.mavlink.setpoint import ThrustSemantics
 from gcs.mavlink.setpoint import decode as decode_setpoint
 from gcs.metrics import FlightLog, Geofence, compute_metrics
@@ -84,46 +86,6 @@ class RunResult:
     def row(self) -> dict[str, Any]:
         """`{"scenario", "controller", <metric keys>}`: one entry of the CLI's JSON runs."""
         return {"scenario": self.scenario, "controller": self.controller, **self.metrics}
-
-
-def evaluation_config(
-    flypend: FlypendConfig,
-    kind: str | None = None,
-    *,
-    delay_comp: bool = True,
-    tau_hat_s: float | None = None,
-    hover_thrust_norm: float | None = None,
-) -> FlypendConfig:
-    """`flypend` with the evaluator's experiment settings: the controller kind, compensation
-    off, τ̂, and the hover thrust the station is told (`[station] hover_thrust_norm`, the
-    one path it takes to the controller: `gcs.station.core`)."""
-    station = flypend.station
-    if hover_thrust_norm is not None:
-        station = dataclasses.replace(station, hover_thrust_norm=float(hover_thrust_norm))
-    control = _controller_config(flypend.control, kind, delay_comp, tau_hat_s)
-    return dataclasses.replace(flypend, station=station, control=control)
-
-
-def _controller_config(
-    base: ControllerConfig, kind: str | None, delay_comp: bool, tau_hat_s: float | None
-) -> ControllerConfig:
-    if kind is not None and kind not in CONTROLLERS:
-        raise ValueError(f"unknown controller {kind!r} (known: {', '.join(CONTROLLERS)})")
-    delay = base.delay
-    if not delay_comp:
-        delay = dataclasses.replace(delay, method="none")
-    if tau_hat_s is not None:
-        delay = dataclasses.replace(delay, latency_s=float(tau_hat_s))
-    controller = base.controller if kind is None else kind
-    return dataclasses.replace(base, controller=controller, delay=delay)
-
-
-def _as_flypend_config(config: FlypendConfig | ControllerConfig | None) -> FlypendConfig:
-    if config is None:
-        return FlypendConfig()
-    if isinstance(config, ControllerConfig):
-        return FlypendConfig(control=config)
-    return config
 
 
 def _steps(seconds: float, dt_s: float) -> int:
@@ -236,7 +198,7 @@ class Lockstep:
         self.seed = seed
         self.delay_comp = delay_comp
         flypend = evaluation_config(
-            _as_flypend_config(config),
+            as_flypend_config(config),
             controller,
             delay_comp=delay_comp,
             tau_hat_s=tau_hat_s,
@@ -290,8 +252,8 @@ class Lockstep:
 
     def snapshot(self) -> Lockstep | None:
         """An independent copy of this paused run, or None when the simulator cannot be
-        copied (see `_clone_sim`)."""
-        sim_copy = _clone_sim(self.sim)
+        copied (see `gcs.eval.snapshot.clone_sim`)."""
+        sim_copy = clone_sim(self.sim)
         if sim_copy is None:
             return None
         sim, recorder = self.sim, self.recorder
@@ -456,29 +418,6 @@ class Lockstep:
             "knock_impulse_Ns": scenario.knocks[0].impulse_Ns if scenario.knocks else None,
         }
         return RunResult(scenario.name, self.controller_name, metrics, log, settings)
-
-
-_SIM_ARRAYS = ("_X", "_A", "_D", "_S", "_AUX")
-
-
-def _clone_sim(sim: QuadPendulumSim) -> QuadPendulumSim | None:
-    """A copy of `sim` in the same state, or None if its layout is not the known one.
-
-    `copy.deepcopy` does not work on `QuadPendulumSim`: it keeps row views (`_x`, `_s`,
-    ...) into its state arrays, and a deep copy turns them into separate arrays. A fresh
-    simulator with the arrays copied in place keeps its own views; the result is checked
-    against the original's truth.
-    """
-    clone = QuadPendulumSim(sim.params, seed=sim.seed)
-    try:
-        for name in _SIM_ARRAYS:
-            np.copyto(getattr(clone, name), getattr(sim, name))
-    except (AttributeError, TypeError, ValueError):
-        return None
-    a, b = sim.truth(), clone.truth()
-    same = a.t_s == b.t_s and np.array_equal(a.pos_m, b.pos_m) and a.r_m == b.r_m
-    same = same and np.array_equal(sim.state_vector(), clone.state_vector())
-    return clone if same else None
 
 
 def _inside(pos_m: np.ndarray, fence: Geofence) -> bool:
