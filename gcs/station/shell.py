@@ -280,6 +280,9 @@ class GroundStation(VehicleActions, FlightEnd):
         t_recv = received.t_recv_s
         self.core.semantics = self.link.thrust_semantics
         out = self.core.step(received.frame, t_recv, self._link_state(t_recv))
+        previous_recv_s = self._last_recv_s
+        if out.used:  # the newest datagram the set-point ages count from
+            self._last_recv_s = t_recv
         sent = False
         if out.setpoint is not None:
             sent = self._send_setpoint(out.setpoint)
@@ -288,11 +291,10 @@ class GroundStation(VehicleActions, FlightEnd):
             return False
         now = self.clock()
         jitter = (
-            abs(t_recv - self._last_recv_s - self._nominal_frame_s)
-            if self._last_recv_s is not None
+            abs(t_recv - previous_recv_s - self._nominal_frame_s)
+            if previous_recv_s is not None
             else math.nan
         )
-        self._last_recv_s = t_recv
         compute_s = now - t_recv
         timing = FrameTiming(
             t_recv - self.core.t0_s, compute_s, compute_s if sent else math.nan, jitter, sent
