@@ -1,5 +1,5 @@
-"""Many lockstep runs on a process pool: `RunSpec` (the picklable arguments of one
-`run_scenario` call) and `run_many`.
+"""Many lockstep runs on a process pool: `run_many` runs anything with a `run()` (a
+`gcs.eval.runner.RunSpec`), or any picklable function of each spec.
 """
 
 from __future__ import annotations
@@ -8,32 +8,12 @@ import multiprocessing
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
 from typing import Any
 
-from gcs.scenarios import Scenario
-from vehicle_sim.profiles import LatencyProfile
 from vehicle_sim.vehicle import QuadPendulumSim
 
 
-@dataclass(frozen=True)
-class RunSpec:
-    """Arguments of one `run_scenario` call, picklable for the process pool."""
-
-    scenario: Scenario | str
-    controller: str = "adrc"
-    latency: LatencyProfile | str = "paper"
-    seed: int = 0
-    options: dict[str, Any] = field(default_factory=dict)
-
-    def run(self) -> Any:
-        """The `RunResult` of this run."""
-        from gcs.eval.runner import run_scenario  # the runner re-exports this module
-
-        return run_scenario(self.scenario, self.controller, self.latency, self.seed, **self.options)
-
-
-def _execute(spec: RunSpec) -> Any:
+def _execute(spec: Any) -> Any:
     return spec.run()
 
 
@@ -42,7 +22,7 @@ def default_workers() -> int:
 
 
 def run_many(
-    specs: Sequence[RunSpec],
+    specs: Sequence[Any],
     workers: int | None = None,
     *,
     fn: Callable[[Any], Any] = _execute,

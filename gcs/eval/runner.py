@@ -42,7 +42,7 @@ from gcs.control.protocol import Controller
 from gcs.eval.host_pauses import HostPauses, PauseSchedule
 from gcs.eval.link_model import CommandLink
 from gcs.eval.mocap_model import MocapModel
-from gcs.eval.pool import RunSpec, default_workers, run_many  # noqa: F401 (re-export)
+from gcs.eval.pool import default_workers, run_many  # noqa: F401 (re-export)
 from gcs.eval.recording import FrameCollector, Recorder
 from gcs.eval.run_config import as_flypend_config, evaluation_config
 from gcs.eval.snapshot import clone_sim
@@ -424,3 +424,17 @@ def _inside(pos_m: np.ndarray, fence: Geofence) -> bool:
     x, y, z = pos_m
     inside_xy = abs(x) <= fence.xy_max_m and abs(y) <= fence.xy_max_m
     return inside_xy and fence.z_min_m <= z <= fence.z_max_m
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """Arguments of one `run_scenario` call, picklable for the process pool."""
+
+    scenario: Scenario | str
+    controller: str = "adrc"
+    latency: LatencyProfile | str = "paper"
+    seed: int = 0
+    options: dict[str, Any] = field(default_factory=dict)
+
+    def run(self) -> RunResult:
+        return run_scenario(self.scenario, self.controller, self.latency, self.seed, **self.options)
