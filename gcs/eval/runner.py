@@ -38,7 +38,10 @@ import numpy as np
 
 from gcs.config import FlypendConfig
 from gcs.control.config import ControllerConfig
-from gcs.control.protocol import Controller
+from gcs.control.protocol import (
+    CONTROLLERS,  # noqa: F401 (re-export)
+    Controller,
+)
 from gcs.eval.host_pauses import HostPauses, PauseSchedule
 from gcs.eval.link_model import CommandLink
 from gcs.eval.mocap_model import MocapModel
