@@ -139,17 +139,18 @@ class _FakeLink:
         pass
 
 
-def _fly_realtime(run: Lockstep, frames: list[tuple[Any, float]]) -> _FakeLink:
+def _fly_realtime(run: Lockstep, frames: list[tuple[Any, float]]) -> tuple[_FakeLink, _FakeLink]:
     clock = _Clock()
     link = _FakeLink(clock)
+    knock_link = _FakeLink(clock)
     mocap = _ReplayMocap(frames, clock)
     config = run.core.config
     core = StationCore(config, SCENARIO, semantics=ThrustSemantics.TILTED, airborne=True)
     settings = StationSettings(config=config, mission=SCENARIO, echo=None)
-    station = GroundStation(settings, link, mocap, clock=clock, core=core)
+    station = GroundStation(settings, link, mocap, clock=clock, core=core, knock_link=knock_link)
     mocap.station = station
     station.run()
-    return link
+    return link, knock_link
 
 
 @pytest.mark.parametrize(("controller", "drop_prob"), [("adrc", 0.0), ("lqr", 0.0), ("adrc", 0.2)])
@@ -159,9 +160,10 @@ def test_lockstep_and_realtime_shell_emit_byte_identical_setpoints(controller, d
     captured = SCENARIO.duration_s * 100
     assert len(frames) >= (1.0 - drop_prob - 0.1) * captured
     assert len(set(lockstep_payloads)) == len(lockstep_payloads)  # every one a new encoding
-    link = _fly_realtime(run, frames)
+    link, knock_link = _fly_realtime(run, frames)
     assert link.payloads == lockstep_payloads
-    assert link.knocks >= 1  # the mission's knock went out on the shell's link
+    # the mission's knock went out on the link the shell was given for knocks
+    assert knock_link.knocks >= 1 and link.knocks == 0 and not knock_link.payloads
     sent_on_frames = len(lockstep_payloads) - run.resends
     if drop_prob > 0.0:
         assert run.resends > 5  # lost frames: the last command went out again on time

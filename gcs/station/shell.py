@@ -77,11 +77,16 @@ class GroundStation(VehicleActions, FlightEnd):
         telemetry: Any | None = None,
         clock: Callable[[], float] = time.monotonic,
         core: StationCore | None = None,
+        knock_link: Any | None = None,
     ) -> None:
-        """`core`: the station core to fly (default: one on the settings, from preflight)."""
+        """`core`: the station core to fly (default: one on the settings, from preflight).
+        `knock_link`: where the mission's knocks go (default: the vehicle's `link`), e.g. the
+        simulator's own link when the vehicle is firmware in the loop; polled with the
+        vehicle's, closed by the caller."""
         self.settings = settings
         cfg = settings.config
         self.link = link
+        self.knock_link = knock_link if knock_link is not None else link
         self.mocap = mocap
         self.clock = clock
         self.mission = settings.mission
@@ -196,6 +201,8 @@ class GroundStation(VehicleActions, FlightEnd):
                     if target is not None:
                         self._send_setpoint(target)
                 self.link.poll(now)
+                if self.knock_link is not self.link:
+                    self.knock_link.poll(now)
                 t_s = self._station_time(now)
                 self._poll_engage(now)
                 if self._watch.due(t_s):

@@ -21,6 +21,7 @@ class VehicleActions:
     """The vehicle half of the ground station (mixed into `GroundStation`)."""
 
     link: Any
+    knock_link: Any
     core: Any
     config: Any
     engage: Any
@@ -152,7 +153,7 @@ class VehicleActions:
 
     def _send_knock(self, knock: Any, t_s: float) -> None:
         for params in knock_command_params(knock):
-            pending = self.link.command_long(MAV_CMD_USER_1, params, retries=0)
+            pending = self.knock_link.command_long(MAV_CMD_USER_1, params, retries=0)
             self._knock_commands.append((knock, pending))
         self._event(
             t_s,
