@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs.config import FlypendConfig
 from gcs.control.reference import Hover
@@ -51,6 +52,11 @@ def test_encode_takes_the_autopilots_thrust_and_the_vehicle_decodes_the_attitude
     # the same rotation with w < 0 goes out with w >= 0; a thrust above 1 is clamped
     flipped = encode(_cmd(-q, thrust_norm=1.4), ThrustSemantics.TILTED)
     assert flipped.q_ned == pytest.approx(px4.q_ned) and flipped.thrust == 1.0
+    # `decode` reads the fields a vehicle's parser reads from the whole frame
+    parsed = mavlink2.MAVLink(None).parse_char(bytearray(px4.frame(7, 255, 190, 1234, 1, 1)))
+    mine = decode(px4.payload(1234, 1, 1))
+    for name in ("time_boot_ms", "q", "thrust", "type_mask", "target_system", "body_yaw_rate"):
+        assert getattr(mine, name) == getattr(parsed, name), name
     assert encode(_cmd(q, thrust_norm=math.nan), ThrustSemantics.TILTED) is None
     assert encode(_cmd((0.0, 0.0, 0.0, 0.0)), ThrustSemantics.TILTED) is None
 

@@ -28,8 +28,6 @@ from motion_capture import frames
 # SET_ATTITUDE_TARGET type_mask: ignore the three body rates -> attitude + thrust.
 ATTITUDE_THRUST_TYPE_MASK = 7
 _MESSAGE = mavlink2.MAVLink_set_attitude_target_message
-# The ids a decoded payload is framed with: the station's (system 255, component 190).
-_DECODE_SOURCE = (255, 190)
 
 
 class ThrustSemantics(StrEnum):
@@ -117,25 +115,13 @@ def encode(cmd: CommandLike, semantics: ThrustSemantics) -> AttitudeTarget | Non
 
 
 def decode(payload: bytes) -> Any:
-    """The pymavlink SET_ATTITUDE_TARGET message a vehicle parses from `payload`.
-
-    It goes through a whole MAVLink 2 frame (zero trimming, CRC, pymavlink's parser), so
-    the float32 rounding and the trimming are the wire's.
-    """
-    fields = _MESSAGE.unpacker.unpack(payload)
-    (time_boot_ms, qw, qx, qy, qz, _, _, _, thrust, target_system, target_component, mask) = fields
-    frame = pack_attitude_target(
-        0,
-        *_DECODE_SOURCE,
-        time_boot_ms,
-        target_system,
-        target_component,
-        mask,
-        (qw, qx, qy, qz),
-        thrust,
+    """The pymavlink SET_ATTITUDE_TARGET message a vehicle parses from `payload`: its
+    fields as the wire carries them (float32), in pymavlink's message class."""
+    if len(payload) != _MESSAGE.unpacker.size:
+        raise ValueError(f"not a SET_ATTITUDE_TARGET payload ({len(payload)} bytes)")
+    (time_boot_ms, qw, qx, qy, qz, roll, pitch, yaw, thrust, system, component, mask) = (
+        _MESSAGE.unpacker.unpack(payload)
     )
-    parser = mavlink2.MAVLink(None)
-    msg = parser.parse_char(bytearray(frame))
-    if msg is None or msg.get_type() != "SET_ATTITUDE_TARGET":
-        raise ValueError("not a SET_ATTITUDE_TARGET payload")
-    return msg
+    return _MESSAGE(
+        time_boot_ms, system, component, mask, [qw, qx, qy, qz], roll, pitch, yaw, thrust
+    )
