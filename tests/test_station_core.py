@@ -14,7 +14,7 @@ from gcs.control.reference import Hover
 from gcs.control.types import AttitudeCommand
 from gcs.mavlink.setpoint import ThrustSemantics, decode, encode, thrust_semantics_for
 from gcs.scenarios import Scenario
-from gcs.station.core import StationCore
+from gcs.station.core import StationCore, StationError
 from gcs.supervisor import LinkState, Phase
 from motion_capture import frames
 from motion_capture.emitter import MocapSampler, poses_from_truth
@@ -115,3 +115,23 @@ def test_the_frame_the_pendulum_is_seen_fallen_already_commands_the_hover():
     assert out.reference.pos_m[0] == pytest.approx(0.1)  # not the mission's (0, 0, 0.8)
     assert not out.supervisor.balancing_allowed
     assert any("pendulum fallen" in e.text for e in out.events)
+
+
+@pytest.mark.parametrize("sim_time", [False, True])
+def test_a_slow_frame_stream_is_a_wrong_rate_unless_the_frames_count_sim_time(sim_time):
+    core = StationCore(FlypendConfig(), MISSION, airborne=True, frames_count_sim_time=sim_time)
+    core.start(0.0, LINK_UP)
+    source = _Frames()
+    texts = []
+
+    def fly() -> None:
+        for k in range(60):  # consecutive frame numbers, 12 ms apart: 83 Hz, not 100
+            out = core.step(source.frame(0.0), 0.012 * (k + 1), LINK_UP)
+            texts.extend(e.text for e in out.events)
+
+    if not sim_time:
+        with pytest.raises(StationError, match="arrive at 83 Hz"):
+            fly()
+        return
+    fly()
+    assert any("83 % of real time" in t for t in texts)

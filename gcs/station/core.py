@@ -87,7 +87,10 @@ def _with_hover_thrust(config: FlypendConfig) -> tuple[FlypendConfig, bool]:
 
 class StationCore:
     """One flight's per-frame logic. `airborne=True` starts it flying the mission at
-    time 0 (the lockstep evaluator's vehicle starts hovering with the pendulum up)."""
+    time 0 (the lockstep evaluator's vehicle starts hovering with the pendulum up).
+    `frames_count_sim_time`: the frames count simulated time (firmware in the loop drives
+    it), so a stream slower than mocap_rate_hz is a world slower than real time, which
+    station time follows, not a wrong setting."""
 
     def __init__(
         self,
@@ -96,6 +99,7 @@ class StationCore:
         *,
         semantics: ThrustSemantics = ThrustSemantics.TILTED,
         airborne: bool = False,
+        frames_count_sim_time: bool = False,
     ) -> None:
         config, self.hover_thrust_configured = _with_hover_thrust(config)
         self.config = config
@@ -125,6 +129,7 @@ class StationCore:
         self.choice = CommandChoice(config.control.altitude.hover_thrust_norm, trim)
         self.period_s = st.link_period_s
         self.frame_period_s = 1.0 / st.mocap_rate_hz
+        self.frames_count_sim_time = frames_count_sim_time
         self.frame_clock = (
             FrameClock(self.frame_period_s) if st.mocap_time_base == "frame" else None
         )
@@ -350,11 +355,21 @@ class StationCore:
         if measured is None:
             return
         self._rate_checked = True
-        if abs(measured / self.frame_period_s - 1.0) > RATE_TOLERANCE:
-            raise StationError(
-                f"mocap frames arrive at {1.0 / measured:.0f} Hz but [station] mocap_rate_hz"
-                f" is {1.0 / self.frame_period_s:g}: set it to the tracker's frame rate"
+        slowdown = measured / self.frame_period_s
+        if abs(slowdown - 1.0) <= RATE_TOLERANCE:
+            return
+        if slowdown > 1.0 and self.frames_count_sim_time:
+            self.note(
+                self._station_s,
+                "info",
+                f"mocap frames arrive at {1.0 / measured:.0f} Hz: the simulated world runs at "
+                f"{100.0 / slowdown:.0f} % of real time, and station time follows it",
             )
+            return
+        raise StationError(
+            f"mocap frames arrive at {1.0 / measured:.0f} Hz but [station] mocap_rate_hz"
+            f" is {1.0 / self.frame_period_s:g}: set it to the tracker's frame rate"
+        )
 
     def _check_objects(self, objects: dict, t_s: float) -> None:
         self._names_seen.update(objects)

@@ -63,6 +63,9 @@ class StationSettings:
     echo: TextIO | None = field(default_factory=lambda: sys.stderr)
     # Stop (interrupt -> land) after this much wall time, a guard for tests.
     max_wall_s: float | None = None
+    # The frames count simulated time (firmware in the loop drives it): a stream slower
+    # than mocap_rate_hz is a world slower than real time, which station time follows.
+    frames_count_sim_time: bool = False
 
 
 class GroundStation(VehicleActions, FlightEnd):
@@ -81,8 +84,8 @@ class GroundStation(VehicleActions, FlightEnd):
     ) -> None:
         """`core`: the station core to fly (default: one on the settings, from preflight).
         `knock_link`: where the mission's knocks go (default: the vehicle's `link`), e.g. the
-        simulator's own link when the vehicle is firmware in the loop; polled with the
-        vehicle's, closed by the caller."""
+        simulator's own link when the vehicle is firmware in the loop; polled and closed
+        with the vehicle's."""
         self.settings = settings
         cfg = settings.config
         self.link = link
@@ -90,7 +93,12 @@ class GroundStation(VehicleActions, FlightEnd):
         self.mocap = mocap
         self.clock = clock
         self.mission = settings.mission
-        self.core = core or StationCore(cfg, self.mission, semantics=link.thrust_semantics)
+        self.core = core or StationCore(
+            cfg,
+            self.mission,
+            semantics=link.thrust_semantics,
+            frames_count_sim_time=settings.frames_count_sim_time,
+        )
         self.config = cfg = self.core.config
         self.supervisor = self.core.supervisor
         self.require_pendulum = self.core.require_pendulum
@@ -381,6 +389,9 @@ class GroundStation(VehicleActions, FlightEnd):
             self.link.close()
         with contextlib.suppress(Exception):
             self.mocap.close()
+        if self.knock_link is not self.link:
+            with contextlib.suppress(Exception):
+                self.knock_link.close()
         for store in (self.frames.store, self.log.rows, self.setpoint_ages):
             store.close()  # what was spilled stays on disk until _result
 
