@@ -18,8 +18,9 @@ import pytest
 
 from gcs.control.cascade import CascadeADRC
 from gcs.control.config import ControllerConfig
+from gcs.control.protocol import make_controller
 from gcs.control.types import Measurement, RefSample
-from gcs.eval.runner import make_controller, run_scenario
+from gcs.eval.runner import run_scenario
 
 DEFAULT = ControllerConfig()
 
@@ -262,7 +263,7 @@ def _configured(key: str, value: Any, base: dict[str, Any]) -> ControllerConfig:
 def _scripted(controller: str, config: ControllerConfig) -> np.ndarray:
     """4 s of mocap at 100 Hz: the measured tilt is the command of 10 samples earlier,
     the pendulum sways inside the switch-on window, and the reference moves in x and z."""
-    ctrl = make_controller(controller, config)
+    ctrl = make_controller(dataclasses.replace(config, controller=controller))
     rng = np.random.default_rng(7)
     sent: list[np.ndarray] = [np.array([1.0, 0.0, 0.0, 0.0])] * 10
     out = []

@@ -5,11 +5,13 @@ runs in one `QuadPendulumSim.step(n)` call; the events are
 
 - a camera frame every `1 / station.mocap_rate_hz` (100 Hz): both bodies sampled from the
   truth with seeded noise, encoded as a Vicon datagram (`mocap_model.py`);
-- its arrival at the station `latency.mocap_s` later: decoded, `observe()`d, stamped with
-  the arrival time and given to the controller, which schedules its own loops from those
-  stamps; the scenario's reference is sampled at the same time;
-- the command link (`link_model.py`, `station.link_rate_hz`, 50 Hz) sending the newest
-  command, which reaches the vehicle `latency.link_s` later;
+- its arrival at the station `latency.mocap_s` later: decoded and stepped through the
+  station's own core (`gcs.station.core.StationCore`: stamping, the plausibility gate,
+  the supervisor, the reference, the command choice, the `station.link_rate_hz` rate gate
+  and the SET_ATTITUDE_TARGET encoding), started in the mission at time 0;
+- the command link (`link_model.py`) carrying the encoded set-point, which reaches the
+  vehicle `latency.link_s` later and is decoded there as the vehicle decodes it
+  (`vehicle_sim.setpoint`);
 - the scenario's knocks (`apply_impulse` on the pendulum's centre of mass);
 - with `host_pauses` (`host_pauses.py`), the station's pauses: no frame is read and no
   command written until each ends, then the newest frame that arrived meanwhile.
@@ -26,20 +28,18 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import multiprocessing
-import os
+import math
 import time
-from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from gcs.config import FlypendConfig
 from gcs.control.config import ControllerConfig
-from gcs.control.types import AttitudeCommand, Measurement
+from gcs.control.protocol import (
+    CONTROLLERS,  # noqa: F401 (re-export)
+    Controller,
+)
 from gcs.core.geofence import LOWEST_FLIGHT_Z_M, Geofence
 from gcs.core.profiles import (
     NOISE_PAPER,
@@ -53,14 +53,27 @@ from gcs.eval.frame_collector import FrameCollector
 from gcs.eval.host_pauses import HostPauses, PauseSchedule
 from gcs.eval.link_model import CommandLink
 from gcs.eval.mocap_model import MocapModel
+from gcs.eval.pool import default_workers, run_many  # noqa: F401 (re-export)
+from gcs.eval.recording import Recorder
+from gcs.eval.run_config import as_flypend_config, evaluation_config
+from gcs.eval.snapshot import clone_sim
+from gcs.mavlink.setpoint import ThrustSemantics
+from gcs.mavlink.setpoint import decode as decode_setpoint
 from gcs.metrics import FlightLog, compute_metrics
 from gcs.scenarios import Scenario, get_scenario
-from gcs.telemetry import Telemetry, TelemetryFrame
+from gcs.station.core import StationCore
+from gcs.supervisor import LinkState
+from gcs.telemetry import Telemetry
 from motion_capture import frames
 from vehicle_sim.params import SimParams
+from vehicle_sim.setpoint import Rejection, decode_set_attitude_target
 from vehicle_sim.vehicle import QuadPendulumSim
 
-CONTROLLERS = ("adrc", "lqr")
+# The simulated vehicle's link: always up, armed, in the station's control mode.
+_LINK_UP = LinkState(heartbeat_age_s=0.0, armed=True, engaged=True, in_control=True, landed=False)
+# The simulator's vehicle reads SET_ATTITUDE_TARGET's thrust as PX4 does.
+_SIM_SEMANTICS = ThrustSemantics.TILTED
+_TARGET_IDS = (1, 1)
 
 
 @dataclass
@@ -76,47 +89,6 @@ class RunResult:
     def row(self) -> dict[str, Any]:
         """`{"scenario", "controller", <metric keys>}`: one entry of the CLI's JSON runs."""
         return {"scenario": self.scenario, "controller": self.controller, **self.metrics}
-
-
-def make_controller(kind: str, config: ControllerConfig) -> Any:
-    """A `CascadeADRC` or `LQRController` on `config` (its `controller` field set to kind)."""
-    if kind not in CONTROLLERS:
-        raise ValueError(f"unknown controller {kind!r} (known: {', '.join(CONTROLLERS)})")
-    config = dataclasses.replace(config, controller=kind)
-    if kind == "adrc":
-        from gcs.control.cascade import CascadeADRC
-
-        return CascadeADRC(config)
-    from gcs.control.lqr import LQRController
-
-    return LQRController(config)
-
-
-def controller_config(
-    base: ControllerConfig,
-    *,
-    delay_comp: bool = True,
-    tau_hat_s: float | None = None,
-    hover_thrust_norm: float | None = None,
-) -> ControllerConfig:
-    """`base` with the evaluator's overrides: compensation off, τ̂, hover-thrust estimate."""
-    delay = base.delay
-    if not delay_comp:
-        delay = dataclasses.replace(delay, method="none")
-    if tau_hat_s is not None:
-        delay = dataclasses.replace(delay, latency_s=float(tau_hat_s))
-    altitude = base.altitude
-    if hover_thrust_norm is not None:
-        altitude = dataclasses.replace(altitude, hover_thrust_norm=float(hover_thrust_norm))
-    return dataclasses.replace(base, delay=delay, altitude=altitude)
-
-
-def _as_flypend_config(config: FlypendConfig | ControllerConfig | None) -> FlypendConfig:
-    if config is None:
-        return FlypendConfig()
-    if isinstance(config, ControllerConfig):
-        return FlypendConfig(control=config)
-    return config
 
 
 def _steps(seconds: float, dt_s: float) -> int:
@@ -182,7 +154,7 @@ def run_scenario(
         )
     try:
         if telemetry is not None and telemetry.enabled:
-            run.recorder = _Recorder(telemetry, run.params)
+            run.recorder = Recorder(telemetry, run.params)
         run.advance()
     finally:
         run.recorder = None
@@ -228,14 +200,16 @@ class Lockstep:
         self.params = params = sim_params if sim_params is not None else SimParams()
         self.seed = seed
         self.delay_comp = delay_comp
-        flypend = _as_flypend_config(config)
-        self.control = controller_config(
-            flypend.control,
+        flypend = evaluation_config(
+            as_flypend_config(config),
+            controller,
             delay_comp=delay_comp,
             tau_hat_s=tau_hat_s,
             hover_thrust_norm=hover_thrust_norm,
         )
-        self.ctrl = make_controller(controller, self.control)
+        self.core = StationCore(flypend, scenario, semantics=_SIM_SEMANTICS, airborne=True)
+        self.core.start(0.0, _LINK_UP)
+        self.control = self.core.config.control  # what the controller flies with
         station = flypend.station
         self.dt = dt = params.dt_s
         self.sim = QuadPendulumSim(params, seed=seed)
@@ -249,21 +223,31 @@ class Lockstep:
             seed=seed,
             drop_prob=mocap_drop_prob,
         )
-        self.link = CommandLink(
-            max(1, _steps(1.0 / station.link_rate_hz, dt)), _steps(self.profile.link_s, dt)
-        )
+        self.link = CommandLink(_steps(self.profile.link_s, dt))
+        self.setpoints_rejected = 0
         self.knocks = [(_steps(k.t_s, dt), k) for k in scenario.knocks]
         self.pauses = PauseSchedule(host_pauses, seed, dt) if host_pauses is not None else None
         self._held: Any | None = None
+        self._paused_now = False
+        self.resends = 0  # set-points sent again for want of a frame
         self.end_step = _steps(scenario.duration_s, dt)
         self.stop_early = stop_early
         self.fence = Geofence()
         self.log = FlightLog()
-        self.recorder: _Recorder | None = None
+        self.recorder: Recorder | None = None
         self.step = 0
         self.stopped = False
         self.wall_s = 0.0
         self._events_done_at: int | None = None
+
+    @property
+    def ctrl(self) -> Controller:
+        """The station core's controller."""
+        return self.core.controller
+
+    @ctrl.setter
+    def ctrl(self, controller: Controller) -> None:
+        self.core.controller = controller
 
     @property
     def done(self) -> bool:
@@ -271,8 +255,8 @@ class Lockstep:
 
     def snapshot(self) -> Lockstep | None:
         """An independent copy of this paused run, or None when the simulator cannot be
-        copied (see `_clone_sim`)."""
-        sim_copy = _clone_sim(self.sim)
+        copied (see `gcs.eval.snapshot.clone_sim`)."""
+        sim_copy = clone_sim(self.sim)
         if sim_copy is None:
             return None
         sim, recorder = self.sim, self.recorder
@@ -317,29 +301,30 @@ class Lockstep:
                 link.next_delivery_step(),
                 self.knocks[0][0] if self.knocks else None,
                 self.pauses.resume_step if self._held is not None else None,
+                self._resend_due_step(),
                 self.end_step,
             )
             if s is not None
         )
 
     def _events(self) -> None:
-        step, sim, mocap, link, dt = self.step, self.sim, self.mocap, self.link, self.dt
+        step, sim, mocap, dt = self.step, self.sim, self.mocap, self.dt
         recorder = self.recorder
         while self.knocks and self.knocks[0][0] <= step:
             knock = self.knocks.pop(0)[1]
             sim.apply_impulse(knock.impulse_vec_Ns, knock.duration_s, target="pendulum")
             if recorder is not None:
                 recorder.event(step * dt, f"knock {knock.impulse_Ns:g} N·s along {knock.axis}")
-        for cmd in link.deliveries(step):
-            sim.set_attitude_target(cmd.quat_wxyz, cmd.thrust_norm)
+        self._deliver(step)
         truth = None
         if step >= mocap.next_capture_step:
             truth = sim.truth()
             mocap.capture(step, truth)
         arrivals = mocap.arrivals(step)
         pauses = self.pauses
+        self._paused_now = pauses is not None and pauses.paused(step)
         if pauses is not None:
-            if pauses.paused(step):
+            if self._paused_now:
                 if arrivals:
                     self._held = arrivals[-1]  # the receiver keeps only the newest frame
                 arrivals = []
@@ -347,20 +332,55 @@ class Lockstep:
                 if not arrivals:
                     arrivals = [self._held]
                 self._held = None
+        used = False
         for arrival in arrivals:
-            truth = self._serve(step, arrival, truth)
+            truth, used_now = self._serve(step, arrival, truth)
+            used = used or used_now
+        if not used and not self._paused_now:
+            self._resend(step)
         # a zero-latency link delivers in the same step
-        for cmd in link.deliveries(step):
-            sim.set_attitude_target(cmd.quat_wxyz, cmd.thrust_norm)
+        self._deliver(step)
 
-    def _serve(self, step: int, arrival: Any, truth: Any) -> Any:
-        """The controller's turn for one measurement; returns the truth at `step`."""
-        sim, link, dt, recorder = self.sim, self.link, self.dt, self.recorder
-        meas = arrival.measurement
-        ref = self.scenario.reference.sample(meas.t_s)
-        cmd = self.ctrl.update(meas, ref)
-        link.offer(step, cmd)
-        self.ctrl.complete_sample()
+    def _resend_due_step(self) -> int | None:
+        """When the station core is to send its last command again (no frame came)."""
+        due_s = self.core.resend_due_s()
+        if due_s is None:
+            return None
+        if self._paused_now:  # a paused station sends nothing before the pause ends
+            return self.pauses.resume_step if self.pauses is not None else None
+        return max(self.step + 1, math.ceil(due_s / self.dt - 1e-9))
+
+    def _resend(self, step: int) -> None:
+        """The realtime loop's resend when the mocap stalls (a frame lost or refused)."""
+        due_s = self.core.resend_due_s()
+        if due_s is None or step < math.ceil(due_s / self.dt - 1e-9):
+            return
+        # `due_s` within the step's rounding: the step is when the loop wakes for it
+        target = self.core.resend(max(step * self.dt, due_s))
+        if target is not None:
+            self.link.send(step, target.payload(round(step * self.dt * 1e3), *_TARGET_IDS))
+            self.resends += 1
+
+    def _deliver(self, step: int) -> None:
+        """The set-points that reach the vehicle now, decoded as the vehicle decodes them."""
+        for payload in self.link.deliveries(step):
+            setpoint = decode_set_attitude_target(decode_setpoint(payload))
+            if isinstance(setpoint, Rejection):
+                self.setpoints_rejected += 1
+                continue
+            self.sim.set_attitude_target(setpoint.quat_wxyz, setpoint.thrust)
+
+    def _serve(self, step: int, arrival: Any, truth: Any) -> tuple[Any, bool]:
+        """The station core's turn for one frame; returns the truth at `step` and whether
+        the core took the frame (not refused)."""
+        sim, dt, recorder = self.sim, self.dt, self.recorder
+        out = self.core.step(arrival.frame, step * dt, _LINK_UP)
+        if out.setpoint is not None:
+            time_boot_ms = round(step * dt * 1e3)
+            self.link.send(step, out.setpoint.payload(time_boot_ms, *_TARGET_IDS))
+        meas, ref, cmd = out.measurement, out.reference, out.command
+        if meas is None or ref is None or cmd is None:
+            return truth, out.used  # a dropout: nothing measured, nothing logged
         if truth is None:
             truth = sim.truth()
         self.log.append(
@@ -381,7 +401,7 @@ class Lockstep:
             truth.fallen or not self.fence.contains(truth.pos_m, z_min_m=LOWEST_FLIGHT_Z_M)
         ):
             self.stopped = True
-        return truth
+        return truth, True
 
     def result(self) -> RunResult:
         log = self.log
@@ -405,112 +425,6 @@ class Lockstep:
         return RunResult(scenario.name, self.controller_name, metrics, log, settings)
 
 
-_SIM_ARRAYS = ("_X", "_A", "_D", "_S", "_AUX")
-
-
-def _clone_sim(sim: QuadPendulumSim) -> QuadPendulumSim | None:
-    """A copy of `sim` in the same state, or None if its layout is not the known one.
-
-    `copy.deepcopy` does not work on `QuadPendulumSim`: it keeps row views (`_x`, `_s`,
-    ...) into its state arrays, and a deep copy turns them into separate arrays. A fresh
-    simulator with the arrays copied in place keeps its own views; the result is checked
-    against the original's truth.
-    """
-    clone = QuadPendulumSim(sim.params, seed=sim.seed)
-    try:
-        for name in _SIM_ARRAYS:
-            np.copyto(getattr(clone, name), getattr(sim, name))
-    except (AttributeError, TypeError, ValueError):
-        return None
-    a, b = sim.truth(), clone.truth()
-    same = a.t_s == b.t_s and np.array_equal(a.pos_m, b.pos_m) and a.r_m == b.r_m
-    same = same and np.array_equal(sim.state_vector(), clone.state_vector())
-    return clone if same else None
-
-
-class _Recorder:
-    """Builds `TelemetryFrame`s with the truth beside the controller's estimates.
-
-    The truth counterpart of the pendulum observers' total disturbance (`r_z3`, `s_z3`)
-    is the paper's Fig. 9 "calculated unmodelled dynamics": f_r = r̈ - b_r ẍ/g with r̈ and
-    ẍ the simulator's pendulum and vehicle accelerations averaged over the frame interval
-    (differences of the true ṙ and ẋ) and b_r = -¾g ζ²/(L² - s²) at the true (r, s);
-    likewise for s.
-    """
-
-    def __init__(self, telemetry: Telemetry | FrameCollector, params: SimParams) -> None:
-        self.telemetry = telemetry
-        self.L = params.pendulum.com_length_m
-        self.g = params.g_m_s2
-        self._prev: tuple[float, float, float, float, float] | None = None
-
-    def event(self, t_s: float, text: str) -> None:
-        self.telemetry.log_event(t_s, text, "WARN")
-
-    def frame(
-        self,
-        meas: Measurement,
-        ref_pos_m: np.ndarray,
-        cmd: AttitudeCommand,
-        ctrl: Any,
-        truth: Any,
-        frame_age_s: float,
-    ) -> None:
-        roll, pitch, _ = frames.quat_to_euler(meas.quat_wxyz)
-        estimates = ctrl.estimates()
-        true_estimates = {
-            "r_z1": truth.r_m,
-            "s_z1": truth.s_m,
-            "r_z2": truth.r_dot_m_s,
-            "s_z2": truth.s_dot_m_s,
-            "x_z1": float(truth.pos_m[0]),
-            "y_z1": float(truth.pos_m[1]),
-            "x_z2": float(truth.vel_m_s[0]),
-            "y_z2": float(truth.vel_m_s[1]),
-        }
-        t = truth.t_s
-        vx, vy = float(truth.vel_m_s[0]), float(truth.vel_m_s[1])
-        if self._prev is not None and t > self._prev[0]:
-            t0, rd0, sd0, vx0, vy0 = self._prev
-            h = t - t0
-            L2, g = self.L**2, self.g
-            zeta2 = max(L2 - truth.r_m**2 - truth.s_m**2, 0.25 * L2)
-            b_r = -0.75 * g * zeta2 / max(L2 - truth.s_m**2, 0.25 * L2)
-            b_s = -0.75 * g * zeta2 / max(L2 - truth.r_m**2, 0.25 * L2)
-            # r̈ and ẍ both averaged over the same frame interval
-            true_estimates["r_z3"] = (truth.r_dot_m_s - rd0) / h - b_r * (vx - vx0) / (h * g)
-            true_estimates["s_z3"] = (truth.s_dot_m_s - sd0) / h - b_s * (vy - vy0) / (h * g)
-        self._prev = (t, truth.r_dot_m_s, truth.s_dot_m_s, vx, vy)
-        self.telemetry.log_frame(
-            TelemetryFrame(
-                t_s=meas.t_s,
-                pos_m=meas.pos_m,
-                quat_wxyz=meas.quat_wxyz,
-                r_m=meas.r_m,
-                s_m=meas.s_m,
-                ref_pos_m=ref_pos_m,
-                cmd_roll_rad=cmd.roll_rad,
-                cmd_pitch_rad=cmd.pitch_rad,
-                cmd_yaw_rad=cmd.yaw_rad,
-                cmd_thrust_norm=cmd.thrust_norm,
-                cmd_thrust_level_norm=cmd.thrust_norm_level,
-                roll_rad=roll,
-                pitch_rad=pitch,
-                estimates=estimates,
-                true_estimates=true_estimates,
-                true_r_m=truth.r_m,
-                true_s_m=truth.s_m,
-                true_pos_m=truth.pos_m,
-                true_disturbance_force_N=truth.disturbance_force_N,
-                supervisor_state="balancing" if getattr(ctrl, "balancing", False) else "hover",
-                frame_age_s=frame_age_s,
-            )
-        )
-
-
-# --- many runs on a process pool ---------------------------------------------------------
-
-
 @dataclass(frozen=True)
 class RunSpec:
     """Arguments of one `run_scenario` call, picklable for the process pool."""
@@ -523,31 +437,3 @@ class RunSpec:
 
     def run(self) -> RunResult:
         return run_scenario(self.scenario, self.controller, self.latency, self.seed, **self.options)
-
-
-def _execute(spec: RunSpec) -> RunResult:
-    return spec.run()
-
-
-def default_workers() -> int:
-    return max(1, min(2, os.cpu_count() or 1))
-
-
-def run_many(
-    specs: Sequence[RunSpec],
-    workers: int | None = None,
-    *,
-    fn: Callable[[Any], Any] = _execute,
-) -> list[Any]:
-    """`fn(spec)` for every spec, in order, on `workers` processes (2 by default).
-
-    The workers are forked after the simulator kernel is compiled in the parent, so each
-    starts warm.
-    """
-    workers = default_workers() if workers is None else max(1, workers)
-    if workers == 1 or len(specs) <= 1:
-        return [fn(spec) for spec in specs]
-    QuadPendulumSim().step(1)  # compile (or load) the numba kernel once, before forking
-    context = multiprocessing.get_context("fork")
-    with ProcessPoolExecutor(max_workers=min(workers, len(specs)), mp_context=context) as pool:
-        return list(pool.map(fn, specs))
