@@ -7,7 +7,7 @@ object); this runner starts each in a fresh interpreter, one after another, so t
 benchmark's JIT warm-up, threads or sockets disturb the next, and prints a table or, with
 --json, one JSON document `{"benchmarks": {NAME: {...}}, "failed": {NAME: reason}}`.
 `--results-dir DIR` also writes that document to a dated result file in DIR
-(`benchmarks-<UTC time>.json`, see `gcs/results.py`); the docs quote the newest one.
+(`benchmarks-<UTC time>.json`, see `gcs/core/results.py`); the docs quote the newest one.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import subprocess
 import sys
 import time
 
-from gcs.results import check_results_dir, write_result
+from gcs.core.results import check_results_dir, write_result
 
 BENCHMARKS = ("sim_speed", "mocap_decode", "gcs_latency", "idle_penalty", "control_robustness")
 TIMEOUT_S = 300.0

@@ -17,7 +17,7 @@ import sys
 
 import numpy as np
 
-from motion_capture.frames import euler_to_quat, quat_to_euler
+from gcs.core.frames import euler_to_quat, quat_to_euler
 from vehicle_sim.params import SimParams
 from vehicle_sim.vehicle import QuadPendulumSim
 

@@ -28,7 +28,7 @@ import numpy as np
 from pymavlink import mavutil
 
 from benchmarks.attitude_loop import step_response as model_step_response
-from motion_capture import frames
+from gcs.core import frames
 from vehicle_sim import sitl
 from vehicle_sim.hil.ardupilot_json import ArduPilotJsonPhysics
 from vehicle_sim.hil.firmware import start_ardupilot_json, start_px4_mavlink_sim

@@ -25,7 +25,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from gcs.results import check_results_dir, write_result
+from gcs.core.results import check_results_dir, write_result
 from motion_capture.sitl_truth import SitlTruthMocap, SitlTruthSource
 from vehicle_sim import sitl
 

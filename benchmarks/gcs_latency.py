@@ -3,7 +3,7 @@
     python -m benchmarks.gcs_latency [--json] [--duration S] [--controller adrc|lqr]
                                      [--realtime] [--busy-poll MS]
 
-Flies `flypend-gcs`'s own loop (`gcs.app.fly`, the code path of `flypend-gcs --sim`)
+Flies `flypend-gcs`'s own loop (`gcs.station.flight.fly`, the code path of `flypend-gcs --sim`)
 against `flypend-sim` in real time on loopback for a `hover` mission of `--duration`
 seconds (default 60), with Rerun telemetry saved to a temporary file (the telemetry
 worker process running as in a real flight). Per mocap frame it reports:
@@ -44,10 +44,10 @@ def measure(
     realtime_priority: int = 0,
     busy_poll_ms: float | None = None,
 ) -> dict:
-    from gcs.app import FlightPlan, SimRequest, fly, open_run
-    from gcs.config import FlypendConfig, with_overrides
-    from gcs.flight_log import FRAME_COLUMNS, read_events
-    from gcs.mission import load_mission
+    from gcs.station.config import FlypendConfig, with_overrides
+    from gcs.station.flight import FlightPlan, SimRequest, fly, open_run
+    from gcs.station.flight_log import FRAME_COLUMNS, read_events
+    from gcs.station.mission import load_mission
     from vehicle_sim.params import SimParams
 
     with tempfile.TemporaryDirectory(prefix="flypend-gcs-latency-") as tmp:
@@ -159,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.duration > 0:
         parser.error("--duration must be positive")
     if args.busy_poll is not None:
-        from gcs.config import ConfigError, FlypendConfig, with_overrides
+        from gcs.station.config import ConfigError, FlypendConfig, with_overrides
 
         try:  # the configuration's own rule, not a copy of it
             with_overrides(FlypendConfig(), station={"busy_poll_ms": args.busy_poll})

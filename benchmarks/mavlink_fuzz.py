@@ -21,7 +21,7 @@ address, evenly over the mission, in six classes (`CLASSES`):
 
 Printed per flight (and with `--json` as one JSON object): the exit status, `balanced`
 and the pendulum's RMS, the datagrams sent per class, and the link's counters
-(`gcs.link_records.LinkCounters`). Exit 0 when every flight exited 0 balanced.
+(`gcs.mavlink.link_records.LinkCounters`). Exit 0 when every flight exited 0 balanced.
 
 `tests/test_mavlink_fuzz_flight.py` runs one 20,000-datagram flight in CI; this is the
 longer version (not part of CI).
@@ -210,7 +210,7 @@ def _sim_sockets(pid: int) -> list[tuple[str, int]]:
 @contextlib.contextmanager
 def _heartbeats_before_the_vehicle(n: int) -> Iterator[list[int]]:
     """Make `fly` send n foreign heartbeats to the link port just before the simulator."""
-    from gcs import sim_launcher
+    from gcs.station import sim_launcher
 
     original = sim_launcher.start_sim
     sent = [0]
@@ -243,10 +243,10 @@ def fly_fuzzed(
     echo: Callable[[str], None] | None = None,
 ) -> FuzzFlight:
     """One `--sim` hover flight with the campaign sent by a separate process."""
-    from gcs.app import FlightPlan, SimRequest, StationError, fly, open_run
-    from gcs.config import FlypendConfig, with_overrides
-    from gcs.flight_log import read_events
-    from gcs.mission import load_mission
+    from gcs.station.config import FlypendConfig, with_overrides
+    from gcs.station.flight import FlightPlan, SimRequest, StationError, fly, open_run
+    from gcs.station.flight_log import read_events
+    from gcs.station.mission import load_mission
     from vehicle_sim.params import SimParams
 
     # Spread over the mission (it starts ~2.1 s in) and end a second before it does.

@@ -28,7 +28,7 @@ import time
 
 import numpy as np
 
-from motion_capture import frames
+from gcs.core import frames
 from motion_capture.emitter import MocapStream, ViconEmitter
 from motion_capture.receiver import StreamTracker, ViconReceiver
 from motion_capture.vicon_udp import ViconFrame, decode, encode, object_from_pose

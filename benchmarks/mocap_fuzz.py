@@ -345,8 +345,8 @@ def run_campaign(
     max_wall_s: float | None = None,
 ) -> dict[str, Any]:
     """Fly `hover` for `duration_s` under `n_datagrams` of fuzz; the figures as a dict."""
-    from gcs.app import FlightPlan, SimRequest, fly, open_run
-    from gcs.config import load_config, with_overrides
+    from gcs.station.config import load_config, with_overrides
+    from gcs.station.flight import FlightPlan, SimRequest, fly, open_run
     from vehicle_sim.params import SimParams
 
     tmp = None
@@ -361,7 +361,7 @@ def run_campaign(
             "hover_thrust_norm": SimParams().hover_thrust_norm,
         },
     )
-    from gcs.mission import load_mission
+    from gcs.station.mission import load_mission
 
     # The flight lasts the mission plus ~2 s before it and ~4 s after (hover, land).
     fuzzer = FuzzProcess(n_datagrams, duration_s + 4.0, seed=seed)

@@ -24,7 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from gcs.results import check_results_dir, write_result
+from gcs.core.results import check_results_dir, write_result
 from vehicle_sim import sitl
 
 VEHICLES = ("model", "ardupilot", "px4")

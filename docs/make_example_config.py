@@ -16,7 +16,7 @@ from typing import Any
 # This checkout's code, not whichever flypend is installed.
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from gcs.config import FlypendConfig
+from gcs.station.config import FlypendConfig
 
 HEADER = """\
 # flypend configuration: `flypend-gcs --config FILE` (and `flypend-eval --config FILE`).
@@ -77,7 +77,7 @@ COMMENTS = {
     "mocap.pendulum_method": '"com": origin at the rod\'s centre of mass; "axis": +Z along it',
     "mocap.com_length_m": 'centre of mass along the rod from the pivot ("axis" only)',
     "mocap.axes": '"z-up" (Vicon) or "y-up" (OptiTrack\'s default)',
-    "station": "The ground station (gcs/station_config.py): link, failsafes, telemetry.",
+    "station": "The ground station (gcs/station/station_config.py): link, failsafes, telemetry.",
     "station.link": "pymavlink connection string; --link",
     "station.vehicle_sysid": "the first autopilot heard is the vehicle; set: only this id",
     "station.mocap_bind": "where the Vicon UDP stream arrives; --mocap",

@@ -222,7 +222,7 @@ def _config_tables(obj: Any, path: str, comments: dict[str, str]) -> list[str]:
 def render() -> str:
     from docs_example_config import COMMENTS  # docs/make_example_config.py, loaded below
 
-    from gcs.config import FlypendConfig
+    from gcs.station.config import FlypendConfig
 
     out = [HEADER, "## Programs", ""]
     for name, module, what in PROGRAMS:

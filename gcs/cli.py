@@ -141,8 +141,8 @@ def resolve_rerun(mode: str, rrd_path: str) -> str:
 
 
 def _load(args: argparse.Namespace) -> tuple[Any, Any, bytes | None]:
-    from gcs.config import ConfigError, load_config, with_overrides
-    from gcs.mission import load_mission
+    from gcs.station.config import ConfigError, load_config, with_overrides
+    from gcs.station.mission import load_mission
 
     if not args.sim and (args.latency is not None or args.seed is not None):
         raise UsageError("--latency and --seed only apply with --sim")
@@ -195,7 +195,7 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any, bytes | None]:
 
             station["hover_thrust_norm"] = SimParams().hover_thrust_norm
         config = with_overrides(config, station=station, mocap=mocap, control=control)
-        from gcs.sim_launcher import SIM_VEHICLE_SYSID
+        from gcs.station.sim_launcher import SIM_VEHICLE_SYSID
 
         if args.sim and config.station.vehicle_sysid not in (None, SIM_VEHICLE_SYSID):
             raise UsageError(
@@ -205,7 +205,7 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any, bytes | None]:
         mission = load_mission(args.mission or ("paper" if args.sim else "hover"), args.duration)
     except (ConfigError, ValueError) as exc:
         raise UsageError(str(exc)) from None
-    from gcs.mission import mission_problem
+    from gcs.station.mission import mission_problem
 
     problem = mission_problem(
         mission, config.station.geofence, landed_height_m=config.station.landed_height_m
@@ -231,11 +231,11 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any, bytes | None]:
 
 
 def _sim_request(args: argparse.Namespace) -> Any:
-    from gcs.app import SimRequest
+    from gcs.station.flight import SimRequest
 
     if args.firmware is None:
         return SimRequest(latency=args.latency, seed=args.seed)
-    from gcs.firmware_sim import FirmwareMissingError, find_build
+    from gcs.station.firmware_sim import FirmwareMissingError, find_build
 
     try:
         build = find_build(args.firmware, args.firmware_path)
@@ -250,8 +250,8 @@ def run(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     config, mission, key = _load(args)
 
-    from gcs.app import FlightPlan, StationError, fly, open_run
-    from gcs.sim_launcher import SimLaunchError
+    from gcs.station.flight import FlightPlan, StationError, fly, open_run
+    from gcs.station.sim_launcher import SimLaunchError
 
     try:
         run_files = open_run(config.station.runs_dir)
@@ -304,7 +304,7 @@ def _print_summary(result: Any, mission: Any, run_files: Any) -> None:
             print(f"  {key:<18} {_fmt(value)}")
     else:
         print(f"no metrics: mission {mission.name!r} did not start")
-    from gcs.run_health import describe
+    from gcs.station.run_health import describe
 
     for group in ("mocap_receiver", "mocap_gate", "link"):
         counters = result.health.get(group)

@@ -25,8 +25,8 @@ from typing import Any, Generic, Protocol, TypeVar
 
 import numpy as np
 
+from gcs.core import frames
 from gcs.mavlink.endpoint import resolve_udp
-from motion_capture import frames
 from motion_capture.vicon_udp import DEFAULT_PORT, ViconFrame, encode, object_from_pose
 
 Pose = tuple[Sequence[float], Sequence[float]]  # (pos_m, quat_wxyz) in W

@@ -89,7 +89,7 @@ class FrameClock:
 
     def peek(self, frame_number: int, t_recv_s: float) -> float:
         """The stamp `stamp` would give, without taking the frame into the clock: a frame
-        that may be refused (`gcs.mocap_gate`) must not move the clock first."""
+        that may be refused (`gcs.station.mocap_gate`) must not move the clock first."""
         last = self._last_number
         if last is None:
             return t_recv_s

@@ -8,7 +8,7 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
-from motion_capture import frames
+from gcs.core import frames
 from motion_capture.receiver import ReceivedFrame, ReceiverCounters
 
 RATE_WINDOW_S = 1.0

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from motion_capture import frames
+from gcs.core import frames
 from motion_capture.vicon_udp import ViconObject, quat_from_vicon_xyz
 
 PENDULUM_METHODS = ("com", "axis")

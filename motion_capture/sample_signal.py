@@ -9,8 +9,8 @@ import socket
 
 import numpy as np
 
+from gcs.core import frames
 from gcs.mavlink.endpoint import resolve_udp
-from motion_capture import frames
 from motion_capture.vicon_udp import DEFAULT_PORT
 
 

@@ -27,7 +27,7 @@ os.environ["MAVLINK20"] = "1"
 import numpy as np
 from pymavlink import mavutil
 
-from motion_capture import frames
+from gcs.core import frames
 from motion_capture.vicon_udp import ViconFrame, encode, object_from_pose
 
 EARTH_RADIUS_M = 6_378_137.0

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from motion_capture import frames
+from gcs.core import frames
 
 DEFAULT_PORT = 51001
 BLOCK_SIZES = (256, 512, 1024)

@@ -5,7 +5,7 @@ from typing import Literal
 
 import pytest
 
-from gcs.config_loader import ConfigError, build, read_toml
+from gcs.core.config_loader import ConfigError, build, read_toml
 
 
 @dataclass(frozen=True)

@@ -14,8 +14,8 @@ from gcs.control import cascade
 from gcs.control.attitude import make_command, virtual_tilt_to_euler
 from gcs.control.cascade import CascadeADRC, PendulumGains
 from gcs.control.config import ControllerConfig
-from gcs.control.types import Measurement, RefSample
-from motion_capture import frames
+from gcs.core import frames
+from gcs.core.types import Measurement, RefSample
 from vehicle_sim.vehicle import QuadPendulumSim
 
 L, G = 0.39, 9.81

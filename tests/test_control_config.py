@@ -4,8 +4,8 @@ import dataclasses
 
 import pytest
 
-from gcs.config_loader import ConfigError, build
 from gcs.control.config import ControllerConfig, DelayCompensationConfig, PendulumLoopConfig
+from gcs.core.config_loader import ConfigError, build
 
 
 def test_defaults_are_valid_and_tables_override_them():

@@ -19,7 +19,7 @@ import pytest
 from gcs.control.cascade import CascadeADRC
 from gcs.control.config import ControllerConfig
 from gcs.control.protocol import make_controller
-from gcs.control.types import Measurement, RefSample
+from gcs.core.types import Measurement, RefSample
 from gcs.eval.runner import run_scenario
 
 DEFAULT = ControllerConfig()

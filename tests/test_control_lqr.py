@@ -6,8 +6,8 @@ import pytest
 
 from gcs.control.config import ControllerConfig, LQRConfig
 from gcs.control.lqr import LQRController, lqr_gain, paper_model
-from gcs.control.types import Measurement, RefSample
-from motion_capture import frames
+from gcs.core import frames
+from gcs.core.types import Measurement, RefSample
 
 
 def test_gains_agree_with_python_control_for_the_papers_q_and_r():

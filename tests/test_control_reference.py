@@ -5,7 +5,7 @@ import pytest
 
 from gcs.control.eso import advance
 from gcs.control.predictor import InputHistory, propagate
-from gcs.control.reference import Circle, Hover, SmoothStep
+from gcs.core.reference import Circle, Hover, SmoothStep
 
 
 def _check_derivatives(ref, t0, t1, dt=1e-3):

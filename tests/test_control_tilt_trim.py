@@ -7,8 +7,8 @@ import math
 import numpy as np
 
 from gcs.control.tilt_trim import TiltTrim
-from gcs.control.types import AttitudeCommand
-from motion_capture import frames
+from gcs.core import frames
+from gcs.core.types import AttitudeCommand
 
 
 def command(roll: float, pitch: float, yaw: float = 0.3) -> AttitudeCommand:

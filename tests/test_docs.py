@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from gcs.results import latest, load_results
+from gcs.core.results import latest, load_results
 
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"

@@ -8,8 +8,8 @@ import sys
 
 import pytest
 
+from gcs.core.metrics import METRIC_KEYS
 from gcs.eval.cli import _rrd_paths, main
-from gcs.metrics import METRIC_KEYS
 from tests.test_telemetry import read_recording
 
 

@@ -7,13 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from gcs.control.reference import Hover
+from gcs.core.metrics import METRIC_KEYS
 from gcs.core.profiles import NOISE_OFF
+from gcs.core.reference import Hover
+from gcs.core.scenarios import Knock, Scenario
 from gcs.eval.find_max import find_max_impulse, find_max_latency
 from gcs.eval.runner import Lockstep, RunSpec, run_many, run_scenario
-from gcs.metrics import METRIC_KEYS
-from gcs.mocap_gate import GateLimits
-from gcs.scenarios import Knock, Scenario
+from gcs.station.mocap_gate import GateLimits
 from tests.test_telemetry import read_recording
 
 HOVER_M = (0.0, 0.0, 0.8)

@@ -9,11 +9,11 @@ import pickle
 import numpy as np
 import pytest
 
-from gcs import frame_store
-from gcs.flight_log import FRAME_COLUMNS, FrameRecorder, timing_summary
-from gcs.frame_store import FrameStore, read_spill
-from gcs.metrics import FlightLog, compute_metrics
-from gcs.scenarios import get_scenario
+from gcs.core import frame_store
+from gcs.core.frame_store import FrameStore, read_spill
+from gcs.core.metrics import FlightLog, compute_metrics
+from gcs.core.scenarios import get_scenario
+from gcs.station.flight_log import FRAME_COLUMNS, FrameRecorder, timing_summary
 
 COLUMNS = ("t_s", "a", "b", "c")
 
@@ -202,9 +202,9 @@ def test_flight_log_with_spill_gives_the_metrics_of_the_in_memory_log(tmp_path, 
 @pytest.mark.realtime
 def test_station_spills_during_a_flight_and_cleans_up_after_ctrl_c(tmp_path, monkeypatch):
     """A real-time --sim flight with 64-row blocks, stopped like Ctrl-C mid-mission."""
-    from gcs.app import FlightPlan, SimRequest, fly, open_run
-    from gcs.config import load_config, with_overrides
-    from gcs.mission import load_mission
+    from gcs.station.config import load_config, with_overrides
+    from gcs.station.flight import FlightPlan, SimRequest, fly, open_run
+    from gcs.station.mission import load_mission
     from vehicle_sim.params import SimParams
 
     monkeypatch.setattr(frame_store, "DEFAULT_BLOCK_ROWS", 64)

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from gcs.frame_wait import FrameWait
+from gcs.station.frame_wait import FrameWait
 
 
 class FakeSelect:

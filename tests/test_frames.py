@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from motion_capture import frames as f
+from gcs.core import frames as f
 
 RNG = np.random.default_rng(1234)
 FLIP = np.diag([1.0, -1.0, -1.0])

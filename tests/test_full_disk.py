@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.flight_log import EventLog, atomic_write, write_json
-from gcs.frame_store import FrameStore
+from gcs.core.frame_store import FrameStore
+from gcs.station.flight_log import EventLog, atomic_write, write_json
 
 
 class FullDiskFile(io.RawIOBase):
@@ -83,7 +83,7 @@ def test_frame_store_keeps_the_rows_in_memory_when_the_spill_fails(tmp_path):
 
 
 def test_atomic_write_leaves_nothing_behind_when_the_disk_fills(tmp_path, monkeypatch):
-    import gcs.flight_log as flight_log
+    import gcs.station.flight_log as flight_log
 
     target = tmp_path / "metrics.json"
     write_json(target, {"balanced": True})
@@ -103,7 +103,7 @@ def test_atomic_write_leaves_nothing_behind_when_the_disk_fills(tmp_path, monkey
 
 
 def test_tlog_write_error_stops_the_tlog_not_the_link(tmp_path):
-    from gcs.link import MavLink
+    from gcs.station.link import MavLink
 
     link = MavLink("udpin:127.0.0.1:0", tlog_path=tmp_path / "flight.tlog")
     try:
@@ -205,10 +205,10 @@ def test_writes_that_fail_during_the_flight_land_normally_and_are_listed(
 
 @pytest_flights
 def test_run_files_that_fail_at_the_end_are_listed_and_not_left_half_written(tmp_path, monkeypatch):
-    import gcs.flight_log as flight_log
-    from gcs.app import EXIT_INCOMPLETE_FILES, FlightPlan, SimRequest, fly, open_run
-    from gcs.config import load_config, with_overrides
-    from gcs.mission import load_mission
+    import gcs.station.flight_log as flight_log
+    from gcs.station.config import load_config, with_overrides
+    from gcs.station.flight import EXIT_INCOMPLETE_FILES, FlightPlan, SimRequest, fly, open_run
+    from gcs.station.mission import load_mission
     from vehicle_sim.params import SimParams
 
     config = with_overrides(

@@ -4,8 +4,8 @@ import re
 
 import pytest
 
-from gcs.config import ConfigError, FlypendConfig, load_config, with_overrides
-from gcs.station_config import Geofence, StationConfig
+from gcs.station.config import ConfigError, FlypendConfig, load_config, with_overrides
+from gcs.station.station_config import Geofence, StationConfig
 
 
 def _write(tmp_path, text):

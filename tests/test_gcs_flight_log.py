@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from gcs.flight_log import (
+from gcs.station.flight_log import (
     FRAME_COLUMNS,
     EventLog,
     FrameRecorder,

@@ -20,11 +20,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.app import FlightPlan, SimRequest, fly, open_run
-from gcs.config import load_config, with_overrides
-from gcs.flight_log import read_events
-from gcs.mission import load_mission
-from gcs.supervisor import Phase
+from gcs.station.config import load_config, with_overrides
+from gcs.station.flight import FlightPlan, SimRequest, fly, open_run
+from gcs.station.flight_log import read_events
+from gcs.station.mission import load_mission
+from gcs.station.supervisor import Phase
 from motion_capture.receiver import ReceivedFrame
 from vehicle_sim.params import SimParams
 

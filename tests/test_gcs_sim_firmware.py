@@ -103,10 +103,10 @@ def test_the_pendulum_is_balanced_and_knocked_through_real_firmware(
     firmware, variables, speed, tmp_path
 ):
     _env_or_skip(*variables)
-    from gcs.app import FlightPlan, SimRequest, fly, open_run
-    from gcs.config import load_config, with_overrides
-    from gcs.firmware_sim import find_build
-    from gcs.mission import load_mission
+    from gcs.station.config import load_config, with_overrides
+    from gcs.station.firmware_sim import find_build
+    from gcs.station.flight import FlightPlan, SimRequest, fly, open_run
+    from gcs.station.mission import load_mission
 
     mission_file = tmp_path / "hover-knock.toml"
     mission_file.write_text(KNOCK_MISSION)

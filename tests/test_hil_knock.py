@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.mission import knock_command_params
-from gcs.scenarios import Knock as MissionKnock
+from gcs.core.scenarios import Knock as MissionKnock
 from gcs.station.knock_link import KnockLink
+from gcs.station.mission import knock_command_params
 from vehicle_sim.hil.knock_port import KnockPort, decode_knock
 from vehicle_sim.hil.motor_model import ARDUPILOT_CURVE, MotorLayout
 from vehicle_sim.hil.physics import HilPhysics

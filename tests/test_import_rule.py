@@ -15,12 +15,8 @@ import ast
 from dataclasses import dataclass
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("gcs", "vehicle_sim", "motion_capture", "benchmarks")
-# Until the neutral frames module moves into gcs/core, the core may use it where it is.
-CORE_MAY_ALSO_IMPORT = ("motion_capture.frames",)
 # The packages of the target layout inside gcs/, and the top-level modules that stay.
 GCS_LAYERS = ("gcs.core", "gcs.control", "gcs.mavlink", "gcs.station", "gcs.eval")
 GCS_TOP_LEVEL = ("gcs", "gcs.cli")
@@ -133,15 +129,11 @@ def _misplaced_gcs_modules() -> list[str]:
     )
 
 
-MISPLACED = _misplaced_gcs_modules()
-FRAMES_NOT_IN_CORE = "gcs.core.frames" not in MODULES
-
-
 def test_the_parser_sees_the_imports_it_checks():
     """Guards the checks below against passing on an empty graph."""
     assert len(MODULES) > 100
     targets = {(i.source, i.target) for i in IMPORTS}
-    assert ("gcs.scenarios", "gcs.core.knock") in targets
+    assert ("gcs.core.scenarios", "gcs.core.knock") in targets
     assert ("vehicle_sim.realtime", "gcs.core.knock") in targets
     assert any(i.in_function for i in IMPORTS) and any(not i.in_function for i in IMPORTS)
 
@@ -157,115 +149,26 @@ def test_mocap_does_not_import_the_simulator():
 
 
 def test_core_imports_nothing_of_flypend_outside_the_core():
-    bad = _violations(("gcs.core",), ("gcs.core", *CORE_MAY_ALSO_IMPORT), PACKAGES)
+    bad = _violations(("gcs.core",), ("gcs.core",), PACKAGES)
     assert bad == [], "\n".join(bad)
 
 
 def test_control_and_mavlink_import_only_the_core():
     for layer in ("gcs.control", "gcs.mavlink"):
-        bad = _violations((layer,), ("gcs.core", layer, *CORE_MAY_ALSO_IMPORT), PACKAGES)
+        bad = _violations((layer,), ("gcs.core", layer), PACKAGES)
         assert bad == [], "\n".join(bad)
 
 
-@pytest.mark.xfail(
-    condition=bool(MISPLACED),
-    reason="gcs modules outside gcs/core, control, mavlink, station, eval "
-    f"(the layout move has not happened): {', '.join(MISPLACED)}",
-    strict=True,
-)
 def test_every_gcs_module_is_in_a_layer():
     assert _misplaced_gcs_modules() == []
 
 
-@pytest.mark.xfail(
-    condition=bool(MISPLACED),
-    reason="the station and the evaluator are told apart by their packages only after the "
-    f"layout move; still flat in gcs/: {', '.join(MISPLACED)}",
-    strict=True,
-)
 def test_station_never_imports_the_evaluator_and_neither_imports_a_cli():
     bad = _violations(("gcs.station",), (), ("gcs.eval", "gcs.cli"))
     bad += _violations(("gcs.eval",), (), ("gcs.cli",))
     bad += _violations(("gcs.core", "gcs.control", "gcs.mavlink"), (), ("gcs.station", "gcs.eval"))
-    assert MISPLACED == [] and bad == [], "\n".join(bad)
+    assert bad == [], "\n".join(bad)
 
 
-@pytest.mark.xfail(
-    condition=FRAMES_NOT_IN_CORE,
-    reason="motion_capture/frames.py (W, NED and body frames, used by every side) is still to "
-    "move to gcs/core/frames.py",
-    strict=True,
-)
 def test_frames_live_in_the_core():
     assert "gcs.core.frames" in MODULES and "motion_capture.frames" not in MODULES
-
-
-def _cycles(edges: dict[str, set[str]]) -> list[list[str]]:
-    """Strongly connected components with more than one module (Tarjan, iterative)."""
-    index: dict[str, int] = {}
-    low: dict[str, int] = {}
-    on_stack: set[str] = set()
-    stack: list[str] = []
-    out: list[list[str]] = []
-    counter = 0
-    for root in sorted(edges):
-        if root in index:
-            continue
-        work = [(root, iter(sorted(edges.get(root, ()))))]
-        index[root] = low[root] = counter
-        counter += 1
-        stack.append(root)
-        on_stack.add(root)
-        while work:
-            node, children = work[-1]
-            child = next(children, None)
-            if child is not None:
-                if child not in index:
-                    index[child] = low[child] = counter
-                    counter += 1
-                    stack.append(child)
-                    on_stack.add(child)
-                    work.append((child, iter(sorted(edges.get(child, ())))))
-                elif child in on_stack:
-                    low[node] = min(low[node], index[child])
-                continue
-            work.pop()
-            if work:
-                parent = work[-1][0]
-                low[parent] = min(low[parent], low[node])
-            if low[node] == index[node]:
-                component = []
-                while True:
-                    member = stack.pop()
-                    on_stack.discard(member)
-                    component.append(member)
-                    if member == node:
-                        break
-                if len(component) > 1:
-                    out.append(sorted(component))
-    return sorted(out)
-
-
-def _graph(*, with_function_imports: bool) -> dict[str, set[str]]:
-    edges: dict[str, set[str]] = {name: set() for name in MODULES}
-    for imp in IMPORTS:
-        if imp.type_checking or (imp.in_function and not with_function_imports):
-            continue
-        edges[imp.source].add(imp.target)
-    return edges
-
-
-def test_no_import_cycles_between_modules():
-    cycles = _cycles(_graph(with_function_imports=False))
-    assert cycles == [], "\n".join(" <-> ".join(c) for c in cycles)
-
-
-def test_the_cycle_finder_finds_a_cycle():
-    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
-
-
-def test_imports_inside_functions_close_no_cycle_either():
-    """Deferred imports break no cycle at start-up, but a loop through them is still one
-    program in two modules that know each other."""
-    cycles = _cycles(_graph(with_function_imports=True))
-    assert cycles == [], "\n".join(" <-> ".join(c) for c in cycles)

@@ -6,8 +6,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 from test_link_fake_vehicle import FakeVehicle, attitude_command, fly
 
-from gcs.engage import EngageSequence, EngageState
-from gcs.link import MavLink
+from gcs.station.engage import EngageSequence, EngageState
+from gcs.station.link import MavLink
 
 ARM = mavlink2.MAV_CMD_COMPONENT_ARM_DISARM
 SET_MODE = mavlink2.MAV_CMD_DO_SET_MODE

@@ -1,4 +1,5 @@
-"""SET_ATTITUDE_TARGET packed by `gcs.attitude_target` against pymavlink's own pack and parser."""
+"""SET_ATTITUDE_TARGET packed by `gcs.mavlink.attitude_target` against pymavlink's own pack
+and parser."""
 
 from __future__ import annotations
 
@@ -10,8 +11,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 from test_link_fake_vehicle import FakeVehicle, attitude_command, fly
 
-from gcs.attitude_target import pack_attitude_target
-from gcs.link import MavLink
+from gcs.mavlink.attitude_target import pack_attitude_target
+from gcs.station.link import MavLink
 
 RNG = np.random.default_rng(82)
 

@@ -9,7 +9,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 from test_link_fake_vehicle import FakeVehicle, fly
 
-from gcs.link import DEFAULT_SERIAL_BAUD, Endpoint, LinkError, MavLink, parse_endpoint
+from gcs.station.link import DEFAULT_SERIAL_BAUD, Endpoint, LinkError, MavLink, parse_endpoint
 
 
 @pytest.mark.parametrize(

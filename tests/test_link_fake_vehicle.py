@@ -20,8 +20,8 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs.control.types import AttitudeCommand
-from motion_capture import frames
+from gcs.core import frames
+from gcs.core.types import AttitudeCommand
 
 AUTOPILOT_IDS = {"px4": 12, "ardupilot": 3, "generic": 0}
 PX4_OFFBOARD_CUSTOM_MODE = 6 << 16

@@ -13,9 +13,9 @@ import socket
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs import signing
-from gcs.link import OTHER_SENDERS_BURST, OTHER_SENDERS_RATE_HZ, LinkError, MavLink
-from gcs.link_identity import MAX_NOTICES, RELOCK_AFTER_S
+from gcs.mavlink import signing
+from gcs.station.link import OTHER_SENDERS_BURST, OTHER_SENDERS_RATE_HZ, LinkError, MavLink
+from gcs.station.link_identity import MAX_NOTICES, RELOCK_AFTER_S
 from tests.test_link_fake_vehicle import FakeVehicle, fly
 from vehicle_sim.mavlink_datagram import DatagramParser
 
@@ -418,7 +418,7 @@ def test_many_other_systems_are_all_counted_and_the_first_ten_named(station, oth
 def test_two_autopilots_and_no_configured_sysid_are_never_armed(station, other):
     """A forged heartbeat sent first would be taken for the vehicle: with two autopilots on
     the link and no vehicle_sysid, the engage sequence refuses to guess."""
-    from gcs.engage import EngageSequence
+    from gcs.station.engage import EngageSequence
 
     port = station.local_address[1]
     other.sendto(_heartbeat(sysid=42), ("127.0.0.1", port))  # the forger speaks first

@@ -14,9 +14,9 @@ from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.quaternion import Quaternion, QuaternionBase
 from test_link_fake_vehicle import PX4_OFFBOARD_CUSTOM_MODE, FakeVehicle, attitude_command, fly
 
-from gcs.engage import EngageSequence, EngageState
-from gcs.link import MavLink, VehicleInfo
-from motion_capture import frames
+from gcs.core import frames
+from gcs.station.engage import EngageSequence, EngageState
+from gcs.station.link import MavLink, VehicleInfo
 
 RNG = np.random.default_rng(7)
 ARM = mavlink2.MAV_CMD_COMPONENT_ARM_DISARM

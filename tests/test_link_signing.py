@@ -8,9 +8,9 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 from test_link_fake_vehicle import FakeVehicle, fly
 
-from gcs import signing
-from gcs.engage import EngageSequence
-from gcs.link import MavLink, parse_signing_key
+from gcs.mavlink import signing
+from gcs.station.engage import EngageSequence
+from gcs.station.link import MavLink, parse_signing_key
 
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))

@@ -15,8 +15,8 @@ from dataclasses import replace
 import pytest
 from test_link_fake_vehicle import attitude_command
 
-from gcs.engage import EngageSequence, EngageState
-from gcs.link import MavLink
+from gcs.station.engage import EngageSequence, EngageState
+from gcs.station.link import MavLink
 from vehicle_sim.params import SimParams
 
 # Each test here runs flypend-sim in real time over loopback sockets.

@@ -12,7 +12,7 @@ import pytest
 from pymavlink import mavutil
 from test_link_fake_vehicle import FakeVehicle, attitude_command, fly
 
-from gcs.link import MavLink
+from gcs.station.link import MavLink
 
 KEY = bytes(range(32))
 
@@ -115,7 +115,7 @@ def test_mavlogdump_reads_the_tlog(tmp_path):
 
 
 def test_tlog_in_an_unwritable_place_is_a_link_error(tmp_path):
-    from gcs.link import LinkError
+    from gcs.station.link import LinkError
 
     blocker = tmp_path / "file"
     blocker.write_text("")

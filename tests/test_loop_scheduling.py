@@ -1,4 +1,4 @@
-"""The control thread's real-time priority (gcs/loop_scheduling.py)."""
+"""The control thread's real-time priority (gcs/station/loop_scheduling.py)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import subprocess
 import sys
 import threading
 
-from gcs.loop_scheduling import take_realtime_priority
+from gcs.station.loop_scheduling import take_realtime_priority
 
 
 def test_no_priority_leaves_the_scheduler_alone():

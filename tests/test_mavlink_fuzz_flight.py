@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 
 from benchmarks.mavlink_fuzz import CLASSES, PRE_HEARTBEATS, fly_fuzzed
-from gcs.link import OTHER_SENDERS_BURST, OTHER_SENDERS_RATE_HZ
+from gcs.station.link import OTHER_SENDERS_BURST, OTHER_SENDERS_RATE_HZ
 
 pytestmark = pytest.mark.realtime
 

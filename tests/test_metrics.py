@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from gcs.control.types import RefSample
-from gcs.metrics import METRIC_KEYS, FlightLog, compute_metrics, pendulum_tilt_from_rs
-from gcs.scenarios import Knock, Scenario
+from gcs.core.metrics import METRIC_KEYS, FlightLog, compute_metrics, pendulum_tilt_from_rs
+from gcs.core.scenarios import Knock, Scenario
+from gcs.core.types import RefSample
 
 DT_S = 0.01
 HOVER = (0.0, 0.0, 0.8)

@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from gcs.config_loader import ConfigError
+from gcs.core.config_loader import ConfigError
 from gcs.core.knock import Knock, KnockSchedule
-from gcs.mission import (
+from gcs.core.scenarios import SCENARIO_NAMES
+from gcs.station.mission import (
     Waypoints,
     WaypointSpec,
     knock_command_params,
@@ -13,7 +14,6 @@ from gcs.mission import (
     start_position,
     with_duration,
 )
-from gcs.scenarios import SCENARIO_NAMES
 
 MISSION = """
 name = "square"
@@ -152,7 +152,7 @@ def test_knock_command_params_one_command_per_axis():
 )
 def test_missions_outside_the_fence_or_into_the_floor_are_refused(tmp_path, pos_m, needle):
     from gcs.core.geofence import Geofence
-    from gcs.mission import mission_problem
+    from gcs.station.mission import mission_problem
 
     path = tmp_path / "bad.toml"
     path.write_text(
@@ -166,8 +166,8 @@ def test_missions_outside_the_fence_or_into_the_floor_are_refused(tmp_path, pos_
 
 def test_every_named_scenario_fits_the_default_fence():
     from gcs.core.geofence import Geofence
-    from gcs.mission import mission_problem
-    from gcs.scenarios import SCENARIO_NAMES
+    from gcs.core.scenarios import SCENARIO_NAMES
+    from gcs.station.mission import mission_problem
 
     for name in SCENARIO_NAMES:
         assert mission_problem(load_mission(name), Geofence()) is None, name

@@ -13,7 +13,7 @@ import sys
 import numpy as np
 import pytest
 
-from motion_capture import frames
+from gcs.core import frames
 from motion_capture.cli import main
 from motion_capture.emitter import MocapStream, ViconEmitter
 from motion_capture.receiver import ViconReceiver

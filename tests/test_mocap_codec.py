@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from motion_capture import frames
+from gcs.core import frames
 from motion_capture.vicon_udp import (
     MalformedDatagram,
     ViconFrame,

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
+from gcs.core import frames
 from gcs.core.profiles import NOISE_PAPER, NoiseProfile
-from motion_capture import frames
 from motion_capture.emitter import LatencyQueue, MocapSampler, MocapStream, poses_from_truth
 
 POSES = {

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gcs.core.geofence import Geofence
-from gcs.mocap_gate import GateLimits, MocapGate, RejectionLog, RoomBox
+from gcs.station.mocap_gate import GateLimits, MocapGate, RejectionLog, RoomBox
 
 DT_S = 0.01
 LEVEL = (1.0, 0.0, 0.0, 0.0)
@@ -230,7 +230,7 @@ def test_rejection_log_is_rate_limited_per_reason():
 
 
 def test_a_forged_frame_number_cannot_restart_the_frame_clock_but_a_real_restart_can():
-    from gcs.mocap_gate import FrameNumberGuard, GateCounters
+    from gcs.station.mocap_gate import FrameNumberGuard, GateCounters
     from motion_capture.frame_clock import FrameClock
 
     clock, counters = FrameClock(DT_S), GateCounters()

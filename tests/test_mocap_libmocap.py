@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from motion_capture import frames
+from gcs.core import frames
 from motion_capture.libmocap import (
     LibMotionCaptureSource,
     MocapBackendError,

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from motion_capture import frames
+from gcs.core import frames
 from motion_capture.pendulum import MocapConfig, observe
 from motion_capture.vicon_udp import ViconFrame, decode, encode, object_from_pose
 

@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from motion_capture import frames
+from gcs.core import frames
 from motion_capture.emitter import MocapSampler, MocapStream, ViconEmitter
 from motion_capture.receiver import (
     MAX_LOST_STEP,

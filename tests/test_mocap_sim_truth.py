@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from motion_capture import frames
+from gcs.core import frames
 from motion_capture.emitter import MocapSampler, poses_from_truth
 from motion_capture.pendulum import MocapConfig, observe
 from motion_capture.vicon_udp import decode, encode

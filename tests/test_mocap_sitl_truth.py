@@ -13,7 +13,7 @@ import pytest
 os.environ["MAVLINK20"] = "1"
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
-from motion_capture import frames
+from gcs.core import frames
 from motion_capture.sitl_truth import (
     EARTH_RADIUS_M,
     MSG_HIL_STATE_QUATERNION,

@@ -7,8 +7,8 @@ from datetime import UTC, datetime
 
 import pytest
 
+from gcs.core.results import latest, load_results, write_result
 from gcs.eval.cli import main as eval_main
-from gcs.results import latest, load_results, write_result
 
 
 def test_write_and_find_the_newest(tmp_path):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from gcs.core.knock import Knock
-from gcs.scenarios import SCENARIO_NAMES, SCENARIOS, get_scenario
+from gcs.core.scenarios import SCENARIO_NAMES, SCENARIOS, get_scenario
 
 HOVER = np.array([0.0, 0.0, 0.8])
 

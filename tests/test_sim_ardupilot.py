@@ -8,7 +8,7 @@ import math
 import pytest
 from test_sim_harness import MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, Lockstep, mavlink, start_sim
 
-from motion_capture import frames
+from gcs.core import frames
 
 # Each test here runs flypend-sim in real time over loopback sockets.
 pytestmark = pytest.mark.realtime

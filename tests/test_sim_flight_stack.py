@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 os.environ["MAVLINK20"] = "1"
 from pymavlink.dialects.v20 import common as mavlink
 
-from motion_capture import frames
+from gcs.core import frames
 from vehicle_sim.flight_stack import (
     MAV_RESULT_ACCEPTED,
     MAV_RESULT_DENIED,

@@ -6,7 +6,7 @@ import os
 import stat
 import sys
 
-from gcs.sim_launcher import (
+from gcs.station.sim_launcher import (
     SIM_MAX_CATCHUP_MS,
     SIM_READY_PREFIX,
     private_key_argument,

@@ -14,8 +14,8 @@ import psutil
 import pytest
 from test_sim_harness import Client, free_udp_port, start_sim
 
-from gcs.sim_launcher import sim_command
-from gcs.sim_launcher import start_sim as launch_sim
+from gcs.station.sim_launcher import sim_command
+from gcs.station.sim_launcher import start_sim as launch_sim
 from vehicle_sim.sim_options import SimOptions
 
 os.environ["MAVLINK20"] = "1"

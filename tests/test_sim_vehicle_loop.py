@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from test_sim_harness import MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, Lockstep, mavlink
 
+from gcs.core import frames
 from gcs.core.profiles import START_HOVER
-from motion_capture import frames
 from motion_capture.vicon_udp import decode
 
 

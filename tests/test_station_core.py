@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs.config import FlypendConfig
-from gcs.control.reference import Hover
-from gcs.control.types import AttitudeCommand
+from gcs.core import frames
+from gcs.core.reference import Hover
+from gcs.core.scenarios import Scenario
+from gcs.core.types import AttitudeCommand
 from gcs.mavlink.setpoint import ThrustSemantics, decode, encode, thrust_semantics_for
-from gcs.scenarios import Scenario
+from gcs.station.config import FlypendConfig
 from gcs.station.core import StationCore, StationError
-from gcs.supervisor import LinkState, Phase
-from motion_capture import frames
+from gcs.station.supervisor import LinkState, Phase
 from motion_capture.emitter import MocapSampler, poses_from_truth
 from vehicle_sim.setpoint import AttitudeSetpoint, decode_set_attitude_target
 from vehicle_sim.vehicle import QuadPendulumSim

@@ -16,13 +16,13 @@ from typing import Any
 
 import pytest
 
-from gcs.app import GroundStation, StationSettings
-from gcs.control.reference import Hover
+from gcs.core.reference import Hover
+from gcs.core.scenarios import Knock, Scenario
 from gcs.eval.runner import Lockstep
-from gcs.link_records import VehicleStatus
+from gcs.mavlink.link_records import VehicleStatus
 from gcs.mavlink.setpoint import AttitudeTarget, ThrustSemantics, decode
-from gcs.scenarios import Knock, Scenario
 from gcs.station.core import StationCore
+from gcs.station.flight import GroundStation, StationSettings
 
 SCENARIO = Scenario("parity", 4.0, Hover((0.0, 0.0, 0.8)), knocks=(Knock(2.0, 0.003),))
 TARGET_IDS = (1, 1)

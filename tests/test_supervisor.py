@@ -7,8 +7,15 @@ from dataclasses import replace
 
 import pytest
 
-from gcs.station_config import StationConfig
-from gcs.supervisor import ENGAGE_REPORT_MARGIN_S, Action, LinkState, Output, Phase, Supervisor
+from gcs.station.station_config import StationConfig
+from gcs.station.supervisor import (
+    ENGAGE_REPORT_MARGIN_S,
+    Action,
+    LinkState,
+    Output,
+    Phase,
+    Supervisor,
+)
 
 DT_S = 0.01  # 100 Hz mocap
 START = (0.0, 0.0, 0.8)

@@ -14,8 +14,15 @@ import pyarrow as pa
 import pytest
 from rerun.chunk import RrdReader
 
-from gcs.telemetry import TIMELINE, Sink, Telemetry, TelemetryError, TelemetryFrame, parse_sink
-from motion_capture import frames
+from gcs.core import frames
+from gcs.station.telemetry import (
+    TIMELINE,
+    Sink,
+    Telemetry,
+    TelemetryError,
+    TelemetryFrame,
+    parse_sink,
+)
 
 
 def read_recording(path) -> dict[str, dict[str, list]]:
@@ -198,7 +205,7 @@ def test_serve_listens_on_loopback_and_stops_on_close(tmp_path, monkeypatch):
 def test_a_stopped_worker_costs_frames_not_time(tmp_path, monkeypatch):
     """A viewer or worker that stalls: the control path never blocks; the overflow is
     dropped and counted, and what was queued still reaches the recording."""
-    monkeypatch.setattr("gcs.telemetry.MAX_PENDING_BYTES", 200_000)
+    monkeypatch.setattr("gcs.station.telemetry.MAX_PENDING_BYTES", 200_000)
     path = tmp_path / "stall.rrd"
     tel = Telemetry(f"save={path}")
     n = 2000

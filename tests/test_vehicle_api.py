@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from motion_capture.frames import euler_to_quat
+from gcs.core.frames import euler_to_quat
 from vehicle_sim.params import PendulumParams, SimParams, VehicleParams
 from vehicle_sim.vehicle import GroundTruth, QuadPendulumSim
 

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from motion_capture.frames import euler_to_quat, quat_to_euler
+from gcs.core.frames import euler_to_quat, quat_to_euler
 from vehicle_sim.params import SimParams
 from vehicle_sim.vehicle import QuadPendulumSim
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from motion_capture.frames import euler_to_quat
+from gcs.core.frames import euler_to_quat
 from vehicle_sim.batch import BatchSim
 from vehicle_sim.params import SimParams, VehicleParams
 from vehicle_sim.vehicle import QuadPendulumSim

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from motion_capture.frames import quat_to_matrix
+from gcs.core.frames import quat_to_matrix
 from vehicle_sim.params import SimParams
 from vehicle_sim.vehicle import QuadPendulumSim, pendulum_frame_matrix
 

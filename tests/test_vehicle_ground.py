@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 
-from motion_capture.frames import euler_to_quat, quat_to_euler, tilt_rad
+from gcs.core.frames import euler_to_quat, quat_to_euler, tilt_rad
 from vehicle_sim.params import SimParams
 from vehicle_sim.vehicle import QuadPendulumSim
 

@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from motion_capture.frames import quat_normalize
+from gcs.core.frames import quat_normalize
 from vehicle_sim.dynamics import E_CMD, E_FV, NE, NX, derivative, pack_params
 from vehicle_sim.params import SimParams
 from vehicle_sim.vehicle import QuadPendulumSim

@@ -8,7 +8,7 @@ term by term from the free-body diagrams and solved with numpy.
 import numpy as np
 import pytest
 
-from motion_capture.frames import quat_mul, quat_normalize, quat_to_matrix
+from gcs.core.frames import quat_mul, quat_normalize, quat_to_matrix
 from vehicle_sim.dynamics import (
     E_CMD,
     E_FP,

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 
-from motion_capture import frames
+from gcs.core import frames
 from vehicle_sim.flight_stack import (
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
     MAV_RESULT_ACCEPTED,

@@ -14,7 +14,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from motion_capture.frames import euler_to_quat
+from gcs.core.frames import euler_to_quat
 from vehicle_sim.autopilot import A_QSP, A_RATE_FF, A_THRUST, NA
 from vehicle_sim.dynamics import NX, X_N, X_POS, X_VEL, X_W, pack_params
 from vehicle_sim.params import SimParams

@@ -17,8 +17,8 @@ from typing import Protocol
 
 import numpy as np
 
+from gcs.core import frames
 from gcs.mavlink.status_text import StatusText
-from motion_capture import frames
 from vehicle_sim.setpoint import AttitudeSetpoint
 from vehicle_sim.sim_params import ParamTable
 

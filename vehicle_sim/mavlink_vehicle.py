@@ -12,7 +12,7 @@ connections. It is driven from the simulation loop and never blocks:
 
 What the vehicle *does* (modes, arming, set-points, failsafes) is the `FlightStack`'s;
 this module turns it into and out of messages. W <-> NED/FRD only through
-`motion_capture.frames`.
+`gcs.core.frames`.
 
 Who may command it: a `udpout` link is bound to the route's source address and connected
 to its station (`vehicle_sim.link_binding`), so only the station's datagrams reach it; a

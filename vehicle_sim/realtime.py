@@ -25,12 +25,12 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from gcs.core import frames
 from gcs.core.knock import (
     KnockSchedule,
     axis_name,
 )
 from gcs.core.profiles import START_HOVER
-from motion_capture import frames
 from vehicle_sim.ardupilot import ArduCopterFlightStack, add_ardupilot_params
 from vehicle_sim.flight_stack import (
     MAV_SEVERITY_CRITICAL,

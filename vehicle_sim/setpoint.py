@@ -1,7 +1,7 @@
 """SET_ATTITUDE_TARGET (id 82) -> a validated attitude set-point in W/B.
 
 The wire message is in MAVLink's frames (quaternion NED -> FRD, body rates FRD); the
-set-point is converted to the simulator's frames through `motion_capture.frames` and
+set-point is converted to the simulator's frames through `gcs.core.frames` and
 checked. A message that fails a check is a `Rejection`: counted and reported by the
 caller, never applied.
 """
@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from motion_capture import frames
+from gcs.core import frames
 
 MSG_ID = 82
 IGNORE_ROLL_RATE = 1

@@ -1,5 +1,5 @@
 """The telemetry the simulated vehicle streams: default rates, and each message packed from
-the truth (W) in MAVLink's frames (NED, FRD) through `motion_capture.frames`."""
+the truth (W) in MAVLink's frames (NED, FRD) through `gcs.core.frames`."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from typing import Any
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil
 
-from motion_capture import frames
+from gcs.core import frames
 from vehicle_sim.flight_stack import FlightStack, VehicleState
 
 mavlink = mavutil.mavlink

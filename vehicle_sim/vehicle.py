@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from motion_capture.frames import euler_to_quat, quat_normalize, quat_to_matrix
+from gcs.core.frames import euler_to_quat, quat_normalize, quat_to_matrix
 from vehicle_sim.autopilot import A_QSP, A_RATE_FF, A_THRUST, NA
 from vehicle_sim.dynamics import (
     E_CMD,

@@ -18,8 +18,8 @@ from gcs.control.config import (
     Discretisation,
 )
 from gcs.control.ladrc import LADRCLoop
-from gcs.control.types import AttitudeCommand, RefSample
-from motion_capture import frames
+from gcs.core import frames
+from gcs.core.types import AttitudeCommand, RefSample
 
 
 def limit_tilt(v_x: float, v_y: float, tilt_limit_rad: float) -> tuple[float, float]:

@@ -37,8 +37,8 @@ from gcs.control.config import ControllerConfig
 from gcs.control.delay_estimator import DeferredDelayFit, LoopDelayEstimator
 from gcs.control.ladrc import LADRCLoop
 from gcs.control.position_loop import OuterAxis
-from gcs.control.types import AttitudeCommand, Measurement, RefSample
-from motion_capture import frames
+from gcs.core import frames
+from gcs.core.types import AttitudeCommand, Measurement, RefSample
 
 # b_r, b_s, b_x are evaluated with ζ² no smaller than this fraction of L² (a 60° lean).
 _MIN_ZETA_SQ_FRACTION = 0.25

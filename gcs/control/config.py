@@ -2,7 +2,7 @@
 
 Frozen dataclasses validated in `__post_init__` (a `ValueError` naming the field). The
 `[control]` table of the TOML config maps onto `ControllerConfig` through
-`gcs.config_loader.build(ControllerConfig, table, "control")`; unknown keys are a
+`gcs.core.config_loader.build(ControllerConfig, table, "control")`; unknown keys are a
 `ConfigError` naming the dotted key. The defaults are the tuned values; why they differ
 from the paper is in docs/control.md, "Why the defaults differ from the paper".
 """

@@ -46,8 +46,8 @@ from gcs.control.delay_estimator import DeferredDelayFit, LoopDelayEstimator
 from gcs.control.ladrc import LADRCLoop
 from gcs.control.predictor import InputHistory
 from gcs.control.td import TrackingDifferentiator
-from gcs.control.types import AttitudeCommand, Measurement, RefSample
-from motion_capture import frames
+from gcs.core import frames
+from gcs.core.types import AttitudeCommand, Measurement, RefSample
 
 
 def paper_model(length_m: float, gravity_m_s2: float) -> tuple[np.ndarray, np.ndarray]:

@@ -10,7 +10,7 @@ from __future__ import annotations
 from typing import Protocol, runtime_checkable
 
 from gcs.control.config import ControllerConfig
-from gcs.control.types import AttitudeCommand, Measurement, RefSample
+from gcs.core.types import AttitudeCommand, Measurement, RefSample
 
 CONTROLLERS = ("adrc", "lqr")
 

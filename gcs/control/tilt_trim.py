@@ -17,8 +17,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from gcs.control.types import AttitudeCommand
-from motion_capture import frames
+from gcs.core import frames
+from gcs.core.types import AttitudeCommand
 
 
 @dataclass

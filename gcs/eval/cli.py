@@ -8,7 +8,7 @@
 
 Without scenarios all six named scenarios are flown (docs/conventions.md, "Scenarios").
 `--results-dir DIR` also writes the JSON document to a dated result file in DIR
-(`gcs/results.py`). Bad input is one line on stderr and exit 2. `flypend-eval sweep ...`
+(`gcs/core/results.py`). Bad input is one line on stderr and exit 2. `flypend-eval sweep ...`
 and `flypend-eval report ...` are handed to `gcs/eval/sweep_cli.py`.
 """
 
@@ -23,17 +23,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from gcs.config import ConfigError, load_config
 from gcs.core import cli_toolkit
 from gcs.core.profiles import parse_latency
+from gcs.core.results import check_results_dir, write_result
+from gcs.core.scenarios import SCENARIO_NAMES, get_scenario
 from gcs.eval.find_max import find_max_impulse, find_max_latency
 from gcs.eval.flag_values import parse_noise, tau_hat
 from gcs.eval.host_pauses import HostPauses
 from gcs.eval.metrics_table import format_table
 from gcs.eval.runner import CONTROLLERS, RunSpec, run_many
-from gcs.results import check_results_dir, write_result
-from gcs.scenarios import SCENARIO_NAMES, get_scenario
-from gcs.telemetry import TelemetryError
+from gcs.station.config import ConfigError, load_config
+from gcs.station.telemetry import TelemetryError
 
 PROG = "flypend-eval"
 

@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from gcs.core.profiles import parse_latency
+from gcs.core.scenarios import Scenario, get_scenario
 from gcs.eval.runner import Lockstep, RunResult, run_scenario
-from gcs.scenarios import Scenario, get_scenario
 
 DEFAULT_IMPULSE_HI_NS = 0.04
 DEFAULT_IMPULSE_TOL_NS = 0.0005

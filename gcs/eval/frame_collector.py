@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from gcs.telemetry import TelemetryFrame
+from gcs.station.telemetry import TelemetryFrame
 
 
 class FrameCollector:

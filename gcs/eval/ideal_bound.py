@@ -38,10 +38,10 @@ from typing import Any
 import numpy as np
 from scipy.linalg import solve_continuous_are
 
+from gcs.core.frames import euler_to_quat, quat_to_euler
 from gcs.core.geofence import LOWEST_FLIGHT_Z_M, Geofence
 from gcs.core.knock import KNOCK_DURATION_S
-from gcs.metrics import SettlingBands
-from motion_capture.frames import euler_to_quat, quat_to_euler
+from gcs.core.metrics import SettlingBands
 from vehicle_sim.params import SimParams
 
 

@@ -17,13 +17,13 @@ from typing import Any
 
 import numpy as np
 
-from gcs.config import FlypendConfig
+from gcs.core.metrics import METRIC_KEYS
 from gcs.core.profiles import NoiseProfile, parse_latency
+from gcs.core.scenarios import Scenario, get_scenario
 from gcs.eval.progress import Progress, parallel_map
 from gcs.eval.runner import RunSpec
 from gcs.eval.sweep_runs import ControlCase, Job, config_tau_hat_ms, resolve_tau_hat_s, run_job
-from gcs.metrics import METRIC_KEYS
-from gcs.scenarios import Scenario, get_scenario
+from gcs.station.config import FlypendConfig
 from vehicle_sim.params import PendulumParams, SimParams, VehicleParams
 
 

@@ -10,10 +10,10 @@ from typing import Any
 
 import numpy as np
 
-from gcs.control.types import AttitudeCommand, Measurement
+from gcs.core import frames
+from gcs.core.types import AttitudeCommand, Measurement
 from gcs.eval.frame_collector import FrameCollector
-from gcs.telemetry import Telemetry, TelemetryFrame
-from motion_capture import frames
+from gcs.station.telemetry import Telemetry, TelemetryFrame
 from vehicle_sim.params import SimParams
 
 

@@ -21,10 +21,10 @@ from typing import Any
 
 import numpy as np
 
-from gcs.config import FlypendConfig
 from gcs.eval.frame_collector import FrameCollector
 from gcs.eval.progress import parallel_map
 from gcs.eval.runner import run_scenario
+from gcs.station.config import FlypendConfig
 
 CONTROLLER_TITLES = {"adrc": "(a) cascade ADRC (proposed)", "lqr": "(b) LQR baseline"}
 

@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import dataclasses
 
-from gcs.config import FlypendConfig
 from gcs.control.config import ControllerConfig
 from gcs.control.protocol import CONTROLLERS
+from gcs.station.config import FlypendConfig
 
 
 def evaluation_config(

@@ -34,13 +34,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from gcs.config import FlypendConfig
 from gcs.control.config import ControllerConfig
 from gcs.control.protocol import (
     CONTROLLERS,  # noqa: F401 (re-export)
     Controller,
 )
+from gcs.core import frames
 from gcs.core.geofence import LOWEST_FLIGHT_Z_M, Geofence
+from gcs.core.metrics import FlightLog, compute_metrics
 from gcs.core.profiles import (
     NOISE_PAPER,
     START_HOVER,
@@ -49,6 +50,7 @@ from gcs.core.profiles import (
     StartState,
     parse_latency,
 )
+from gcs.core.scenarios import Scenario, get_scenario
 from gcs.eval.frame_collector import FrameCollector
 from gcs.eval.host_pauses import HostPauses, PauseSchedule
 from gcs.eval.link_model import CommandLink
@@ -59,12 +61,10 @@ from gcs.eval.run_config import as_flypend_config, evaluation_config
 from gcs.eval.snapshot import clone_sim
 from gcs.mavlink.setpoint import ThrustSemantics
 from gcs.mavlink.setpoint import decode as decode_setpoint
-from gcs.metrics import FlightLog, compute_metrics
-from gcs.scenarios import Scenario, get_scenario
+from gcs.station.config import FlypendConfig
 from gcs.station.core import StationCore
-from gcs.supervisor import LinkState
-from gcs.telemetry import Telemetry
-from motion_capture import frames
+from gcs.station.supervisor import LinkState
+from gcs.station.telemetry import Telemetry
 from vehicle_sim.params import SimParams
 from vehicle_sim.setpoint import Rejection, decode_set_attitude_target
 from vehicle_sim.vehicle import QuadPendulumSim

@@ -17,7 +17,7 @@
 A sweep prints a readable summary (or, with `--json`, its whole document) on stdout and a
 progress bar on stderr; `--out DIR` also writes DIR/<sweep>.json and DIR/<sweep>.csv (one
 row per run), `--csv PATH` the CSV alone, and `--results-dir DIR` a dated result file
-DIR/sweep-<sweep>-<UTC time>.json with everything but the per-run rows (`gcs/results.py`).
+DIR/sweep-<sweep>-<UTC time>.json with everything but the per-run rows (`gcs/core/results.py`).
 Bad input: one line on stderr, exit 2.
 """
 
@@ -31,14 +31,14 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from gcs.config import ConfigError, load_config
 from gcs.core import cli_toolkit
 from gcs.core.profiles import parse_latency
+from gcs.core.results import check_results_dir, write_result
+from gcs.core.scenarios import SCENARIO_NAMES
 from gcs.eval import sweeps
 from gcs.eval.flag_values import tau_hat
 from gcs.eval.sweep_summary import format_summary
-from gcs.results import check_results_dir, write_result
-from gcs.scenarios import SCENARIO_NAMES
+from gcs.station.config import ConfigError, load_config
 
 PROG = "flypend-eval"
 

@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from gcs.config import FlypendConfig
 from gcs.eval.runner import RunSpec
+from gcs.station.config import FlypendConfig
 
 
 @dataclass(frozen=True)

@@ -17,8 +17,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from gcs.config import FlypendConfig
 from gcs.core.profiles import LatencyProfile, parse_latency
+from gcs.core.scenarios import get_scenario
 from gcs.eval.find_max import bisect_max
 from gcs.eval.ideal_bound import ideal_bound
 from gcs.eval.montecarlo import (
@@ -41,7 +41,7 @@ from gcs.eval.sweep_runs import (
     run_job,
     write_csv,
 )
-from gcs.scenarios import get_scenario
+from gcs.station.config import FlypendConfig
 
 __all__ = [
     "CASE_NAMES",

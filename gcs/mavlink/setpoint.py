@@ -1,7 +1,7 @@
 """The attitude set-point on the wire: SET_ATTITUDE_TARGET, encoded and decoded.
 
 `encode` turns the controller's `AttitudeCommand` (W/B frame) into an `AttitudeTarget`:
-the attitude in MAVLink's NED/FRD frames (through `motion_capture.frames`), the thrust
+the attitude in MAVLink's NED/FRD frames (through `gcs.core.frames`), the thrust
 the autopilot expects (`ThrustSemantics`) clamped to 0..1, the type mask that ignores
 the body rates. Its `payload` is the message's wire bytes; `decode` parses them back into
 the message object a vehicle's MAVLink parser yields, which the vehicle's own decoder
@@ -22,8 +22,8 @@ from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs.attitude_target import pack_attitude_target
-from motion_capture import frames
+from gcs.core import frames
+from gcs.mavlink.attitude_target import pack_attitude_target
 
 # SET_ATTITUDE_TARGET type_mask: ignore the three body rates -> attitude + thrust.
 ATTITUDE_THRUST_TYPE_MASK = 7
@@ -41,7 +41,7 @@ def thrust_semantics_for(autopilot: str | None) -> ThrustSemantics:
 
 
 class CommandLike(Protocol):
-    """What `encode` reads from `gcs.control.types.AttitudeCommand`."""
+    """What `encode` reads from `gcs.core.types.AttitudeCommand`."""
 
     quat_wxyz: Any
     thrust_norm: float

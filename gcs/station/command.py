@@ -25,10 +25,10 @@ import numpy as np
 
 from gcs.control.protocol import Controller
 from gcs.control.tilt_trim import TiltTrim
-from gcs.control.types import AttitudeCommand, Measurement, RefSample
-from gcs.scenarios import Scenario
-from gcs.supervisor import Output, Phase, SupervisorOutput
-from motion_capture import frames
+from gcs.core import frames
+from gcs.core.scenarios import Scenario
+from gcs.core.types import AttitudeCommand, Measurement, RefSample
+from gcs.station.supervisor import Output, Phase, SupervisorOutput
 
 
 def reference(

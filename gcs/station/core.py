@@ -6,7 +6,7 @@ arrived (the caller's clock, seconds) and returns an `Outbound`:
 1. **stamp**: the frame's time from its number (`FrameClock`; `mocap_time_base =
    "arrival"`: its arrival), after the frame-number guard;
 2. **observe**: the vehicle pose and the pendulum's (r, s) (`motion_capture.pendulum`),
-   through the plausibility gate (`gcs.mocap_gate`; a refused frame is a dropout);
+   through the plausibility gate (`gcs.station.mocap_gate`; a refused frame is a dropout);
 3. **supervise**: the supervisor sees the frame and steps, and its decision acts on this
    frame's command;
 4. **reference** and **command** (`gcs.station.command`);
@@ -18,7 +18,7 @@ arrived (the caller's clock, seconds) and returns an `Outbound`:
 `tick(now_s, link)` steps the supervisor between frames (failsafes, timeouts, the 50 Hz
 stream when the mocap stalls: `resend`). The caller sends what comes out, on the links it
 chooses: the core has no sockets, reads no clock, starts no thread and writes no file, so
-the realtime station (`gcs.app.GroundStation`) and the lockstep evaluator
+the realtime station (`gcs.station.flight.GroundStation`) and the lockstep evaluator
 (`gcs.eval.runner`) fly the same core.
 """
 
@@ -29,17 +29,17 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from gcs.config import FlypendConfig
 from gcs.control.protocol import Controller, make_controller
 from gcs.control.tilt_trim import TiltTrim
-from gcs.control.types import AttitudeCommand, Measurement, RefSample
 from gcs.core.knock import KnockSchedule
+from gcs.core.scenarios import Scenario
+from gcs.core.types import AttitudeCommand, Measurement, RefSample
 from gcs.mavlink.setpoint import AttitudeTarget, ThrustSemantics, encode
-from gcs.mission import start_position
-from gcs.mocap_gate import FrameNumberGuard, GateLimits, MocapGate, RejectionLog, RoomBox
-from gcs.scenarios import Scenario
 from gcs.station.command import CommandChoice, reference
-from gcs.supervisor import Action, Event, LinkState, Phase, Supervisor, SupervisorOutput
+from gcs.station.config import FlypendConfig
+from gcs.station.mission import start_position
+from gcs.station.mocap_gate import FrameNumberGuard, GateLimits, MocapGate, RejectionLog, RoomBox
+from gcs.station.supervisor import Action, Event, LinkState, Phase, Supervisor, SupervisorOutput
 from motion_capture.frame_clock import FrameClock
 from motion_capture.pendulum import MocapObservation, observe
 
@@ -67,7 +67,7 @@ class Outbound:
     reference: RefSample | None = None
     command: AttitudeCommand | None = None  # the newest command (held when none was new)
     setpoint: AttitudeTarget | None = None
-    knocks: list[Any] = field(default_factory=list)  # `gcs.mission.Knock`s due now
+    knocks: list[Any] = field(default_factory=list)  # `gcs.station.mission.Knock`s due now
     actions: list[Action] = field(default_factory=list)  # ENGAGE / DISARM / AUTOPILOT_LAND
     events: list[Event] = field(default_factory=list)
     mission_time_s: float | None = None

@@ -6,7 +6,7 @@
 - geofence breach: land; vehicle heartbeat lost: `aborted`; disarmed or out of the
   station's control mode in the air: done; interrupt (Ctrl-C): land, then done.
 
-`Failsafes` is mixed into `gcs.supervisor.Supervisor`.
+`Failsafes` is mixed into `gcs.station.supervisor.Supervisor`.
 """
 
 from __future__ import annotations

@@ -14,10 +14,10 @@ from typing import Any
 
 import numpy as np
 
-from gcs.flight_log import FrameRecorder, RunFiles, timing_summary, write_json
-from gcs.metrics import FlightLog, compute_metrics
-from gcs.run_health import anomalies, counters_of, describe
-from gcs.supervisor import Event, Phase
+from gcs.core.metrics import FlightLog, compute_metrics
+from gcs.station.flight_log import FrameRecorder, RunFiles, timing_summary, write_json
+from gcs.station.run_health import anomalies, counters_of, describe
+from gcs.station.supervisor import Event, Phase
 
 # Exit status of a flight that went well but left some run files incomplete (a full disk).
 EXIT_INCOMPLETE_FILES = 3

@@ -14,8 +14,8 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from gcs.link_endpoint import GCS_COMPONENT_ID, GCS_SYSTEM_ID
-from gcs.link_records import PendingCommand
+from gcs.mavlink.link_endpoint import GCS_COMPONENT_ID, GCS_SYSTEM_ID
+from gcs.mavlink.link_records import PendingCommand
 from vehicle_sim.mavlink_datagram import DatagramEndpoint
 
 # datagrams read per poll, at most: a flood cannot stall the control loop

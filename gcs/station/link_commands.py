@@ -1,6 +1,6 @@
 """The link's commands and parameters: COMMAND_LONG with ACK, retry and timeout, the
 autopilots' mode and arming commands, PARAM_REQUEST_READ / PARAM_SET with PX4's bytewise
-integer encoding. `LinkCommands` is the half of `gcs.link.MavLink` that keeps what is in
+integer encoding. `LinkCommands` is the half of `gcs.station.link.MavLink` that keeps what is in
 flight; `MavLink.poll` advances it (`_advance_pending`).
 """
 
@@ -13,8 +13,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs.link_endpoint import GCS_COMPONENT_ID, GCS_SYSTEM_ID
-from gcs.link_records import LinkCounters, PendingCommand, PendingParam, VehicleStatus
+from gcs.mavlink.link_endpoint import GCS_COMPONENT_ID, GCS_SYSTEM_ID
+from gcs.mavlink.link_records import LinkCounters, PendingCommand, PendingParam, VehicleStatus
 
 PX4_MAIN_MODE_OFFBOARD = 6
 ARDUCOPTER_MODE_GUIDED_NOGPS = 20
@@ -39,7 +39,7 @@ _INT_PARAM_CODES = {
 
 
 class LinkCommands:
-    """Commands and parameter operations in flight (mixed into `gcs.link.MavLink`)."""
+    """Commands and parameter operations in flight (mixed into `gcs.station.link.MavLink`)."""
 
     counters: LinkCounters
     status: VehicleStatus

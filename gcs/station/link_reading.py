@@ -1,6 +1,6 @@
 """The link's read side: datagrams and byte streams in, messages dispatched by type, the
 GCS heartbeat out, a cap on what other senders may cost a poll. `LinkReading` is mixed
-into `gcs.link.MavLink`, whose `poll` drives it.
+into `gcs.station.link.MavLink`, whose `poll` drives it.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ os.environ["MAVLINK20"] = "1"  # before pymavlink.mavutil is imported, or signin
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs import signing
+from gcs.mavlink import signing
 from gcs.mavlink.status_text import StatusText
 
 HEARTBEAT_PERIOD_S = 1.0
@@ -35,7 +35,7 @@ UDP_MAX_DATAGRAM_BYTES = 65535
 
 
 class LinkReading:
-    """The read half of `gcs.link.MavLink`."""
+    """The read half of `gcs.station.link.MavLink`."""
 
     counters: Any
     status: Any

@@ -1,6 +1,6 @@
 """The link's send side: the SET_ATTITUDE_TARGET set-points (encoded by
 `gcs.mavlink.setpoint`), ODOMETRY, and the tlog of everything sent. `LinkSending` is mixed
-into `gcs.link.MavLink`.
+into `gcs.station.link.MavLink`.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ os.environ["MAVLINK20"] = "1"  # before pymavlink.mavutil is imported, or signin
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs.core import frames
 from gcs.mavlink.setpoint import (
     AttitudeTarget,
     ThrustSemantics,
@@ -25,13 +26,12 @@ from gcs.mavlink.setpoint import (
 )
 from gcs.mavlink.setpoint import encode as encode_setpoint
 from gcs.station.link_reading import SETPOINT_STREAM_GAP_S
-from motion_capture import frames
 
 _NAN21 = [math.nan] + [0.0] * 20
 
 
 class AttitudeCommandLike(Protocol):
-    """What `send_attitude_target` reads from `gcs.control.types.AttitudeCommand`."""
+    """What `send_attitude_target` reads from `gcs.core.types.AttitudeCommand`."""
 
     t_s: float
     quat_wxyz: Any
@@ -40,7 +40,7 @@ class AttitudeCommandLike(Protocol):
 
 
 class LinkSending:
-    """The send half of `gcs.link.MavLink`."""
+    """The send half of `gcs.station.link.MavLink`."""
 
     counters: Any
     status: Any

@@ -11,11 +11,11 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from gcs.flight_log import FrameRecorder
-from gcs.metrics import FlightLog, pendulum_tilt_from_rs
+from gcs.core import frames
+from gcs.core.metrics import FlightLog, pendulum_tilt_from_rs
 from gcs.station.core import Outbound
-from gcs.telemetry import TelemetryFrame
-from motion_capture import frames
+from gcs.station.flight_log import FrameRecorder
+from gcs.station.telemetry import TelemetryFrame
 
 
 @dataclass(frozen=True)

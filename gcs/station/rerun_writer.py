@@ -1,7 +1,7 @@
 """The telemetry worker's writer: batches of `TelemetryFrame`s into Rerun columns
 (`send_columns`), events as text logs, the static scene and blueprint, and the sink it
 records to (a file, a spawned or connected viewer, a served web viewer). It runs in the
-worker process (`gcs.telemetry_worker`), never on the control path.
+worker process (`gcs.station.telemetry_worker`), never on the control path.
 """
 
 from __future__ import annotations
@@ -19,7 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from gcs.telemetry import (
+from gcs.core import frames
+from gcs.station.telemetry import (
     DEFAULT_CONNECT_URL,
     DEFAULT_WEB_PORT,
     TIMELINE,
@@ -30,7 +31,6 @@ from gcs.telemetry import (
     parse_sink,
     serve_address,
 )
-from motion_capture import frames
 
 
 class RerunWriter:

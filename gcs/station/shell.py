@@ -7,12 +7,12 @@ mocap stalls), or with `busy_poll_ms` polls them awake just before each expected
 Each mocap frame goes to `gcs.station.core.StationCore.step` with its arrival time; what
 comes back is written: the SET_ATTITUDE_TARGET it made due on the command link, the knocks
 on the link the vehicle takes them on, the supervisor's link actions (engage, disarm,
-autopilot land) through `gcs.engage` and the link. The station's own time (mission,
+autopilot land) through `gcs.station.engage` and the link. The station's own time (mission,
 failsafes, events) follows the frames' (`StationCore.station_time`). Telemetry goes to
-`gcs.telemetry.Telemetry`'s worker process, off the control path.
+`gcs.station.telemetry.Telemetry`'s worker process, off the control path.
 
 Once a second the counters that grew (malformed datagrams, foreign senders, refused
-frames, link errors: `gcs.run_health`) go to the event log, and at the end all of them to
+frames, link errors: `gcs.station.run_health`) go to the event log, and at the end all of them to
 health.json and the summary (`flight_end.py`). A write that fails (a full disk) never
 reaches the loop: the flight goes on and the incomplete files are named (exit 3).
 
@@ -32,21 +32,21 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, TextIO
 
-from gcs.config import FlypendConfig
-from gcs.control.types import Measurement
-from gcs.flight_log import EventLog, FrameRecorder, RunFiles
-from gcs.frame_store import FrameStore
-from gcs.frame_wait import FrameWait
-from gcs.loop_scheduling import take_realtime_priority
+from gcs.core.frame_store import FrameStore
+from gcs.core.metrics import FlightLog
+from gcs.core.scenarios import Scenario
+from gcs.core.types import Measurement
 from gcs.mavlink.setpoint import AttitudeTarget
-from gcs.metrics import FlightLog
-from gcs.run_health import CounterWatch
-from gcs.scenarios import Scenario
+from gcs.station.config import FlypendConfig
 from gcs.station.core import Outbound, StationCore
 from gcs.station.flight_end import FlightEnd, FlightResult, address_text
+from gcs.station.flight_log import EventLog, FrameRecorder, RunFiles
+from gcs.station.frame_wait import FrameWait
+from gcs.station.loop_scheduling import take_realtime_priority
 from gcs.station.recording import FrameTiming, record_frame
+from gcs.station.run_health import CounterWatch
+from gcs.station.supervisor import Phase
 from gcs.station.vehicle_actions import VehicleActions
-from gcs.supervisor import Phase
 
 # How long the loop waits for the named objects to show up in a running stream.
 OBJECT_CHECK_S = 3.0
@@ -69,7 +69,7 @@ class StationSettings:
 
 
 class GroundStation(VehicleActions, FlightEnd):
-    """The loop of one flight. `link` is a `gcs.link.MavLink`, `mocap` a `MocapSource`."""
+    """The loop of one flight. `link` is a `gcs.station.link.MavLink`, `mocap` a `MocapSource`."""
 
     def __init__(
         self,

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from gcs.engage import EngageSequence
-from gcs.mission import MAV_CMD_USER_1, knock_command_params
+from gcs.station.engage import EngageSequence
 from gcs.station.link_commands import ARDUCOPTER_MODE_GUIDED_NOGPS, PX4_MAIN_MODE_OFFBOARD
-from gcs.supervisor import Action, LinkState
+from gcs.station.mission import MAV_CMD_USER_1, knock_command_params
+from gcs.station.supervisor import Action, LinkState
 
 # Landed states of MAVLink's EXTENDED_SYS_STATE -> on the ground?
 _LANDED = {1: True, 2: False, 3: False, 4: False}

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from motion_capture import frames
+from gcs.core import frames
 
 # firmware motor k (0-based) drives physics rotor FIRMWARE_TO_ROTOR[k]
 FIRMWARE_TO_ROTOR = (3, 1, 0, 2)

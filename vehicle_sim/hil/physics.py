@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gcs.core import frames
 from gcs.core.knock import Knock, KnockSchedule, axis_name
-from motion_capture import frames
 from vehicle_sim.hil.motor_model import MotorLayout, ThrustCurve
 from vehicle_sim.knock_impulse import KnockApplier
 from vehicle_sim.mocap_out import MocapOut

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from motion_capture import frames
+from gcs.core import frames
 from vehicle_sim.hil.physics import FirmwareState
 
 FIELDS_ACCEL = 0b111

@@ -25,6 +25,7 @@ import math
 from collections.abc import Sequence
 
 from gcs.station.failsafes import Failsafes
+from gcs.station.station_config import StationConfig
 from gcs.station.supervisor_types import (  # noqa: F401 (the supervisor's vocabulary, re-exported)
     AIRBORNE,
     ENGAGE_REPORT_MARGIN_S,
@@ -38,7 +39,6 @@ from gcs.station.supervisor_types import (  # noqa: F401 (the supervisor's vocab
     Setpoint,
     SupervisorOutput,
 )
-from gcs.station_config import StationConfig
 
 
 class Supervisor(Failsafes):

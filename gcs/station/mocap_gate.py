@@ -385,7 +385,7 @@ class FrameNumberGuard:
 class RejectionLog:
     """Rate-limits the lines the station writes about rejected frames: one line with the
     numbers of the rejection for each reason at most every `interval_s` (the counters
-    say how many there were, once a second, `gcs.run_health.CounterWatch`)."""
+    say how many there were, once a second, `gcs.station.run_health.CounterWatch`)."""
 
     def __init__(self, interval_s: float = 10.0) -> None:
         self.interval_s = interval_s

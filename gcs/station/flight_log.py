@@ -11,9 +11,9 @@ runs/<YYYYmmdd-HHMMSS>/
     health.json     every counter of the mocap receiver, the plausibility gate and the
                     link, the mocap sender locked onto, and the files left incomplete
     *.spill         only during a flight (or after a crash): the per-frame rows beyond the
-                    one block kept in memory, raw float64 (`gcs.frame_store.read_spill`):
+                    one block kept in memory, raw float64 (`gcs.core.frame_store.read_spill`):
                     frames.spill (FRAME_COLUMNS), flight_log.spill
-                    (gcs.metrics.FLIGHT_LOG_COLUMNS), setpoint_ages.spill (one column);
+                    (gcs.core.metrics.FLIGHT_LOG_COLUMNS), setpoint_ages.spill (one column);
                     deleted once frames.npz and metrics.json are written
 """
 
@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from gcs.core.cli_toolkit import clean_json
-from gcs.frame_store import FrameStore
+from gcs.core.frame_store import FrameStore
 
 
 def new_run_dir(runs_dir: str | Path, now: _dt.datetime | None = None) -> Path:

@@ -23,7 +23,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs.link_records import LinkCounters, VehicleInfo, VehicleStatus
+from gcs.mavlink.link_records import LinkCounters, VehicleInfo, VehicleStatus
 
 # Heartbeats of these MAV_TYPEs never come from the vehicle we fly.
 NOT_A_VEHICLE_TYPES = frozenset(

@@ -27,10 +27,10 @@ os.environ["MAVLINK20"] = "1"  # before pymavlink.mavutil is imported, or signin
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs import signing
-from gcs.link_endpoint import GCS_COMPONENT_ID, GCS_SYSTEM_ID, open_connection
-from gcs.link_identity import AUTOPILOT_NAMES, VehicleIdentity  # noqa: F401 (re-export)
-from gcs.link_records import (
+from gcs.mavlink import signing
+from gcs.mavlink.endpoint import DEFAULT_SERIAL_BAUD, Endpoint, LinkError, parse_endpoint
+from gcs.mavlink.link_endpoint import GCS_COMPONENT_ID, GCS_SYSTEM_ID, open_connection
+from gcs.mavlink.link_records import (
     LANDED_STATE_NAMES,
     MAV_RESULT_ACCEPTED,
     LinkCounters,
@@ -40,7 +40,6 @@ from gcs.link_records import (
     VehicleStatus,
     result_name,
 )
-from gcs.mavlink.endpoint import DEFAULT_SERIAL_BAUD, Endpoint, LinkError, parse_endpoint
 from gcs.mavlink.setpoint import (
     ThrustSemantics,
 )
@@ -55,6 +54,7 @@ from gcs.station.link_commands import (  # noqa: F401 (the link's constants, re-
     PX4_MAIN_MODE_OFFBOARD,
     LinkCommands,
 )
+from gcs.station.link_identity import AUTOPILOT_NAMES, VehicleIdentity  # noqa: F401 (re-export)
 from gcs.station.link_reading import (  # noqa: F401 (the link's constants, re-exported)
     HEARTBEAT_PERIOD_S,
     LINK_LOST_AFTER_S,

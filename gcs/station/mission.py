@@ -20,7 +20,7 @@ and timed knocks:
     impulse_Ns = 0.01
     axis = [1.0, 0.0, 0.0]   # optional, default +X
 
-A mission is a `gcs.scenarios.Scenario`, so the metrics of `--sim` apply to files too.
+A mission is a `gcs.core.scenarios.Scenario`, so the metrics of `--sim` apply to files too.
 """
 
 from __future__ import annotations
@@ -32,12 +32,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from gcs.config_loader import ConfigError, build, read_toml
-from gcs.control.reference import Circle, Hover, SmoothStep
-from gcs.control.types import RefSample
+from gcs.core.config_loader import ConfigError, build, read_toml
 from gcs.core.geofence import Geofence
 from gcs.core.knock import Knock
-from gcs.scenarios import SCENARIO_NAMES, Scenario, full_laps, get_scenario
+from gcs.core.reference import Circle, Hover, SmoothStep
+from gcs.core.scenarios import SCENARIO_NAMES, Scenario, full_laps, get_scenario
+from gcs.core.types import RefSample
 
 DEFAULT_MOVE_S = 4.0
 DEFAULT_TAIL_S = 10.0
@@ -75,7 +75,7 @@ class KnockSpec:
 
 class Waypoints:
     """Hold the first way-point, then move to each next one with the controller's smooth
-    step (`gcs.control.reference.SmoothStep`: zero velocity and acceleration at both ends)."""
+    step (`gcs.core.reference.SmoothStep`: zero velocity and acceleration at both ends)."""
 
     def __init__(self, points: Sequence[WaypointSpec]) -> None:
         if not points:

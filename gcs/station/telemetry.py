@@ -224,7 +224,7 @@ class Telemetry:
     """Rerun telemetry in a worker process, off the control path and off its GIL.
 
     The control loop pays for pickling a frame and one non-blocking pipe write (tens of
-    microseconds, after the set-point is out); the worker (`gcs.telemetry_worker`)
+    microseconds, after the set-point is out); the worker (`gcs.station.telemetry_worker`)
     batches the frames into `send_columns` calls. In the same process, a logging thread
     held the GIL for ~20 ms per batch, five times a second, and a frame arriving then
     waited for it. With `realtime` (the station), a worker that falls behind costs frames
@@ -261,7 +261,7 @@ class Telemetry:
         env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
         # its own session: a Ctrl-C meant for the station must not cut the recording short
         self._proc = subprocess.Popen(
-            [sys.executable, "-m", "gcs.telemetry_worker"],
+            [sys.executable, "-m", "gcs.station.telemetry_worker"],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             env=env,

@@ -12,12 +12,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
-from gcs.config import FlypendConfig
-from gcs.flight_log import RunFiles, new_run_dir
-from gcs.mission import mission_problem
-from gcs.scenarios import Scenario
+from gcs.core.scenarios import Scenario
+from gcs.station.config import FlypendConfig
 from gcs.station.core import StationError
 from gcs.station.flight_end import EXIT_INCOMPLETE_FILES, HEALTH_FILE, FlightResult
+from gcs.station.flight_log import RunFiles, new_run_dir
+from gcs.station.mission import mission_problem
 from gcs.station.shell import GroundStation, StationSettings
 
 __all__ = [
@@ -77,9 +77,14 @@ def fly(plan: FlightPlan) -> FlightResult:
     """
     import signal
 
-    from gcs.link import LinkError, MavLink
-    from gcs.sim_launcher import SIM_VEHICLE_SYSID, private_key_argument, sim_command, start_sim
-    from gcs.telemetry import Telemetry, TelemetryError
+    from gcs.station.link import LinkError, MavLink
+    from gcs.station.sim_launcher import (
+        SIM_VEHICLE_SYSID,
+        private_key_argument,
+        sim_command,
+        start_sim,
+    )
+    from gcs.station.telemetry import Telemetry, TelemetryError
     from motion_capture.receiver import ViconReceiver
 
     config, files, st = plan.config, plan.run_files, plan.config.station
@@ -90,7 +95,7 @@ def fly(plan: FlightPlan) -> FlightResult:
     try:
         link_conn = "udpin:127.0.0.1:0" if plan.sim is not None else st.link
         if plan.sim is not None and plan.sim.firmware is not None:
-            from gcs.firmware_sim import FirmwareSim
+            from gcs.station.firmware_sim import FirmwareSim
             from vehicle_sim.sitl import FirmwareNotFoundError
 
             try:
@@ -153,7 +158,7 @@ def fly(plan: FlightPlan) -> FlightResult:
                 extra=plan.sim.extra_args,
             )
             _say(plan.echo, sim.ready_line)
-            from gcs.firmware_sim import settle
+            from gcs.station.firmware_sim import settle
 
             settle(receiver, st.mocap_rate_hz)
         elif plan.sim is not None:

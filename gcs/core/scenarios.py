@@ -12,10 +12,10 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
-from gcs.control.reference import Circle, Hover, SmoothStep
-from gcs.control.types import RefSample
 from gcs.core.knock import Knock
 from gcs.core.profiles import START_HOVER
+from gcs.core.reference import Circle, Hover, SmoothStep
+from gcs.core.types import RefSample
 
 DEFAULT_KNOCK_IMPULSE_NS = 0.01
 KNOCK_TIME_S = 20.0

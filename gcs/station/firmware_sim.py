@@ -17,7 +17,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from gcs.sim_launcher import SimProcess, start_sim
+from gcs.station.sim_launcher import SimProcess, start_sim
 from vehicle_sim import sitl
 from vehicle_sim.hil.firmware import start_ardupilot_json, start_px4_mavlink_sim
 

@@ -21,7 +21,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
-GCS_SYSTEM_ID = 255  # the station's own (gcs.link_endpoint); not imported: that loads pymavlink
+# the station's own (gcs.mavlink.link_endpoint); not imported: that loads pymavlink
+GCS_SYSTEM_ID = 255
 SIM_READY_PREFIX = "flypend-sim ready:"
 SIM_VEHICLE_SYSID = 1  # the simulated vehicle's MAVLink system id
 SIM_START_TIMEOUT_S = 30.0

@@ -26,7 +26,7 @@ import re
 from enum import StrEnum
 from typing import TYPE_CHECKING
 
-from gcs.link_records import PendingCommand, PendingParam
+from gcs.mavlink.link_records import PendingCommand, PendingParam
 from gcs.station.link_commands import (
     ARDUCOPTER_MODE_GUIDED_NOGPS,
     GUID_OPTIONS_THRUST_BIT,
@@ -35,7 +35,7 @@ from gcs.station.link_commands import (
 )
 
 if TYPE_CHECKING:
-    from gcs.link import MavLink
+    from gcs.station.link import MavLink
 
 # The parameter each autopilot keeps its hover thrust in (0..1, as SET_ATTITUDE_TARGET's
 # thrust is read by it: PX4's thrust_norm, ArduPilot's level throttle).

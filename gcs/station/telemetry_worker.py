@@ -1,6 +1,8 @@
 """The telemetry worker process: `Telemetry`'s records from stdin into a `RerunWriter`.
 
-    python -m gcs.telemetry_worker     (started by `gcs.telemetry.Telemetry`, not by hand)
+    python -m gcs.station.telemetry_worker
+
+(started by `gcs.station.telemetry.Telemetry`, not by hand)
 
 Protocol: length-prefixed pickles on stdin (`encode_record`), JSON lines on stdout.
 The first record is the writer's configuration; the worker answers `{"url": ...}` once
@@ -18,7 +20,7 @@ import sys
 import time
 
 from gcs.station.rerun_writer import RerunWriter
-from gcs.telemetry import RecordReader, TelemetryError
+from gcs.station.telemetry import RecordReader, TelemetryError
 
 MAX_BATCH_FRAMES = 2000
 

@@ -25,11 +25,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from gcs.core.frame_store import FrameStore
 from gcs.core.geofence import LOWEST_FLIGHT_Z_M, Geofence
-from gcs.frame_store import FrameStore
 
 if TYPE_CHECKING:
-    from gcs.scenarios import Scenario
+    from gcs.core.scenarios import Scenario
 
 # What only a flight with a pendulum has.
 PENDULUM_METRIC_KEYS = (

@@ -4,7 +4,7 @@ Three tables, each a frozen dataclass with validation:
 
 - `[control]`: `gcs.control.config.ControllerConfig` (the control law, its rates, gains);
 - `[mocap]`: `motion_capture.pendulum.MocapConfig` (object names, pivot, axes);
-- `[station]`: `gcs.station_config.StationConfig` (link, failsafes, geofence, telemetry).
+- `[station]`: `gcs.station.station_config.StationConfig` (link, failsafes, geofence, telemetry).
 
 Unknown keys or bad values raise `ConfigError` naming the dotted key (`station.link_rate_hz`).
 `docs/example_config.toml` lists every key with its default.
@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from gcs.config_loader import ConfigError, build, read_toml
-from gcs.station_config import StationConfig
+from gcs.core.config_loader import ConfigError, build, read_toml
+from gcs.station.station_config import StationConfig
 from motion_capture.pendulum import MocapConfig
 
 try:

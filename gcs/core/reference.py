@@ -10,7 +10,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from gcs.control.types import RefSample
+from gcs.core.types import RefSample
 
 
 def smooth_blend(tau: float) -> tuple[float, float, float]:
