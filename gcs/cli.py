@@ -189,11 +189,6 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any, bytes | None]:
             control["controller"] = args.controller
         if args.no_pendulum:
             control["no_pendulum"] = True
-        if args.sim and config.station.hover_thrust_norm is None:
-            # The bundled simulator's vehicle is known exactly.
-            from vehicle_sim.params import SimParams
-
-            station["hover_thrust_norm"] = SimParams().hover_thrust_norm
         config = with_overrides(config, station=station, mocap=mocap, control=control)
         from gcs.station.sim_launcher import SIM_VEHICLE_SYSID
 
