@@ -1,6 +1,8 @@
 """Control robustness: cascade ADRC against the LQR baseline, measured in the same run.
 
     python -m benchmarks.control_robustness [--flights 20] [--workers N] [--json]
+        [--targets | --only SECTION,...] [--seeds 10] [--mc-flights 1000]
+        [--config FILE] [--results-dir DIR]
 
 Figures (all lockstep `flypend-eval` runs, `paper` latency profile unless varied):
 
@@ -17,6 +19,13 @@ Figures (all lockstep `flypend-eval` runs, `paper` latency profile unless varied
 
 Every ratio is ADRC / LQR (for errors and times lower is better, for impulses and
 latencies higher is better). `--json` prints one JSON object. About 1-2 minutes on 2 cores.
+
+`--targets` measures the control targets instead (`benchmarks/control_targets.py`: hover
+over seeds 0..`--seeds`-1, a `--mc-flights` Monte Carlo with every failure listed, the
+0.01 N·s knock at 0..120 ms, the largest knock against the delay-free bound, circle-fast
+tracking and the delay-compensation ablation); `--only` picks some of those sections.
+A 1,000-flight Monte Carlo is about 35 minutes on 2 cores. `--results-dir DIR` also
+writes the document to a dated `control-robustness` (or `control-targets`) result file.
 """
 
 from __future__ import annotations
@@ -28,10 +37,13 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+from benchmarks.control_targets import SECTIONS, measure_targets
+from gcs.config import load_config
 from gcs.eval.find_max import find_max_latency
 from gcs.eval.progress import parallel_map
 from gcs.eval.runner import run_scenario
 from gcs.eval.sweeps import ControlCase, knock_sweep, montecarlo
+from gcs.results import check_results_dir, write_result
 
 LATENCY_TOL_MS = 2.0
 
@@ -154,11 +166,49 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--flights", type=int, default=20, help="Monte Carlo flights per controller")
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--targets", action="store_true", help="measure every control target")
+    p.add_argument("--only", default=None, help=f"target sections: {','.join(SECTIONS)}")
+    p.add_argument("--seeds", type=int, default=10, help="hover seeds 0..N-1 (targets)")
+    p.add_argument("--mc-flights", type=int, default=1000, help="Monte Carlo flights (targets)")
+    p.add_argument("--config", default=None, help="TOML config for every flight (targets)")
+    p.add_argument("--results-dir", default=None, help="also write a dated result file here")
     args = p.parse_args(argv)
-    if args.flights < 1:
-        print("control_robustness: error: --flights must be at least 1", file=sys.stderr)
+    if args.flights < 1 or args.mc_flights < 1 or args.seeds < 1:
+        print("control_robustness: error: counts must be at least 1", file=sys.stderr)
         return 2
-    result = measure(args.flights, args.workers)
+    sections = list(SECTIONS) if args.targets else None
+    if args.only is not None:
+        sections = [s.strip() for s in args.only.split(",") if s.strip()]
+        unknown = [s for s in sections if s not in SECTIONS]
+        if unknown or not sections:
+            print(f"control_robustness: error: unknown section(s) {unknown}", file=sys.stderr)
+            return 2
+    try:
+        if args.results_dir:
+            check_results_dir(args.results_dir)
+        config = load_config(args.config) if args.config else None
+    except (ValueError, OSError) as exc:
+        print(f"control_robustness: error: {exc}", file=sys.stderr)
+        return 2
+    start = time.perf_counter()
+    if sections is None:
+        kind = "control-robustness"
+        result = measure(args.flights, args.workers)
+    else:
+        kind = "control-targets"
+        result = measure_targets(
+            sections,
+            seeds=tuple(range(args.seeds)),
+            mc_flights=args.mc_flights,
+            config=config,
+            workers=args.workers,
+        )
+        result["wall_s"] = time.perf_counter() - start
+    if args.results_dir:
+        given = sys.argv[1:] if argv is None else list(argv)
+        command = ["python", "-m", "benchmarks.control_robustness", *given]
+        path = write_result(args.results_dir, kind, result, command)
+        print(f"wrote {path}", file=sys.stderr)
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
