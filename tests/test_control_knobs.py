@@ -20,6 +20,7 @@ from gcs.control.cascade import CascadeADRC
 from gcs.control.config import ControllerConfig
 from gcs.control.types import Measurement, RefSample
 from gcs.eval.runner import make_controller, run_scenario
+from vehicle_sim.params import SimParams
 
 DEFAULT = ControllerConfig()
 
@@ -145,6 +146,39 @@ def _upright(ctrl: CascadeADRC, samples: int, t0_s: float = 0.0) -> None:
         ctrl.update(meas, RefSample([0.0, 0.0, 0.8]))
 
 
+def test_the_thrust_headroom_tilt_limit_keeps_altitude_but_not_the_pendulum():
+    # A vehicle 20 % heavier (hover thrust 0.72: at the 45° tilt limit the level thrust
+    # needs 1.01 of the 0.95 limit) knocked with 0.01 N·s: the fixed tilt limit lets it
+    # sink 0.7 m to the floor (measured -705 mm); lowering the tilt limit to keep the
+    # altitude loop's thrust holds it within 0.18 m, but the pendulum still falls, which
+    # is why the headroom limit is off by default.
+    nominal = SimParams()
+    vehicle = dataclasses.replace(
+        nominal.vehicle, mass_kg=1.2 * nominal.vehicle.mass_kg, motor_max_rpm=nominal.max_rpm
+    )
+    heavy = dataclasses.replace(nominal, vehicle=vehicle)
+
+    def fly(config: ControllerConfig) -> tuple[dict[str, Any], float]:
+        result = run_scenario(
+            "knock",
+            "adrc",
+            "paper",
+            0,
+            config=config,
+            sim_params=heavy,
+            hover_thrust_norm=heavy.hover_thrust_norm,
+            knock_impulse_Ns=0.01,
+        )
+        a = result.log.array
+        return result.metrics, float(np.min(a[:, 3] - a[:, 6]))
+
+    fixed, sink_fixed_m = fly(DEFAULT)
+    headroom, sink_headroom_m = fly(_with("altitude", tilt_headroom_min_deg=20.0))
+    assert sink_fixed_m < -0.5
+    assert sink_headroom_m > -0.3
+    assert headroom["max_tilt_deg"] < fixed["max_tilt_deg"]
+
+
 def test_auto_engage_off_waits_for_the_station_to_allow_balancing():
     ctrl = CascadeADRC(_with(auto_engage=False))
     _upright(ctrl, 20)  # upright, inside the switch-on window: still only hovering
@@ -186,6 +220,7 @@ FLOWN = {
     "delay.method",
     "delay.measured_tilt_input",
     "delay.estimate_horizon",
+    "altitude.tilt_headroom_min_deg",
 }
 
 # key -> (changed value, controller, the base it is changed on)

@@ -32,6 +32,18 @@ def limit_tilt(v_x: float, v_y: float, tilt_limit_rad: float) -> tuple[float, fl
     return v_x, v_y
 
 
+def headroom_tilt_limit_rad(
+    level_demand_norm: float, thrust_max_norm: float, tilt_limit_rad: float, floor_rad: float
+) -> float:
+    """The tilt at which the collective thrust still holds altitude: thrust_level / cos(tilt)
+    must stay within thrust_max, so tilt <= acos(demand / max), never below `floor_rad`
+    (the pendulum needs some tilt to stay up) nor above `tilt_limit_rad`."""
+    ratio = level_demand_norm / thrust_max_norm
+    if ratio <= math.cos(tilt_limit_rad):
+        return tilt_limit_rad
+    return max(math.acos(min(ratio, 1.0)), min(floor_rad, tilt_limit_rad))
+
+
 def limit_tilt_rate(
     v_new: tuple[float, float], v_old: tuple[float, float], max_step: float
 ) -> tuple[float, float]:
@@ -85,14 +97,17 @@ def make_command(
 
 
 def hover_tilt(
-    ref: RefSample, hover: tuple[LADRCLoop, LADRCLoop], config: ControllerConfig
+    ref: RefSample,
+    hover: tuple[LADRCLoop, LADRCLoop],
+    config: ControllerConfig,
+    tilt_limit_rad: float | None = None,
 ) -> tuple[float, float]:
     """Virtual tilts of the position-only (not balancing) loops, within the tilt limit."""
     g = config.gravity_m_s2
     x, vx, ax = ref.axis(0)
     y, vy, ay = ref.axis(1)
     v = hover[0].control(x, vx, g, ax), hover[1].control(y, vy, g, ay)
-    return limit_tilt(*v, config.tilt_limit_rad)
+    return limit_tilt(*v, tilt_limit_rad if tilt_limit_rad is not None else config.tilt_limit_rad)
 
 
 def vehicle_command(
@@ -178,6 +193,7 @@ class AltitudeLoop:
         self.loop = LADRCLoop(self.config, self._delay, self._discretisation)
         self.gate.reset()
         self.thrust_norm_level = self.config.hover_thrust_norm
+        self.demand_norm = self.config.hover_thrust_norm
 
     def update(self, t_s: float, z_m: float, z_ref_m: float, vz_ref: float, az_ref: float) -> float:
         """Level-flight normalised thrust (before the tilt compensation)."""
@@ -186,11 +202,13 @@ class AltitudeLoop:
             self.loop.reset(t_s, z_m, 0.0, -self.gravity_m_s2, self.b0 * hover)
             self.loop.apply(t_s, self.b0 * hover)
             self.gate.due(t_s)
+            self.demand_norm = hover
             return hover
         if not self.gate.due(t_s):
             return self.thrust_norm_level
         self.loop.update(t_s, z_m)
         u = self.loop.control(z_ref_m, vz_ref, self.b0, az_ref)
+        self.demand_norm = u
         self.thrust_norm_level = min(
             max(u, self.config.thrust_min_norm), self.config.thrust_max_norm
         )
@@ -200,6 +218,17 @@ class AltitudeLoop:
         """Record the level thrust actually commanded (after the thrust_norm clamp)."""
         self.thrust_norm_level = thrust_norm_level
         self.loop.apply(t_s, self.b0 * thrust_norm_level)
+
+    def tilt_limit_rad(self, tilt_limit_rad: float) -> float:
+        """`tilt_limit_rad`, lowered to keep the thrust the altitude loop asks for
+        (`AltitudeLoopConfig.tilt_headroom_min_deg`)."""
+        floor_deg = self.config.tilt_headroom_min_deg
+        if floor_deg is None:
+            return tilt_limit_rad
+        floor = math.radians(floor_deg)
+        return headroom_tilt_limit_rad(
+            self.demand_norm, self.config.thrust_max_norm, tilt_limit_rad, floor
+        )
 
     def estimates(self) -> dict[str, float]:
         z1, z2, z3 = self.loop.eso.state

@@ -169,7 +169,8 @@ class CascadeADRC(DeferredDelayFit):
             else:
                 self._xh.update(t, x)
                 self._yh.update(t, y)
-                self._v = hover_tilt(ref, (self._xh, self._yh), c)
+                limit = self._alt.tilt_limit_rad(c.tilt_limit_rad)
+                self._v = hover_tilt(ref, (self._xh, self._yh), c, limit)
 
         # A frame without the pendulum (occluded, or refused by the station's plausibility
         # gate) holds the outer loop: its observers take (r, s) and a NaN would stay in them.
@@ -190,7 +191,7 @@ class CascadeADRC(DeferredDelayFit):
                 self._pendulum_ref_m = (r_d, s_d)
                 u_r = self._r.control(r_d, r_d_rate, b_r, r_d_acc)
                 u_s = self._s.control(s_d, s_d_rate, b_s, s_d_acc)
-                v = limit_tilt(u_r, u_s, c.tilt_limit_rad)
+                v = limit_tilt(u_r, u_s, self._alt.tilt_limit_rad(c.tilt_limit_rad))
                 v = self._blend(t, v)
                 if c.tilt_rate_limit_rad_s is not None and self._t_middle_s is not None:
                     step = c.tilt_rate_limit_rad_s * (t - self._t_middle_s)

@@ -134,7 +134,14 @@ class NoPendulumLoopConfig(LoopBandwidths):
 
 @dataclass(frozen=True)
 class AltitudeLoopConfig(LoopBandwidths):
-    """Independent LADRC on z commanding collective thrust (b0 = g / hover_thrust_norm)."""
+    """Independent LADRC on z commanding collective thrust (b0 = g / hover_thrust_norm).
+
+    `tilt_headroom_min_deg`: the cascade's tilt limit is lowered to acos(demand /
+    thrust_max_norm), the tilt at which the level thrust the altitude loop asks for still
+    fits under the thrust limit, so a large tilt cannot take the thrust that holds
+    altitude; never below this floor (the pendulum needs tilt to stay up). None: the
+    fixed `tilt_limit_deg` only.
+    """
 
     omega_c_rad_s: float = 2.0
     omega_o_rad_s: float = 10.0
@@ -142,6 +149,7 @@ class AltitudeLoopConfig(LoopBandwidths):
     hover_thrust_norm: float = 0.6
     thrust_min_norm: float = 0.05
     thrust_max_norm: float = 0.95
+    tilt_headroom_min_deg: float | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -149,6 +157,9 @@ class AltitudeLoopConfig(LoopBandwidths):
             value = getattr(self, name)
             if not (math.isfinite(value) and 0.0 < value <= 1.0):
                 raise ValueError(f"{name} must be in (0, 1], got {value!r}")
+        floor = self.tilt_headroom_min_deg
+        if floor is not None and not (math.isfinite(floor) and 0.0 < floor < 80.0):
+            raise ValueError(f"tilt_headroom_min_deg must be in (0, 80), got {floor!r}")
         if not self.thrust_min_norm < self.hover_thrust_norm < self.thrust_max_norm:
             raise ValueError(
                 "need thrust_min_norm < hover_thrust_norm < thrust_max_norm, got "
