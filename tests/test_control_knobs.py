@@ -19,8 +19,10 @@ import pytest
 from gcs.control.cascade import CascadeADRC
 from gcs.control.config import ControllerConfig
 from gcs.control.types import Measurement, RefSample
+from gcs.eval.montecarlo import draw_flights
 from gcs.eval.runner import make_controller, run_scenario
 from vehicle_sim.params import SimParams
+from vehicle_sim.profiles import parse_latency
 
 DEFAULT = ControllerConfig()
 
@@ -105,9 +107,15 @@ def test_the_commanded_tilt_as_observer_input_recovers_from_a_knock_more_slowly(
     # After a knock the tilt command is large and rate-limited and the attitude loop lags
     # it by more than its small-signal 50 ms; fed that command instead of the measured
     # tilt, the pendulum observers take the difference for a disturbance.
-    # Knock: x rms 5.2 -> 9.0 mm, recovery 4.8 -> 7.4 s.
-    measured = _fly("knock")
-    commanded = _fly("knock", config=_with("delay", measured_tilt_input=False))
+    # Knock: x rms 5.2 -> 9.0 mm, recovery 4.8 -> 7.4 s. Flown without the tilt
+    # smoothing, whose extra lag the commanded-tilt observer also has to absorb (with it:
+    # x rms 5.7 -> 7.9 mm).
+    raw = _with(tilt_smoothing_s=None)
+    measured = _fly("knock", config=raw)
+    commanded = _fly(
+        "knock",
+        config=dataclasses.replace(raw, delay=_with("delay", measured_tilt_input=False).delay),
+    )
     assert commanded["balanced"]
     assert commanded["x_rms_mm"] > 1.4 * measured["x_rms_mm"]
     assert commanded["knock_recovery_s"] > measured["knock_recovery_s"] + 1.0
@@ -179,6 +187,31 @@ def test_the_thrust_headroom_tilt_limit_keeps_altitude_but_not_the_pendulum():
     assert headroom["max_tilt_deg"] < fixed["max_tilt_deg"]
 
 
+def test_tilt_smoothing_keeps_a_noisy_high_latency_vehicle_from_sinking():
+    # Monte Carlo flight 28 (`flypend-eval sweep montecarlo`, seed 0): 77 ms of latency
+    # (the station assumes 40), 0.96 mm of mocap noise. Unfiltered, the tilt command
+    # chatters, the mixer gives the roll/pitch torques the collective and the vehicle
+    # sinks to the floor within 1.3 s; with the 10 ms low-pass it balances.
+    draw = draw_flights(29)[28]
+
+    def fly(config: ControllerConfig) -> dict[str, Any]:
+        return run_scenario(
+            "hover",
+            "adrc",
+            parse_latency(f"{draw.latency_ms:.6g}"),
+            draw.seed,
+            config=config,
+            sim_params=draw.sim_params(),
+            hover_thrust_norm=draw.hover_thrust_estimate_norm,
+            noise=draw.noise(),
+        ).metrics
+
+    assert fly(DEFAULT)["balanced"]
+    raw = fly(_with(tilt_smoothing_s=None))
+    assert not raw["balanced"]
+    assert raw["sim_seconds"] < 5.0
+
+
 def test_auto_engage_off_waits_for_the_station_to_allow_balancing():
     ctrl = CascadeADRC(_with(auto_engage=False))
     _upright(ctrl, 20)  # upright, inside the switch-on window: still only hovering
@@ -212,6 +245,7 @@ FLOWN = {
     "yaw_setpoint_rad",
     "eso_discretisation",
     "tilt_rate_limit_rad_s",
+    "tilt_smoothing_s",
     "pendulum.lever_compensation",
     "pendulum.model_assisted",
     "position.output",

@@ -55,6 +55,14 @@ def limit_tilt_rate(
     return v_new
 
 
+def smooth_tilt(
+    v_new: tuple[float, float], v_old: tuple[float, float], dt_s: float, tau_s: float
+) -> tuple[float, float]:
+    """One step of a first-order low-pass (time constant tau_s) from v_old towards v_new."""
+    a = math.exp(-dt_s / tau_s)
+    return a * v_old[0] + (1.0 - a) * v_new[0], a * v_old[1] + (1.0 - a) * v_new[1]
+
+
 def measured_virtual_tilt(n_x: float, n_y: float, n_z: float) -> tuple[float, float]:
     """The virtual tilt (ẍ, ÿ)/g of level flight for a thrust axis n = R e_z (world)."""
     n_z = max(n_z, 0.1)

@@ -30,6 +30,7 @@ from gcs.control.attitude import (
     limit_tilt,
     limit_tilt_rate,
     measured_virtual_tilt,
+    smooth_tilt,
     vehicle_command,
     yaw_of,
 )
@@ -193,6 +194,8 @@ class CascadeADRC(DeferredDelayFit):
                 u_s = self._s.control(s_d, s_d_rate, b_s, s_d_acc)
                 v = limit_tilt(u_r, u_s, self._alt.tilt_limit_rad(c.tilt_limit_rad))
                 v = self._blend(t, v)
+                if c.tilt_smoothing_s is not None and self._t_middle_s is not None:
+                    v = smooth_tilt(v, self._v, t - self._t_middle_s, c.tilt_smoothing_s)
                 if c.tilt_rate_limit_rad_s is not None and self._t_middle_s is not None:
                     step = c.tilt_rate_limit_rad_s * (t - self._t_middle_s)
                     v = limit_tilt_rate(v, self._v, step)

@@ -283,6 +283,12 @@ class ControllerConfig:
     gravity_m_s2: float = 9.81
     tilt_limit_deg: float = 45.0
     tilt_rate_limit_rad_s: float | None = 8.0
+    # Mocap noise through the observers makes the tilt command chatter from sample to
+    # sample; the onboard attitude loop turns each jump into a torque spike and the mixer,
+    # which keeps roll and pitch first, takes it from the collective thrust (the vehicle
+    # sinks). A first-order low-pass of this time constant on the cascade's tilt command
+    # (before the rate limit); None: unfiltered.
+    tilt_smoothing_s: float | None = 0.01
     yaw_setpoint_rad: float | None = None
     switch_on_window_m: float = 0.03
     engage_blend_s: float = 0.1
@@ -310,6 +316,8 @@ class ControllerConfig:
             raise ValueError(f"tilt_limit_deg must be in (0, 80), got {self.tilt_limit_deg!r}")
         if self.tilt_rate_limit_rad_s is not None:
             _positive("tilt_rate_limit_rad_s", self.tilt_rate_limit_rad_s)
+        if self.tilt_smoothing_s is not None:
+            _positive("tilt_smoothing_s", self.tilt_smoothing_s)
         if self.yaw_setpoint_rad is not None and not math.isfinite(self.yaw_setpoint_rad):
             raise ValueError(f"yaw_setpoint_rad must be finite, got {self.yaw_setpoint_rad!r}")
         _positive("switch_on_window_m", self.switch_on_window_m)
