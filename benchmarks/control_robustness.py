@@ -170,10 +170,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--only", default=None, help=f"target sections: {','.join(SECTIONS)}")
     p.add_argument("--seeds", type=int, default=10, help="hover seeds 0..N-1 (targets)")
     p.add_argument("--mc-flights", type=int, default=1000, help="Monte Carlo flights (targets)")
+    p.add_argument(
+        "--mc-first", type=int, default=0, help="fly Monte Carlo flights FIRST.. only (split runs)"
+    )
     p.add_argument("--config", default=None, help="TOML config for every flight (targets)")
     p.add_argument("--results-dir", default=None, help="also write a dated result file here")
     args = p.parse_args(argv)
-    if args.flights < 1 or args.mc_flights < 1 or args.seeds < 1:
+    if (
+        args.flights < 1
+        or args.mc_flights < 1
+        or args.seeds < 1
+        or not (0 <= args.mc_first < args.mc_flights)
+    ):
         print("control_robustness: error: counts must be at least 1", file=sys.stderr)
         return 2
     sections = list(SECTIONS) if args.targets else None
@@ -200,6 +208,7 @@ def main(argv: list[str] | None = None) -> int:
             sections,
             seeds=tuple(range(args.seeds)),
             mc_flights=args.mc_flights,
+            mc_first=args.mc_first,
             config=config,
             workers=args.workers,
         )

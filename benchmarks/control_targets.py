@@ -133,15 +133,23 @@ def _mean(values: list[Any]) -> float | None:
     return float(np.mean(ok)) if ok else None
 
 
-def montecarlo(flights: int, controllers=("adrc",), config=None, workers=None) -> dict[str, Any]:
+def montecarlo(
+    flights: int, controllers=("adrc",), config=None, workers=None, first: int = 0
+) -> dict[str, Any]:
+    """Flights `first` .. `flights` - 1 of the distribution (a long run can be split over
+    processes; flight i depends only on i)."""
     draws = draw_flights(flights, 0, MonteCarloRanges())
     jobs = [
         _Flight("hover", c, None, d.seed, draw=d, tag=str(d.flight))
         for c in controllers
-        for d in draws
+        for d in draws[first:]
     ]
     rows = _run(jobs, config, workers, "monte carlo")
-    out: dict[str, Any] = {"flights": flights, "ranges": dataclasses.asdict(MonteCarloRanges())}
+    out: dict[str, Any] = {
+        "flights": flights - first,
+        "flight_range": [first, flights - 1],
+        "ranges": dataclasses.asdict(MonteCarloRanges()),
+    }
     for c in controllers:
         mine = [r for r in rows if r["controller"] == c]
         failed = [r for r in mine if not r["balanced"]]
@@ -249,6 +257,7 @@ def measure_targets(
     *,
     seeds: Sequence[int] = tuple(range(10)),
     mc_flights: int = 1000,
+    mc_first: int = 0,
     config: FlypendConfig | None = None,
     workers: int | None = None,
 ) -> dict[str, Any]:
@@ -257,7 +266,7 @@ def measure_targets(
         if name == "hover_seeds":
             out[name] = hover_seeds(seeds, config, workers)
         elif name == "montecarlo":
-            out[name] = montecarlo(mc_flights, config=config, workers=workers)
+            out[name] = montecarlo(mc_flights, config=config, workers=workers, first=mc_first)
         else:
             out[name] = SECTIONS[name](config, workers)
     return out
