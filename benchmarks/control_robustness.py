@@ -1,7 +1,7 @@
 """Control robustness: cascade ADRC against the LQR baseline, measured in the same run.
 
     python -m benchmarks.control_robustness [--flights 20] [--workers N] [--json]
-        [--targets | --only SECTION,...] [--seeds 10] [--mc-flights 1000]
+        [--targets | --only SECTION,...] [--seeds 10] [--mc-flights 1000] [--mc-first 0]
         [--config FILE] [--results-dir DIR]
 
 Figures (all lockstep `flypend-eval` runs, `paper` latency profile unless varied):
