@@ -76,8 +76,8 @@ def test_the_pure_total_disturbance_observer_is_too_slow_at_the_default_bandwidt
 
 def test_the_vehicle_position_output_limit_cycles_where_the_flat_output_holds():
     # x responds to a fast change of r with -(4/3)·r̈ first (a right-half-plane zero at
-    # sqrt(3g/4L)); the flat output x + 4r/3 has none. Hover x rms: 5.3 mm flat,
-    # 235 mm with the paper's x.
+    # sqrt(3g/4L)); the flat output x + 4r/3 has none. Hover x rms: 4.2 mm flat,
+    # 231 mm with the paper's x.
     flat = _fly("hover")
     vehicle = _fly("hover", config=_with("position", output="vehicle"))
     assert flat["x_rms_mm"] < 10.0
@@ -87,7 +87,7 @@ def test_the_vehicle_position_output_limit_cycles_where_the_flat_output_holds():
 def test_the_papers_outer_observer_input_leaves_the_lean_unmodelled():
     # Told b_x·r_d (the paper) the outer observer assumes the pendulum follows its
     # reference at once; the lag of the middle loop becomes a disturbance it chases.
-    # Hover x rms: 5.3 mm with the measured lean, 379 mm with r_d.
+    # Hover x rms: 4.2 mm with the measured lean, 392 mm with r_d.
     paper = _fly("hover", config=_with("position", observer_input="pendulum_ref"))
     assert paper["balanced"]
     assert paper["x_rms_mm"] > 10.0 * _fly("hover")["x_rms_mm"]
@@ -95,7 +95,7 @@ def test_the_papers_outer_observer_input_leaves_the_lean_unmodelled():
 
 def test_the_forward_euler_observer_recovers_from_a_knock_more_slowly():
     # The paper's Eq. 15: poles at 1 - ω_o·h instead of exp(-ω_o·h) and no use of the
-    # newest sample, so more phase lag. Knock: x rms 5.2 -> 10.1 mm, recovery 4.8 -> 5.7 s.
+    # newest sample, so more phase lag. Knock: x rms 5.7 -> 10.0 mm, recovery 5.0 -> 5.6 s.
     zoh = _fly("knock")
     euler = _fly("knock", config=_with(eso_discretisation="euler"))
     assert zoh["balanced"] and euler["balanced"]
