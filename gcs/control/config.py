@@ -149,6 +149,8 @@ class AltitudeLoopConfig(LoopBandwidths):
     hover_thrust_norm: float = 0.6
     thrust_min_norm: float = 0.05
     thrust_max_norm: float = 0.95
+    # Lower the tilt limit to keep the thrust the altitude loop asks for, never below this
+    # floor (deg); None: the fixed tilt_limit_deg only.
     tilt_headroom_min_deg: float | None = None
 
     def __post_init__(self) -> None:
