@@ -19,8 +19,11 @@ import pytest
 from gcs.control.cascade import CascadeADRC
 from gcs.control.config import ControllerConfig
 from gcs.control.protocol import make_controller
+from gcs.core.profiles import parse_latency
 from gcs.core.types import Measurement, RefSample
+from gcs.eval.montecarlo import draw_flights
 from gcs.eval.runner import run_scenario
+from vehicle_sim.params import SimParams
 
 DEFAULT = ControllerConfig()
 
@@ -74,8 +77,8 @@ def test_the_pure_total_disturbance_observer_is_too_slow_at_the_default_bandwidt
 
 def test_the_vehicle_position_output_limit_cycles_where_the_flat_output_holds():
     # x responds to a fast change of r with -(4/3)·r̈ first (a right-half-plane zero at
-    # sqrt(3g/4L)); the flat output x + 4r/3 has none. Hover x rms: 5.3 mm flat,
-    # 235 mm with the paper's x.
+    # sqrt(3g/4L)); the flat output x + 4r/3 has none. Hover x rms: 4.2 mm flat,
+    # 231 mm with the paper's x.
     flat = _fly("hover")
     vehicle = _fly("hover", config=_with("position", output="vehicle"))
     assert flat["x_rms_mm"] < 10.0
@@ -85,7 +88,7 @@ def test_the_vehicle_position_output_limit_cycles_where_the_flat_output_holds():
 def test_the_papers_outer_observer_input_leaves_the_lean_unmodelled():
     # Told b_x·r_d (the paper) the outer observer assumes the pendulum follows its
     # reference at once; the lag of the middle loop becomes a disturbance it chases.
-    # Hover x rms: 5.3 mm with the measured lean, 379 mm with r_d.
+    # Hover x rms: 4.2 mm with the measured lean, 392 mm with r_d.
     paper = _fly("hover", config=_with("position", observer_input="pendulum_ref"))
     assert paper["balanced"]
     assert paper["x_rms_mm"] > 10.0 * _fly("hover")["x_rms_mm"]
@@ -93,7 +96,7 @@ def test_the_papers_outer_observer_input_leaves_the_lean_unmodelled():
 
 def test_the_forward_euler_observer_recovers_from_a_knock_more_slowly():
     # The paper's Eq. 15: poles at 1 - ω_o·h instead of exp(-ω_o·h) and no use of the
-    # newest sample, so more phase lag. Knock: x rms 5.2 -> 10.1 mm, recovery 4.8 -> 5.7 s.
+    # newest sample, so more phase lag. Knock: x rms 5.7 -> 10.0 mm, recovery 5.0 -> 5.6 s.
     zoh = _fly("knock")
     euler = _fly("knock", config=_with(eso_discretisation="euler"))
     assert zoh["balanced"] and euler["balanced"]
@@ -105,9 +108,15 @@ def test_the_commanded_tilt_as_observer_input_recovers_from_a_knock_more_slowly(
     # After a knock the tilt command is large and rate-limited and the attitude loop lags
     # it by more than its small-signal 50 ms; fed that command instead of the measured
     # tilt, the pendulum observers take the difference for a disturbance.
-    # Knock: x rms 5.2 -> 9.0 mm, recovery 4.8 -> 7.4 s.
-    measured = _fly("knock")
-    commanded = _fly("knock", config=_with("delay", measured_tilt_input=False))
+    # Knock: x rms 5.2 -> 9.0 mm, recovery 4.8 -> 7.4 s. Flown without the tilt
+    # smoothing, whose extra lag the commanded-tilt observer also has to absorb (with it:
+    # x rms 5.7 -> 7.9 mm).
+    raw = _with(tilt_smoothing_s=None)
+    measured = _fly("knock", config=raw)
+    commanded = _fly(
+        "knock",
+        config=dataclasses.replace(raw, delay=_with("delay", measured_tilt_input=False).delay),
+    )
     assert commanded["balanced"]
     assert commanded["x_rms_mm"] > 1.4 * measured["x_rms_mm"]
     assert commanded["knock_recovery_s"] > measured["knock_recovery_s"] + 1.0
@@ -146,6 +155,64 @@ def _upright(ctrl: CascadeADRC, samples: int, t0_s: float = 0.0) -> None:
         ctrl.update(meas, RefSample([0.0, 0.0, 0.8]))
 
 
+def test_the_thrust_headroom_tilt_limit_keeps_altitude_but_not_the_pendulum():
+    # A vehicle 20 % heavier (hover thrust 0.72: at the 45° tilt limit the level thrust
+    # needs 1.01 of the 0.95 limit) knocked with 0.01 N·s: the fixed tilt limit lets it
+    # sink (measured -433 mm, the station's supervisor running in lockstep); lowering the
+    # tilt limit to keep the altitude loop's thrust holds it within 0.14 m, but the
+    # pendulum falls, which is why the headroom limit is off by default.
+    nominal = SimParams()
+    vehicle = dataclasses.replace(
+        nominal.vehicle, mass_kg=1.2 * nominal.vehicle.mass_kg, motor_max_rpm=nominal.max_rpm
+    )
+    heavy = dataclasses.replace(nominal, vehicle=vehicle)
+
+    def fly(config: ControllerConfig) -> tuple[dict[str, Any], float]:
+        result = run_scenario(
+            "knock",
+            "adrc",
+            "paper",
+            0,
+            config=config,
+            sim_params=heavy,
+            hover_thrust_norm=heavy.hover_thrust_norm,
+            knock_impulse_Ns=0.01,
+        )
+        a = result.log.array
+        return result.metrics, float(np.min(a[:, 3] - a[:, 6]))
+
+    fixed, sink_fixed_m = fly(DEFAULT)
+    headroom, sink_headroom_m = fly(_with("altitude", tilt_headroom_min_deg=20.0))
+    assert sink_fixed_m < -0.4
+    assert sink_headroom_m > -0.2
+    assert headroom["max_tilt_deg"] < fixed["max_tilt_deg"]
+
+
+def test_tilt_smoothing_keeps_a_noisy_high_latency_vehicle_from_sinking():
+    # Monte Carlo flight 28 (`flypend-eval sweep montecarlo`, seed 0): 77 ms of latency
+    # (the station assumes 40), 0.96 mm of mocap noise. Unfiltered, the tilt command
+    # chatters, the mixer gives the roll/pitch torques the collective and the vehicle
+    # sinks to the floor within 1.3 s; with the 10 ms low-pass it balances.
+    draw = draw_flights(29)[28]
+
+    def fly(config: ControllerConfig) -> dict[str, Any]:
+        return run_scenario(
+            "hover",
+            "adrc",
+            parse_latency(f"{draw.latency_ms:.6g}"),
+            draw.seed,
+            config=config,
+            sim_params=draw.sim_params(),
+            hover_thrust_norm=draw.hover_thrust_estimate_norm,
+            noise=draw.noise(),
+        ).metrics
+
+    assert fly(DEFAULT)["balanced"]
+    raw = fly(_with(tilt_smoothing_s=None))
+    assert not raw["balanced"]
+    assert raw["sim_seconds"] < 5.0
+
+
 def test_auto_engage_off_waits_for_the_station_to_allow_balancing():
     ctrl = CascadeADRC(_with(auto_engage=False))
     _upright(ctrl, 20)  # upright, inside the switch-on window: still only hovering
@@ -179,6 +246,7 @@ FLOWN = {
     "yaw_setpoint_rad",
     "eso_discretisation",
     "tilt_rate_limit_rad_s",
+    "tilt_smoothing_s",
     "pendulum.lever_compensation",
     "pendulum.model_assisted",
     "position.output",
@@ -187,6 +255,7 @@ FLOWN = {
     "delay.method",
     "delay.measured_tilt_input",
     "delay.estimate_horizon",
+    "altitude.tilt_headroom_min_deg",
 }
 
 # key -> (changed value, controller, the base it is changed on)

@@ -134,7 +134,14 @@ class NoPendulumLoopConfig(LoopBandwidths):
 
 @dataclass(frozen=True)
 class AltitudeLoopConfig(LoopBandwidths):
-    """Independent LADRC on z commanding collective thrust (b0 = g / hover_thrust_norm)."""
+    """Independent LADRC on z commanding collective thrust (b0 = g / hover_thrust_norm).
+
+    `tilt_headroom_min_deg`: the cascade's tilt limit is lowered to acos(demand /
+    thrust_max_norm), the tilt at which the level thrust the altitude loop asks for still
+    fits under the thrust limit, so a large tilt cannot take the thrust that holds
+    altitude; never below this floor (the pendulum needs tilt to stay up). None: the
+    fixed `tilt_limit_deg` only.
+    """
 
     omega_c_rad_s: float = 2.0
     omega_o_rad_s: float = 10.0
@@ -142,6 +149,9 @@ class AltitudeLoopConfig(LoopBandwidths):
     hover_thrust_norm: float = 0.6
     thrust_min_norm: float = 0.05
     thrust_max_norm: float = 0.95
+    # Lower the tilt limit to keep the thrust the altitude loop asks for, never below this
+    # floor (deg); None: the fixed tilt_limit_deg only.
+    tilt_headroom_min_deg: float | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -149,6 +159,9 @@ class AltitudeLoopConfig(LoopBandwidths):
             value = getattr(self, name)
             if not (math.isfinite(value) and 0.0 < value <= 1.0):
                 raise ValueError(f"{name} must be in (0, 1], got {value!r}")
+        floor = self.tilt_headroom_min_deg
+        if floor is not None and not (math.isfinite(floor) and 0.0 < floor < 80.0):
+            raise ValueError(f"tilt_headroom_min_deg must be in (0, 80), got {floor!r}")
         if not self.thrust_min_norm < self.hover_thrust_norm < self.thrust_max_norm:
             raise ValueError(
                 "need thrust_min_norm < hover_thrust_norm < thrust_max_norm, got "
@@ -272,6 +285,12 @@ class ControllerConfig:
     gravity_m_s2: float = 9.81
     tilt_limit_deg: float = 45.0
     tilt_rate_limit_rad_s: float | None = 8.0
+    # Mocap noise through the observers makes the tilt command chatter from sample to
+    # sample; the onboard attitude loop turns each jump into a torque spike and the mixer,
+    # which keeps roll and pitch first, takes it from the collective thrust (the vehicle
+    # sinks). A first-order low-pass of this time constant on the cascade's tilt command
+    # (before the rate limit); None: unfiltered.
+    tilt_smoothing_s: float | None = 0.01
     yaw_setpoint_rad: float | None = None
     switch_on_window_m: float = 0.03
     engage_blend_s: float = 0.1
@@ -299,6 +318,8 @@ class ControllerConfig:
             raise ValueError(f"tilt_limit_deg must be in (0, 80), got {self.tilt_limit_deg!r}")
         if self.tilt_rate_limit_rad_s is not None:
             _positive("tilt_rate_limit_rad_s", self.tilt_rate_limit_rad_s)
+        if self.tilt_smoothing_s is not None:
+            _positive("tilt_smoothing_s", self.tilt_smoothing_s)
         if self.yaw_setpoint_rad is not None and not math.isfinite(self.yaw_setpoint_rad):
             raise ValueError(f"yaw_setpoint_rad must be finite, got {self.yaw_setpoint_rad!r}")
         _positive("switch_on_window_m", self.switch_on_window_m)
