@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from gcs.config import FlypendConfig
+from gcs.eval.executor import ExecutorSpec, as_executor
 from gcs.eval.progress import Progress, parallel_map
 from gcs.eval.runner import RunSpec
 from gcs.eval.sweep_runs import ControlCase, Job, config_tau_hat_ms, resolve_tau_hat_s, run_job
@@ -253,12 +254,14 @@ def montecarlo(
     tau_hat: str | float | None = None,
     workers: int | None = None,
     progress: bool = True,
+    executor: ExecutorSpec | str | None = None,
 ) -> dict[str, Any]:
     """`n_flights` drawn flights, each flown by every controller case (the same draws, so
     the comparison is paired). Success = `balanced`; metric distributions are over the
     balanced flights. `tau_hat`: None keeps the config's τ̂ (40 ms: the station does not
     know the drawn latency), "match" sets it to each flight's latency (a station whose
-    latency was measured), a number is τ̂ in ms."""
+    latency was measured), a number is τ̂ in ms. `executor`: `local` (the forked pool)
+    or `dask://HOST:PORT` (`executor.py`), the same rows either way."""
     wall_start = time.perf_counter()
     scen = _scenario_for(scenario, duration_s)
     draws = draw_flights(n_flights, seed, ranges)
@@ -284,7 +287,7 @@ def montecarlo(
             }
             jobs.append(Job(spec, extra))
     bar = Progress(len(jobs), "monte carlo", enabled=progress)
-    rows = parallel_map(run_job, jobs, workers, bar)
+    rows = parallel_map(run_job, jobs, workers, bar, executor)
     summary = []
     for case in controllers:
         mine = [r for r in rows if r["case"] == case.name]
@@ -314,6 +317,7 @@ def montecarlo(
             "ranges": dataclasses.asdict(ranges),
             "tau_hat_ms": tau_hat if tau_hat is not None else config_tau_hat_ms(config),
             "latency_split": "1:3 mocap:link (paper profile)",
+            "executor": str(as_executor(executor)),
         },
         "summary": summary,
         "runs": rows,

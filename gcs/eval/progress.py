@@ -2,7 +2,8 @@
 
 `parallel_map` is `gcs.eval.runner.run_many` with completion reporting: the same fork
 context, the simulator kernel compiled once in the parent before forking, results in input
-order; only the pool is fed with `submit` so that each finished job ticks the bar.
+order; only the pool is fed with `submit` so that each finished job ticks the bar. With
+`executor` naming a Dask cluster (`executor.py`) the same jobs run there instead.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any, TextIO
 
+from gcs.eval.executor import ExecutorSpec, as_executor, dask_map
 from gcs.eval.runner import default_workers
 
 
@@ -67,8 +69,13 @@ def parallel_map(
     items: Sequence[Any],
     workers: int | None = None,
     progress: Progress | None = None,
+    executor: ExecutorSpec | str | None = None,
 ) -> list[Any]:
-    """[fn(item) for item in items] on `workers` forked processes (2 by default)."""
+    """[fn(item) for item in items] on `workers` forked processes (2 by default), or on
+    the Dask cluster `executor` names (`workers` is then the cluster's business)."""
+    spec = as_executor(executor)
+    if not spec.is_local:
+        return dask_map(fn, items, spec, progress)
     workers = default_workers() if workers is None else max(1, workers)
     if workers == 1 or len(items) <= 1:
         out = []

@@ -33,6 +33,7 @@ from typing import Any, NoReturn
 
 from gcs.config import ConfigError, load_config
 from gcs.eval import sweeps
+from gcs.eval.executor import add_executor_flag
 from gcs.results import check_results_dir, write_result
 from gcs.scenarios import SCENARIO_NAMES
 from vehicle_sim.profiles import parse_latency
@@ -118,6 +119,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="FILE", help="flypend TOML configuration")
     p.add_argument("--workers", type=_count, default=None, help="processes (default 2)")
     p.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
+    add_executor_flag(p)
     p.add_argument("--out", metavar="DIR", help="write DIR/<sweep>.json and DIR/<sweep>.csv")
     p.add_argument("--json", action="store_true", help="print the whole JSON document")
     p.add_argument("--csv", metavar="PATH", help="write one CSV row per run to PATH")
@@ -310,6 +312,7 @@ def _sweep(args: argparse.Namespace, argv: list[str]) -> int:
             knock_impulse_Ns=args.knock_impulse,
             workers=args.workers,
             progress=progress,
+            executor=args.executor,
         )
     elif args.sweep == "knock":
         doc = sweeps.knock_sweep(
@@ -323,6 +326,7 @@ def _sweep(args: argparse.Namespace, argv: list[str]) -> int:
             simulate_bound=not args.no_simulated_bound,
             workers=args.workers,
             progress=progress,
+            executor=args.executor,
         )
     else:
         ranges = sweeps.MonteCarloRanges(
@@ -341,6 +345,7 @@ def _sweep(args: argparse.Namespace, argv: list[str]) -> int:
             tau_hat=args.tau_hat,
             workers=args.workers,
             progress=progress,
+            executor=args.executor,
         )
     doc["settings"]["config"] = args.config
     name = doc["sweep"]

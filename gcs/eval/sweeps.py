@@ -4,8 +4,9 @@ Monte Carlo over the vehicle's parameters (`montecarlo.py`).
 Each sweep returns one JSON-able document (`dict`) with its settings, one row per run
 (`"runs"`, the public metric keys plus what was varied) and its summary; `write_csv`
 (`sweep_runs.py`, with the controller cases every sweep takes) turns the runs into CSV.
-Runs go through `run_scenario` on a forked process pool (`progress.parallel_map`), so a
-sweep is reproducible from its seed whatever the number of workers. This module is the
+Runs go through `run_scenario` on a forked process pool (`progress.parallel_map`), or on
+a Dask cluster (`executor=`, `executor.py`), so a sweep is reproducible from its seed
+whatever the number of workers or machines. This module is the
 sweeps' public API: the CLI and the benchmarks use `sweeps.<name>`.
 """
 
@@ -18,6 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from gcs.config import FlypendConfig
+from gcs.eval.executor import ExecutorSpec
 from gcs.eval.find_max import bisect_max
 from gcs.eval.ideal_bound import ideal_bound
 from gcs.eval.montecarlo import (
@@ -124,6 +126,7 @@ def latency_sweep(
     knock_impulse_Ns: float | None = None,
     workers: int | None = None,
     progress: bool = True,
+    executor: ExecutorSpec | str | None = None,
 ) -> dict[str, Any]:
     """Every (case, scenario, latency) once; per (case, scenario) the balanced band around
     the paper's 40 ms (`balanced_band`). `knock_impulse_Ns` replaces the knocks' impulse
@@ -150,7 +153,7 @@ def latency_sweep(
                 extra = {"case": case.name, "delay_comp": case.delay_comp, "latency_ms": latency_ms}
                 jobs.append(Job(spec, extra))
     bar = Progress(len(jobs), "latency sweep", enabled=progress)
-    rows = parallel_map(run_job, jobs, workers, bar)
+    rows = parallel_map(run_job, jobs, workers, bar, executor)
     limits = []
     for case in cases:
         for name in scenarios:
@@ -254,6 +257,7 @@ def knock_sweep(
     simulate_bound: bool = True,
     workers: int | None = None,
     progress: bool = True,
+    executor: ExecutorSpec | str | None = None,
 ) -> dict[str, Any]:
     """The largest knock each case survives (bisection, `find_max.bisect_max`) and its
     ratio to the ideal bound (`ideal_bound.py`) computed in the same run."""
@@ -267,7 +271,7 @@ def knock_sweep(
         _KnockSearch(c, scenario, profile, seed, config, hi_Ns, tol_Ns, limit_Ns) for c in cases
     ]
     bar = Progress(len(jobs), "knock sweep", enabled=progress)
-    results = parallel_map(_knock_job, jobs, workers, bar)
+    results = parallel_map(_knock_job, jobs, workers, bar, executor)
     bound, searches = results[0], results[1:]
     rows: list[dict[str, Any]] = []
     summary = []
