@@ -33,6 +33,7 @@ PROGRAMS = (
     ("flypend-sim", "vehicle_sim.cli", "the bundled simulator as a MAVLink vehicle"),
     ("flypend-eval", "gcs.eval.cli", "scenarios flown in lockstep"),
     ("flypend-eval", "gcs.eval.sweep_cli", None),
+    ("flypend-eval", "gcs.eval.tune_cli", None),
     ("flypend-mocap", "motion_capture.cli", "the motion-capture listener and test signal"),
     ("python -m benchmarks", "benchmarks.__main__", "every performance figure in one report"),
 )

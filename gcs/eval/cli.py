@@ -329,6 +329,10 @@ SUBCOMMANDS = ("sweep", "report")
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "tune":  # gcs/eval/tune_cli.py
+        from gcs.eval.tune_cli import main as tune_main
+
+        return tune_main(argv)
     if argv and argv[0] in SUBCOMMANDS:
         # sweeps and paper-style figures: gcs/eval/sweep_cli.py
         from gcs.eval.sweep_cli import main as sweep_main
