@@ -104,12 +104,16 @@ def test_small_tune_from_a_bad_start_writes_a_config_no_worse_than_the_start(
     code = main(
         ["tune", "--config", str(start_path), "--out", str(out), "--population", "3",
          "--max-generations", "1", "--flights", "2", "--hover-seeds", "1",
-         "--hover-duration", "8", "--extra-scenarios", "--quiet", "--json"]
+         "--hover-duration", "8", "--extra-scenarios", "--verify-seeds", "1", "--verify-flights", "1", "--quiet",
+         "--json"]
     )  # fmt: skip
     assert code == 0
     doc = json.loads(capsys.readouterr().out)
     (result,) = doc["tune"]
     assert result["generations"] == 1 and result["evaluations"] == 4
+    assert result["verification"]["hover_seeds"] == 1
+    assert result["verification"]["hover_duration_s"] == 30.0
+    assert result["verification"]["montecarlo_flights"] == 1
     tuned = load_config(out)
     assert tuned.control.controller == "adrc"
     # fly the written file again: the objective is deterministic, so it scores exactly

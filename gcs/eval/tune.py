@@ -134,10 +134,10 @@ class Objective:
     """What every candidate flies (the same for all of them)."""
 
     vehicle: VehicleDescription = field(default_factory=VehicleDescription)
-    flights: int = 20
-    hover_seeds: int = 3
+    flights: int = 12
+    hover_seeds: int = 2
     seed: int = 0
-    duration_s: float | None = None  # hover and Monte Carlo flights; None: 30 s
+    duration_s: float | None = 15.0  # hover and Monte Carlo flights; None: the scenario's 30 s
     extras: tuple[str, ...] = ("knock", "circle")
 
     def __post_init__(self) -> None:
@@ -154,6 +154,16 @@ class Objective:
         if self.duration_s is None:
             return scenario
         return dataclasses.replace(scenario, duration_s=float(self.duration_s))
+
+    def sim_seconds(self) -> float:
+        """Simulated seconds one candidate flies (at most: a fall ends a run early)."""
+        extras = sum(get_scenario(name).duration_s for name in self.extras)
+        return (self.hover_seeds + self.flights) * self.hover().duration_s + extras
+
+    def verification_jobs(self, controller: str, config: FlypendConfig, seeds: int) -> list[Job]:
+        """The whole `hover` scenario at the vehicle's latency and noise, seeds 0..seeds-1."""
+        full = dataclasses.replace(self, duration_s=None, flights=0, hover_seeds=seeds, extras=())
+        return full.jobs(controller, config, 0)
 
     def jobs(self, controller: str, config: FlypendConfig, tag: int) -> list[Job]:
         desc = self.vehicle
@@ -178,7 +188,7 @@ class Objective:
             }
             latency = parse_latency(f"{draw.latency_ms:.6g}")
             spec = RunSpec(hover, controller, latency, draw.seed, options)
-            out.append(Job(spec, {"tag": tag, "role": "mc", "flight": draw.flight}))
+            out.append(Job(spec, {"tag": tag, "role": "mc", **dataclasses.asdict(draw)}))
         return out
 
 
@@ -241,10 +251,17 @@ def _worst(rows: Sequence[dict[str, Any]], keys: Sequence[str]) -> float | None:
     return float(max(values))
 
 
+def _hover_ok(worst: dict[str, float | None]) -> bool:
+    return all(worst[k] is not None and worst[k] <= v for k, v in TARGETS.items())
+
+
 def meets_targets(s: dict[str, Any], mc_target: float = 0.995) -> bool:
-    worst = s["hover_worst"]
-    hover_ok = all(worst[k] is not None and worst[k] <= v for k, v in TARGETS.items())
-    return hover_ok and s["montecarlo_success_rate"] >= mc_target and s["fixed_runs_fallen"] == 0
+    """The issue's hover and Monte Carlo figures, on a candidate's own runs."""
+    return (
+        _hover_ok(s["hover_worst"])
+        and s["montecarlo_success_rate"] >= mc_target
+        and s["fixed_runs_fallen"] == 0
+    )
 
 
 def _mark(tag: int, rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -259,6 +276,8 @@ def tune(
     budget_s: float = 600.0,
     population: int = 6,
     max_generations: int | None = None,
+    verify_seeds: int = 10,
+    verify_flights: int = 0,
     sigma0: float = 0.5,
     workers: int | None = None,
     executor: ExecutorSpec | str | None = None,
@@ -266,7 +285,10 @@ def tune(
     clock: Callable[[], float] = time.perf_counter,
 ) -> dict[str, Any]:
     """CMA-ES over `KNOBS[controller]` from `start` (told about the vehicle first); stops
-    before a generation that would not fit in `budget_s` or after `max_generations`."""
+    before a generation that would not fit in `budget_s` (with the verification) or after
+    `max_generations`. The best is then verified on the whole `hover` scenario (30 s) over
+    seeds 0..verify_seeds-1, within the budget, and, after the budget, on a Monte Carlo of
+    `verify_flights` whole (30 s) flights."""
     import cma
 
     if controller not in KNOBS:
@@ -314,9 +336,12 @@ def tune(
         },
     )
     generation = 0
-    next_s = population * (clock() - t0)  # a generation flies `population` candidates
+    start_s = clock() - t0
+    next_s = population * start_s  # a generation flies `population` candidates
+    verify_sim_s = verify_seeds * get_scenario("hover").duration_s
+    verify_s = start_s * verify_sim_s / objective.sim_seconds()
     while max_generations is None or generation < max_generations:
-        if clock() - t0 + next_s > budget_s:
+        if clock() - t0 + next_s + verify_s > budget_s:
             break
         generation += 1
         gen_start = clock()
@@ -334,6 +359,35 @@ def tune(
                         "costs": costs, "wall_s": clock() - t0})  # fmt: skip
     best_config = configs([best["x"]])[0]
     assert best_config is not None
+    verification = None
+    if verify_seeds:
+        jobs = objective.verification_jobs(controller, best_config, verify_seeds)
+        bar = Progress(len(jobs), f"tune {controller}: verify", enabled=progress)
+        rows = parallel_map(run_job, jobs, workers, bar, executor)
+        checked = score(rows)
+        verification = {
+            "hover_seeds": verify_seeds,
+            "hover_duration_s": get_scenario("hover").duration_s,
+            "balanced": sum(1 for r in rows if r["balanced"]),
+            "hover_worst": checked["hover_worst"],
+            "meets_hover_targets": _hover_ok(checked["hover_worst"])
+            and checked["fixed_runs_fallen"] == 0,
+        }
+    if verify_flights:
+        mc_start = clock()
+        full = dataclasses.replace(objective, duration_s=None, flights=verify_flights, extras=())
+        jobs = [j for j in full.jobs(controller, best_config, 0) if j.extra["role"] == "mc"]
+        bar = Progress(len(jobs), f"tune {controller}: verify Monte Carlo", enabled=progress)
+        rows = parallel_map(run_job, jobs, workers, bar, executor)
+        keep = ("flight", "seed", "vehicle_mass_kg", "pendulum_length_m", "pendulum_mass_kg",
+                "hover_thrust_estimate_norm", "true_hover_thrust_norm", "latency_ms",
+                "pos_sigma_mm", "rot_sigma_deg")  # fmt: skip
+        verification = (verification or {}) | {
+            "montecarlo_flights": verify_flights,
+            "montecarlo_success_rate": sum(1 for r in rows if r["balanced"]) / len(rows),
+            "montecarlo_failed": [{k: r[k] for k in keep} for r in rows if not r["balanced"]],
+            "montecarlo_wall_s": clock() - mc_start,
+        }
     return {
         "controller": controller,
         "knobs": [k.key for k in knobs],
@@ -346,6 +400,7 @@ def tune(
         "generations": generation,
         "evaluations": 1 + generation * population,
         "history": history,
+        "verification": verification,
         "config": best_config,
         "wall_seconds": clock() - t0,
     }

@@ -6,6 +6,7 @@
                       [--controller adrc|lqr|both] [--config FILE] [--out FILE]
                       [--budget S] [--population N] [--max-generations N] [--flights N]
                       [--hover-seeds N] [--hover-duration S] [--extra-scenarios ...]
+                      [--verify-seeds N] [--verify-flights N]
                       [--seed N] [--workers N] [--executor ...]
                       [--quiet] [--json] [--results-dir DIR]
 
@@ -142,17 +143,34 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--population", type=_count(2), default=6, help="CMA-ES population")
     t.add_argument("--max-generations", type=_count(0), default=None, metavar="N")
     t.add_argument(
-        "--flights", type=_count(0), default=20, help="Monte Carlo flights per candidate"
+        "--flights", type=_count(0), default=12, help="Monte Carlo flights per candidate"
     )
     t.add_argument(
-        "--hover-seeds", type=_count(1), default=3, help="hover runs per candidate (seeds 0..N-1)"
+        "--hover-seeds", type=_count(1), default=2, help="hover runs per candidate (seeds 0..N-1)"
+    )
+    t.add_argument(
+        "--verify-seeds",
+        type=_count(0),
+        default=10,
+        metavar="N",
+        help="fly the best on the whole 30 s hover over seeds 0..N-1, within the budget "
+        "(default 10; 0: skip)",
+    )
+    t.add_argument(
+        "--verify-flights",
+        type=_count(0),
+        default=0,
+        metavar="N",
+        help="then fly the best on a Monte Carlo of N whole flights, after the budget "
+        "(default 0: skip)",
     )
     t.add_argument(
         "--hover-duration",
         type=_number(3.0, 600.0),
-        default=None,
+        default=15.0,
         metavar="S",
-        help="length of the hover and Monte Carlo flights (default: the hover scenario's, 30 s)",
+        help="length of the searched hover and Monte Carlo flights (default 15; the hover "
+        "scenario is 30 s, the errors are maxima over the last 10 s)",
     )
     t.add_argument(
         "--extra-scenarios",
@@ -283,6 +301,8 @@ def _tune(args: argparse.Namespace, argv: list[str]) -> int:
             budget_s=args.budget / len(controllers),
             population=args.population,
             max_generations=args.max_generations,
+            verify_seeds=args.verify_seeds,
+            verify_flights=args.verify_flights,
             workers=args.workers,
             executor=args.executor,
             progress=not args.quiet,
@@ -351,6 +371,21 @@ def format_summary(doc: dict[str, Any]) -> str:
             f"circle RMSE {_fmt(s['circle_track_rmse_mm'])} mm; targets "
             + ("met" if doc["meets_targets_on_search_runs"][r["controller"]] else "not met")
         )
+        v = r["verification"]
+        if v is not None and "hover_worst" in v:
+            w = v["hover_worst"]
+            lines.append(
+                f"  verified on {v['hover_seeds']} whole hovers: {v['balanced']} balanced, worst "
+                f"settling {_fmt(w['settling_time_s'])} s, X/Y {_fmt(w['xy_mae_mm'])} mm, "
+                f"r/s {_fmt(w['rs_mae_mm'])} mm; hover targets "
+                + ("met" if v.get("meets_hover_targets") else "not met")
+            )
+        if v is not None and "montecarlo_flights" in v:
+            lines.append(
+                f"  verified on a {v['montecarlo_flights']}-flight Monte Carlo: "
+                f"{100 * v['montecarlo_success_rate']:.1f} % balanced "
+                f"({v['montecarlo_wall_s']:.0f} s, after the budget)"
+            )
     lines.append(f"wrote {doc['config_path']} (flies {doc['flies']})")
     return "\n".join(lines)
 
