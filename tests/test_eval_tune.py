@@ -104,8 +104,8 @@ def test_small_tune_from_a_bad_start_writes_a_config_no_worse_than_the_start(
     code = main(
         ["tune", "--config", str(start_path), "--out", str(out), "--population", "3",
          "--max-generations", "1", "--flights", "2", "--hover-seeds", "1",
-         "--hover-duration", "8", "--extra-scenarios", "--verify-seeds", "1", "--verify-flights", "1", "--quiet",
-         "--json"]
+         "--hover-duration", "8", "--extra-scenarios", "--verify-seeds", "1",
+         "--verify-flights", "1", "--quiet", "--json"]
     )  # fmt: skip
     assert code == 0
     doc = json.loads(capsys.readouterr().out)
