@@ -1,7 +1,7 @@
 """Executor throughput: the local process pool against a local Dask cluster, same run.
 
     python -m benchmarks.executor_throughput [--flights 1000] [--workers 2] [--duration S]
-                                             [--json] [--results-dir DIR]
+                                             [--config FILE] [--json] [--results-dir DIR]
 
 Flies the same `flypend-eval sweep montecarlo` (cascade ADRC, `hover`, the bundled
 distribution, seed 0) twice: on the forked local pool with `--workers` processes and on
@@ -22,6 +22,7 @@ import sys
 import time
 from typing import Any
 
+from gcs.config import FlypendConfig, load_config
 from gcs.eval.montecarlo import DRAW_KEYS, montecarlo
 from gcs.eval.sweep_runs import ControlCase
 from gcs.results import check_results_dir, write_result
@@ -40,12 +41,17 @@ def _timed(n: int, duration_s: float | None, **kw: Any) -> tuple[dict[str, Any],
     return doc, time.perf_counter() - start
 
 
-def measure(flights: int = 1000, workers: int = 2, duration_s: float | None = None) -> dict:
+def measure(
+    flights: int = 1000,
+    workers: int = 2,
+    duration_s: float | None = None,
+    config: FlypendConfig | None = None,
+) -> dict:
     from distributed import LocalCluster
 
     warm = 2 * workers
-    local_warm, _ = _timed(warm, 3.0, workers=workers)
-    local, local_s = _timed(flights, duration_s, workers=workers)
+    local_warm, _ = _timed(warm, 3.0, workers=workers, config=config)
+    local, local_s = _timed(flights, duration_s, workers=workers, config=config)
     with LocalCluster(
         n_workers=workers,
         threads_per_worker=1,
@@ -54,8 +60,8 @@ def measure(flights: int = 1000, workers: int = 2, duration_s: float | None = No
         dashboard_address=None,
     ) as cluster:
         executor = "dask://" + cluster.scheduler_address.removeprefix("tcp://")
-        dask_warm, _ = _timed(warm, 3.0, executor=executor)
-        remote, dask_s = _timed(flights, duration_s, executor=executor)
+        dask_warm, _ = _timed(warm, 3.0, executor=executor, config=config)
+        remote, dask_s = _timed(flights, duration_s, executor=executor, config=config)
     a, b = _comparable(local["runs"]), _comparable(remote["runs"])
     mismatched = [ra["flight"] for ra, rb in zip(a, b, strict=True) if ra != rb]
     failed = [
@@ -87,6 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--flights", type=int, default=1000, help="Monte Carlo flights (default 1000)")
     p.add_argument("--workers", type=int, default=2, help="pool processes = Dask workers")
     p.add_argument("--duration", type=float, default=None, help="flight length in s")
+    p.add_argument("--config", metavar="FILE", help="flypend TOML configuration")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--results-dir", metavar="DIR", help="also write a dated result file")
     args = p.parse_args(argv)
@@ -102,7 +109,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.results_dir:
             check_results_dir(args.results_dir)
-        result = measure(args.flights, args.workers, args.duration)
+        config = load_config(args.config)
+        result = measure(args.flights, args.workers, args.duration, config)
+        result["config"] = args.config
         if args.results_dir:
             command = [PROG, *(sys.argv[1:] if argv is None else argv)]
             path = write_result(args.results_dir, "executor_throughput", result, command)

@@ -139,15 +139,6 @@ def dask_map(
         client.close()
 
 
-def workers_of(spec: ExecutorSpec, timeout_s: float = CONNECT_TIMEOUT_S) -> int:
-    """How many worker threads the cluster at `spec` has now (for throughput figures)."""
-    client = _client(spec, timeout_s)
-    try:
-        return int(sum(client.nthreads().values()))
-    finally:
-        client.close()
-
-
 def _executor_arg(text: str) -> ExecutorSpec:
     import argparse
 

@@ -315,7 +315,7 @@ def _tune(args: argparse.Namespace, argv: list[str]) -> int:
         f"vehicle: {json.dumps(dataclasses.asdict(desc))}",
     ]
     text = config_toml(config, header)
-    load_config_text_check(text, out)
+    _write_checked(text, out)
     for r in results:
         r.pop("config")
     document = {
@@ -341,7 +341,7 @@ def _tune(args: argparse.Namespace, argv: list[str]) -> int:
     return 0
 
 
-def load_config_text_check(text: str, out: Path) -> None:
+def _write_checked(text: str, out: Path) -> None:
     """Write the config and load it back, so a file that does not load is never left."""
     out.write_text(text, encoding="utf-8")
     load_config(out)
