@@ -126,3 +126,36 @@ def test_small_tune_from_a_bad_start_writes_a_config_no_worse_than_the_start(
     assert tuned.control.pendulum.omega_c_rad_s == pytest.approx(
         result["best"]["values"]["pendulum.omega_c_rad_s"], rel=1e-12
     )
+
+
+def test_both_controllers_go_into_one_file_flying_the_better(tmp_path: Path) -> None:
+    from gcs.eval.tune_cli import _merge
+
+    base = FlypendConfig()
+    adrc = dataclasses.replace(
+        base, control=with_values(base.control, {"pendulum.omega_c_rad_s": 7.0})
+    )
+    lqr = dataclasses.replace(base, control=with_values(base.control, {"lqr.q_r": 50.0}))
+    results = [
+        {"controller": "adrc", "config": adrc, "best": {"score": {"cost": 3.0}}},
+        {"controller": "lqr", "config": lqr, "best": {"score": {"cost": 2.0}}},
+    ]
+    merged = _merge(results)
+    assert merged.control.controller == "lqr"
+    assert merged.control.pendulum.omega_c_rad_s == 7.0
+    assert merged.control.lqr.q_diag[0] == 50.0
+
+
+def test_vehicle_file_and_flags(tmp_path: Path) -> None:
+    from gcs.eval.tune_cli import build_parser, vehicle_from_args
+    from gcs.eval.tune_vehicle import load_vehicle
+
+    path = tmp_path / "v.toml"
+    path.write_text("[vehicle]\nvehicle_mass_kg = 0.8\nlatency_range_ms = [30, 110]\n")
+    assert load_vehicle(path).latency_range_ms == (30.0, 110.0)
+    args = build_parser().parse_args(
+        ["tune", "--vehicle", str(path), "--mass", "0.9", "--attitude-t90", "95"]
+    )
+    desc = vehicle_from_args(args)
+    assert desc.vehicle_mass_kg == 0.9 and desc.attitude_t90_s == pytest.approx(0.095)
+    assert desc.latency_range_ms == (30.0, 110.0)
