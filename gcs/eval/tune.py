@@ -303,7 +303,7 @@ def tune(
     def configs(xs: Sequence[Sequence[float]]) -> list[FlypendConfig | None]:
         out: list[FlypendConfig | None] = []
         for x in xs:
-            values = {k.key: math.exp(v) for k, v in zip(knobs, x, strict=True)}
+            values = _values(knobs, x)
             try:
                 out.append(dataclasses.replace(base, control=with_values(base.control, values)))
             except ValueError:  # e.g. a pendulum loop slower than the position loop
@@ -407,4 +407,5 @@ def tune(
 
 
 def _values(knobs: Sequence[Knob], x: Sequence[float]) -> dict[str, float]:
-    return {k.key: math.exp(v) for k, v in zip(knobs, x, strict=True)}
+    """The knobs' values, to 12 digits (the start's round numbers stay round)."""
+    return {k.key: float(f"{math.exp(v):.12g}") for k, v in zip(knobs, x, strict=True)}
