@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 import time
 from typing import Any
@@ -58,6 +59,7 @@ def measure(
         processes=True,
         host="127.0.0.1",
         dashboard_address=None,
+        silence_logs=logging.CRITICAL,  # the workers' shutdown chatter, not a failure
     ) as cluster:
         executor = "dask://" + cluster.scheduler_address.removeprefix("tcp://")
         dask_warm, _ = _timed(warm, 3.0, executor=executor, config=config)
