@@ -36,6 +36,7 @@ from gcs.core.profiles import parse_latency
 from gcs.core.results import check_results_dir, write_result
 from gcs.core.scenarios import SCENARIO_NAMES
 from gcs.eval import sweeps
+from gcs.eval.executor import add_executor_flag
 from gcs.eval.flag_values import tau_hat
 from gcs.eval.sweep_summary import format_summary
 from gcs.station.config import ConfigError, load_config
@@ -72,6 +73,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="FILE", help="flypend TOML configuration")
     p.add_argument("--workers", type=cli_toolkit.count, default=None, help="processes (default 2)")
     p.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
+    add_executor_flag(p)
     p.add_argument("--out", metavar="DIR", help="write DIR/<sweep>.json and DIR/<sweep>.csv")
     p.add_argument("--json", action="store_true", help="print the whole JSON document")
     p.add_argument("--csv", metavar="PATH", help="write one CSV row per run to PATH")
@@ -269,6 +271,7 @@ def _sweep(args: argparse.Namespace, argv: list[str]) -> int:
             knock_impulse_Ns=args.knock_impulse,
             workers=args.workers,
             progress=progress,
+            executor=args.executor,
         )
     elif args.sweep == "knock":
         doc = sweeps.knock_sweep(
@@ -282,6 +285,7 @@ def _sweep(args: argparse.Namespace, argv: list[str]) -> int:
             simulate_bound=not args.no_simulated_bound,
             workers=args.workers,
             progress=progress,
+            executor=args.executor,
         )
     else:
         ranges = sweeps.MonteCarloRanges(
@@ -300,6 +304,7 @@ def _sweep(args: argparse.Namespace, argv: list[str]) -> int:
             tau_hat=args.tau_hat,
             workers=args.workers,
             progress=progress,
+            executor=args.executor,
         )
     doc["settings"]["config"] = args.config
     name = doc["sweep"]
