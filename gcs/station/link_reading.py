@@ -34,8 +34,8 @@ MAX_DATAGRAMS_PER_POLL = 256
 UDP_MAX_DATAGRAM_BYTES = 65535
 
 
-class LinkReading:
-    """The read half of `gcs.station.link.MavLink`."""
+class LinkAttributes:
+    """What the halves of `gcs.station.link.MavLink` share (set in its `__init__`)."""
 
     counters: Any
     status: Any
@@ -62,6 +62,10 @@ class LinkReading:
     _stream_last_s: float | None
     signed: bool
     tlog_error: str | None
+
+
+class LinkReading(LinkAttributes):
+    """The read half of `gcs.station.link.MavLink`."""
 
     def _read_stream(self, now_s: float) -> int:
         """A byte stream (serial, TCP): frames may span reads, pymavlink keeps the buffer."""

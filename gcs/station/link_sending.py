@@ -25,7 +25,7 @@ from gcs.mavlink.setpoint import (
     thrust_semantics_for,
 )
 from gcs.mavlink.setpoint import encode as encode_setpoint
-from gcs.station.link_reading import SETPOINT_STREAM_GAP_S
+from gcs.station.link_reading import SETPOINT_STREAM_GAP_S, LinkAttributes
 
 _NAN21 = [math.nan] + [0.0] * 20
 
@@ -39,34 +39,8 @@ class AttitudeCommandLike(Protocol):
     thrust_norm_level: float
 
 
-class LinkSending:
+class LinkSending(LinkAttributes):
     """The send half of `gcs.station.link.MavLink`."""
-
-    counters: Any
-    status: Any
-    identity: Any
-    messages: dict[str, Any]
-    statustexts: Any
-    notices: Any
-    on_notice: Any
-    _mav: Any
-    _conn: Any
-    _udp: Any
-    _datagrams: Any
-    _tlog: Any
-    _tlog_setpoints: list
-    _listeners: dict
-    _handlers: dict
-    _clock: Any
-    _t0_s: float
-    _other_budget: float
-    _other_budget_s: float | None
-    _next_heartbeat_s: float | None
-    _setpoints_since_poll: int
-    _stream_start_s: float | None
-    _stream_last_s: float | None
-    signed: bool
-    tlog_error: str | None
 
     # -- sending ----------------------------------------------------------------------------
 
