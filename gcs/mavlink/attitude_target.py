@@ -25,6 +25,21 @@ _MAGIC_V2 = 253
 _MCRF4XX = getattr(mavlink2, "mcrf4xx", None)
 
 
+def pack_payload(
+    time_boot_ms: int,
+    target_system: int,
+    target_component: int,
+    type_mask: int,
+    q: tuple[float, float, float, float],
+    thrust: float,
+) -> bytes:
+    """SET_ATTITUDE_TARGET's payload in wire order (before MAVLink 2 trims zeros)."""
+    return _PAYLOAD.pack(
+        time_boot_ms, q[0], q[1], q[2], q[3], 0.0, 0.0, 0.0, thrust,
+        target_system, target_component, type_mask,
+    )  # fmt: skip
+
+
 def pack_attitude_target(
     seq: int,
     src_system: int,
@@ -37,20 +52,7 @@ def pack_attitude_target(
     thrust: float,
 ) -> bytes:
     """The unsigned MAVLink 2 frame of SET_ATTITUDE_TARGET (body rates zero)."""
-    payload = _PAYLOAD.pack(
-        time_boot_ms,
-        q[0],
-        q[1],
-        q[2],
-        q[3],
-        0.0,
-        0.0,
-        0.0,
-        thrust,
-        target_system,
-        target_component,
-        type_mask,
-    )
+    payload = pack_payload(time_boot_ms, target_system, target_component, type_mask, q, thrust)
     size = len(payload)
     while size > 1 and payload[size - 1] == 0:  # MAVLink 2 trims trailing zero bytes
         size -= 1

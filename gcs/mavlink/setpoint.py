@@ -23,7 +23,7 @@ from typing import Any, Protocol
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs.core import frames
-from gcs.mavlink.attitude_target import pack_attitude_target
+from gcs.mavlink.attitude_target import pack_attitude_target, pack_payload
 
 # SET_ATTITUDE_TARGET type_mask: ignore the three body rates -> attitude + thrust.
 ATTITUDE_THRUST_TYPE_MASK = 7
@@ -58,20 +58,13 @@ class AttitudeTarget:
 
     def payload(self, time_boot_ms: int, target_system: int, target_component: int) -> bytes:
         """The message's payload bytes in wire order (before MAVLink 2 trims zeros)."""
-        q = self.q_ned
-        return _MESSAGE.unpacker.pack(
+        return pack_payload(
             time_boot_ms & 0xFFFFFFFF,
-            q[0],
-            q[1],
-            q[2],
-            q[3],
-            0.0,
-            0.0,
-            0.0,
-            self.thrust,
             target_system,
             target_component,
             self.type_mask,
+            self.q_ned,
+            self.thrust,
         )
 
     def frame(
