@@ -438,3 +438,29 @@ def test_two_autopilots_and_no_configured_sysid_are_never_armed(station, other):
         assert not vehicle.armed and not vehicle.commands(MAV_CMD_COMPONENT_ARM_DISARM)
     finally:
         vehicle.close()
+
+
+def _unknown_frame(sysid: int, msgid: int = 0x2A1F00) -> bytes:
+    """A MAVLink 2 frame of an id no dialect of ours has (its CRC cannot be checked)."""
+    payload = bytes(range(8))
+    header = bytes([0xFD, len(payload), 0, 0, 0, sysid, 1]) + msgid.to_bytes(3, "little")
+    return header + payload + b"\x00\x00"
+
+
+def test_the_vehicles_own_dialect_extras_are_normal_traffic_anyone_elses_are_not(station):
+    from gcs.station.run_health import anomalies, counters_of
+
+    port = station.local_address[1]
+    vehicle = FakeVehicle(f"udpout:127.0.0.1:{port}")
+    try:
+        fly(station, vehicle, 0.0, 0.1, until=lambda t: station.vehicle is not None)
+        for i in range(5):
+            vehicle._c.write(_unknown_frame(sysid=1))
+            vehicle._c.write(_unknown_frame(sysid=7))
+            station.poll(0.2 + i * 0.1)
+        c = station.counters
+        assert (c.vehicle_dialect_extras, c.unknown) == (5, 5)
+        found = anomalies(counters_of(c))
+        assert "unknown" in found and "vehicle_dialect_extras" not in found
+    finally:
+        vehicle.close()

@@ -61,7 +61,8 @@ class LinkCounters:
     bad_data: int = 0  # malformed bytes and frames (CRC, length), signing rejects excluded
     truncated: int = 0  # datagrams that ended inside a frame: the partial frame dropped
     signing_rejects: int = 0  # unsigned / badly signed / replayed packets dropped
-    unknown: int = 0  # well-framed messages of ids outside the dialect
+    unknown: int = 0  # well-framed messages of ids outside the dialect, not the vehicle's
+    vehicle_dialect_extras: int = 0  # the vehicle's messages outside our dialect (PX4 sends some)
     foreign: int = 0  # messages from systems other than the vehicle, ignored
     other_systems: int = 0  # distinct (sysid, compid) heard besides the vehicle
     other_vehicle_heartbeats: int = 0  # autopilot heartbeats of systems not the vehicle

@@ -194,10 +194,14 @@ class LinkReading(LinkAttributes):
         self.counters.received += 1
         if self._tlog is not None:
             self._write_tlog(msg.get_msgbuf())
-        if msg.get_msgId() < 0:  # MAVLink_unknown
-            self.counters.unknown += 1
-            return True
         identity = self.identity
+        if msg.get_msgId() < 0:  # MAVLink_unknown
+            vehicle = identity.vehicle
+            if vehicle is not None and _source_system(msg.get_msgbuf()) == vehicle.system_id:
+                self.counters.vehicle_dialect_extras += 1
+            else:
+                self.counters.unknown += 1
+            return True
         if mtype == "RADIO_STATUS":  # from the radio (its own ids), not the vehicle
             if address is None or identity.address in (None, address):
                 self.messages[mtype] = msg
@@ -237,3 +241,12 @@ class LinkReading(LinkAttributes):
 
     def _on_statustext(self, msg: Any, now_s: float) -> None:
         self.statustexts.append(StatusText.heard(now_s, msg.severity, msg.text))
+
+
+def _source_system(frame: bytes) -> int | None:
+    """The sender's system id from a raw frame's header (pymavlink sets none on an unknown id)."""
+    if len(frame) >= 6 and frame[0] == 0xFD:
+        return frame[5]
+    if len(frame) >= 4 and frame[0] == 0xFE:
+        return frame[3]
+    return None

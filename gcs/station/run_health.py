@@ -25,6 +25,7 @@ NORMAL_COUNTERS = frozenset(
         "accepted",
         "acquiring",
         "superseded",  # frames that came in bursts: the station used the newest
+        "vehicle_dialect_extras",  # a firmware speaks a larger dialect than ours
     }
 )
 
