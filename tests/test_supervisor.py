@@ -168,10 +168,13 @@ def test_takeoff_climbs_straight_up_then_moves_to_the_start():
     f.run(0.1, until=Phase.TAKEOFF)
     assert f.sup.phase is Phase.TAKEOFF
     assert Action.RESET_CONTROLLER in f.outputs[-1].actions
+    out = f.run(1.0)  # still on the floor: the climb waits for the vehicle
+    assert out.setpoint.pos_m == pytest.approx((0.4, 0.0, 0.03), abs=0.01)
+    assert out.setpoint.vel_m_s == pytest.approx((0.0, 0.0, 0.3))
+    f.pos_m = (0.4, 0.0, 0.2)  # off the floor: climbing from its last height on the floor
     out = f.run(1.0)
     assert out.setpoint.pos_m == pytest.approx((0.4, 0.0, 0.33), abs=0.01)
-    assert out.setpoint.vel_m_s == pytest.approx((0.0, 0.0, 0.3))
-    out = f.run(1.0)  # 0.57 m climbed: at 0.6 m after 1.9 s, then across and up to (0, 0, 0.8)
+    out = f.run(1.0)  # at 0.6 m after 0.9 s, then across and up to (0, 0, 0.8)
     leg = (-0.4, 0.0, 0.2)
     unit = tuple(v / math.hypot(*leg) for v in leg)
     assert out.setpoint.vel_m_s == pytest.approx(tuple(0.3 * u for u in unit), abs=1e-9)

@@ -8,10 +8,11 @@
   points (the controller starts at arming);
 - on a frame without a usable measurement or reference, the last command again (flying
   on the estimate);
-- during a take-off still on the floor, a level command on the altitude loop's thrust:
-  tilt commands move nothing there, so the position loops would wind up and tilt further
-  (a firmware that keeps roll authority first then never lifts off); the controller
-  starts afresh once the vehicle is off the floor;
+- during a take-off still on the floor, a level command on a thrust ramp
+  (`TakeoffThrust`): the floor holds the vehicle, so every loop would wind up there (the
+  position loops' tilt, and the altitude loop's thrust, which a firmware that spins up
+  late then applies all at once); the controller starts afresh once the vehicle is off
+  the floor;
 - otherwise the controller's command (through the tilt trim when it is on).
 
 Pure: no clock, no socket.
@@ -19,6 +20,7 @@ Pure: no clock, no socket.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -44,12 +46,52 @@ def reference(
     return None
 
 
+# Higher than this over the floor the vehicle has lifted off: the ramp stops rising.
+LIFTOFF_HEIGHT_M = 0.01
+
+
+@dataclass
+class TakeoffThrust:
+    """The thrust on the floor at take-off, as a multiple of the hover thrust.
+
+    It rises from the hover thrust by `rise_per_s` per second spent on the floor, to at
+    most `max_ratio`. Once the vehicle is LIFTOFF_HEIGHT_M up it drops to a quarter of
+    the way from the hover thrust to the thrust that lifted it, so the vehicle reaches the
+    loops' hand-over height at little more than the speed it lifted off with, and still
+    climbs if the hover thrust is an underestimate. Back on the floor it rises on from
+    where it was, so a vehicle that sinks back lifts off with more the next time.
+    """
+
+    rise_per_s: float = 0.05
+    max_ratio: float = 1.3
+    _ratio: float = 1.0
+    _t_last_s: float | None = None
+
+    def ratio(self, t_s: float, height_m: float) -> float:
+        dt_s = 0.0 if self._t_last_s is None else max(t_s - self._t_last_s, 0.0)
+        self._t_last_s = t_s
+        if height_m > LIFTOFF_HEIGHT_M:
+            return 1.0 + 0.25 * (self._ratio - 1.0)
+        self._ratio = min(self._ratio + self.rise_per_s * dt_s, self.max_ratio)
+        return self._ratio
+
+    def reset(self) -> None:
+        self._ratio = 1.0
+        self._t_last_s = None
+
+
 class CommandChoice:
     """The command logic of one flight (hold-last, level hover, take-off on the floor)."""
 
-    def __init__(self, hover_thrust_norm: float, tilt_trim: TiltTrim | None) -> None:
+    def __init__(
+        self,
+        hover_thrust_norm: float,
+        tilt_trim: TiltTrim | None,
+        takeoff_thrust: TakeoffThrust | None = None,
+    ) -> None:
         self.hover_thrust_norm = hover_thrust_norm
         self.tilt_trim = tilt_trim
+        self.takeoff_thrust = takeoff_thrust if takeoff_thrust is not None else TakeoffThrust()
         self.last: AttitudeCommand | None = None
         self._yaw_hold_rad = 0.0
         self._on_ground_takeoff = False
@@ -68,6 +110,7 @@ class CommandChoice:
         t_s: float,
         controller: Controller,
         near_floor: bool,
+        floor_z_m: float = 0.0,
     ) -> AttitudeCommand | None:
         """This frame's command (None: no set-point in this phase)."""
         if out is None or out.output is Output.NONE:
@@ -80,10 +123,13 @@ class CommandChoice:
             return self.level(t_s, self.hover_thrust_norm)
         if meas is None or ref is None:
             return self.last
-        cmd = controller.update(meas, ref)
         if out.phase is Phase.TAKEOFF and near_floor:
+            # The loops would wind up against the floor: they start once it is left.
             self._on_ground_takeoff = True
-            return self.level(t_s, cmd.thrust_norm_level)
+            height_m = float(meas.pos_m[2]) - floor_z_m
+            ratio = self.takeoff_thrust.ratio(t_s, height_m)
+            return self.level(t_s, min(ratio * self.hover_thrust_norm, 1.0))
+        cmd = controller.update(meas, ref)
         if self._on_ground_takeoff:
             self._on_ground_takeoff = False
             controller.reset()
@@ -96,6 +142,7 @@ class CommandChoice:
             self.tilt_trim.observe(t_s, quat_wxyz, phase in _TRIM_PHASES)
 
     def reset(self) -> None:
+        self.takeoff_thrust.reset()
         if self.tilt_trim is not None:
             self.tilt_trim.reset()
 

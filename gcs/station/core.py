@@ -35,7 +35,7 @@ from gcs.core.knock import KnockSchedule
 from gcs.core.scenarios import Scenario
 from gcs.core.types import AttitudeCommand, Measurement, RefSample
 from gcs.mavlink.setpoint import AttitudeTarget, ThrustSemantics, encode
-from gcs.station.command import CommandChoice, reference
+from gcs.station.command import CommandChoice, TakeoffThrust, reference
 from gcs.station.config import FlypendConfig
 from gcs.station.mission import start_position
 from gcs.station.mocap_gate import FrameNumberGuard, GateLimits, MocapGate, RejectionLog, RoomBox
@@ -127,7 +127,11 @@ class StationCore:
         self.numbers = FrameNumberGuard(self.gate.counters)
         self.knocks = KnockSchedule(mission.knocks)
         trim = TiltTrim(st.tilt_trim_s) if st.tilt_trim_s > 0 else None
-        self.choice = CommandChoice(config.control.altitude.hover_thrust_norm, trim)
+        self.choice = CommandChoice(
+            config.control.altitude.hover_thrust_norm,
+            trim,
+            TakeoffThrust(st.takeoff_thrust_rise_per_s, st.takeoff_thrust_max_ratio),
+        )
         self.period_s = st.link_period_s
         self.frame_period_s = 1.0 / st.mocap_rate_hz
         self.frames_count_sim_time = frames_count_sim_time
@@ -268,7 +272,9 @@ class StationCore:
             self.mission_time_s = mission_time
         out.mission_time_s = mission_time
         ref = reference(decision, self.mission, self.mission_time_s)
-        cmd = self.choice.choose(decision, meas, ref, t_s, self.controller, sup.near_floor)
+        cmd = self.choice.choose(
+            decision, meas, ref, t_s, self.controller, sup.near_floor, sup.floor_z_m
+        )
         out.reference = ref
         if cmd is not None:
             self.choice.last = cmd

@@ -85,6 +85,12 @@ class StationConfig:
     takeoff_speed_m_s: float = 0.3
     # Height above the arming height below which the vehicle counts as landed.
     landed_height_m: float = 0.15
+    # On the floor at take-off the thrust is a ramp, not the altitude loop (which would wind
+    # up against the floor): from the hover thrust, rising by this fraction of it per second,
+    # to at most takeoff_thrust_max_ratio times it. A firmware that spins its motors up late
+    # (ArduCopter: about 2.5 s after arming) then lifts off gently, not at full thrust.
+    takeoff_thrust_rise_per_s: float = 0.05
+    takeoff_thrust_max_ratio: float = 1.3
     land_descent_rate_m_s: float = 0.3
     # After touching down, thrust stays at minimum this long before disarming.
     disarm_delay_s: float = 0.5
@@ -152,6 +158,7 @@ class StationConfig:
             "autopilot_land_timeout_s",
             "disarm_retry_s",
             "disarm_timeout_s",
+            "takeoff_thrust_rise_per_s",
         ):
             _positive(name, getattr(self, name))
         for name in (
@@ -164,6 +171,12 @@ class StationConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be >= 0, got {value!r}")
+        if not (
+            math.isfinite(self.takeoff_thrust_max_ratio) and self.takeoff_thrust_max_ratio >= 1.0
+        ):
+            raise ValueError(
+                f"takeoff_thrust_max_ratio must be >= 1, got {self.takeoff_thrust_max_ratio!r}"
+            )
         if not 0.0 < self.preflight_rate_fraction <= 1.0:
             raise ValueError(
                 f"preflight_rate_fraction must be in (0, 1], got {self.preflight_rate_fraction!r}"

@@ -303,6 +303,13 @@ class Supervisor(Failsafes):
                 # The engage sequence reports its own timeout, with the vehicle's reasons.
                 self._failsafe(t_s, Phase.ABORTED, f"not armed within {cfg.arm_timeout_s:g} s")
         elif self.phase is Phase.TAKEOFF:
+            if len(self._takeoff_legs) == 2 and self._near_floor():
+                # The climb starts where and when the vehicle leaves the floor: a ramp
+                # running while it sits there would be far above it at lift-off.
+                pos = self._pos_m
+                self._start_ramp(
+                    t_s, pos, (pos[0], pos[1], self._takeoff_legs[0][2]), self._ramp_speed_m_s
+                )
             _, done = self._ramp(t_s)
             if done and len(self._takeoff_legs) > 1:
                 self._takeoff_legs.pop(0)
