@@ -75,6 +75,29 @@ def _metrics(stderr: str) -> dict:
     return json.loads((Path(match.group(1)) / "metrics.json").read_text())
 
 
+def _takeoff_trace(folder: Path) -> str:
+    """The first 6 s off the floor, every 0.1 s: what a failed CI run leaves to read."""
+    import numpy as np
+
+    try:
+        d = np.load(folder / "frames.npz")
+    except OSError:
+        return ""
+    t, z = d["t_s"], d["z_m"]
+    lifted = np.flatnonzero(z > z[0] + 0.01)
+    if not len(lifted):
+        return "\nnever lifted off"
+    rows = ["\n t_s      z_m    r_mm   s_mm  roll_deg pitch_deg thrust"]
+    start = int(lifted[0])
+    for i in range(max(start - 20, 0), min(start + 600, len(t)), 10):
+        rows.append(
+            f"{t[i]:7.2f} {z[i]:6.3f} {d['r_m'][i] * 1e3:6.1f} {d['s_m'][i] * 1e3:6.1f}"
+            f" {np.degrees(d['cmd_roll_rad'][i]):8.2f} {np.degrees(d['cmd_pitch_rad'][i]):8.2f}"
+            f" {d['cmd_thrust_norm'][i]:6.2f}"
+        )
+    return "\n".join(rows)
+
+
 KNOCK_MISSION = """
 name = "hover-knock"
 duration_s = 20.0
@@ -94,14 +117,7 @@ impulse_Ns = 0.005
 @pytest.mark.parametrize(
     ("firmware", "variables", "speed"),
     [
-        # Out of the default run: in 1 of 2 CI runs the pendulum fell (31°) during
-        # ArduCopter's take-off, before balancing began (docs/hitl.md).
-        pytest.param(
-            "ardupilot",
-            ("FLYPEND_ARDUPILOT_SITL", "FLYPEND_ARDUPILOT_DEFAULTS"),
-            1.0,
-            marks=pytest.mark.realtime_flight,
-        ),
+        ("ardupilot", ("FLYPEND_ARDUPILOT_SITL", "FLYPEND_ARDUPILOT_DEFAULTS"), 1.0),
         # the physics held to 60 % of real time, as on a loaded host: station time follows
         ("px4", ("FLYPEND_PX4_SITL",), 0.6),
     ],
@@ -133,7 +149,7 @@ def test_the_pendulum_is_balanced_and_knocked_through_real_firmware(
     result = fly(plan)
     folder = plan.run_files.folder
     events = (folder / "events.log").read_text()
-    assert result.exit_code == 0, events[-3000:]
+    assert result.exit_code == 0, events[-3000:] + _takeoff_trace(folder)
     metrics = result.metrics
     assert metrics["balanced"] is True
     assert metrics["r_rms_mm"] < 10.0 and metrics["s_rms_mm"] < 10.0
