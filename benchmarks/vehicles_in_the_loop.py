@@ -50,30 +50,59 @@ def _firmware_missing(vehicle: str) -> str | None:
     return None
 
 
-def fly(vehicle: str, mission: str, folder: Path) -> dict:
-    """One `flypend-gcs --sim` flight: exit code, wall time and the metrics it wrote."""
+def fly(
+    vehicle: str,
+    mission: str,
+    folder: Path,
+    *,
+    config_toml: str = "",
+    extra_args: tuple[str, ...] = (),
+    keys: tuple[str, ...] | None = None,
+) -> dict:
+    """One `flypend-gcs --sim` flight: exit code, wall time and the metrics it wrote.
+
+    `config_toml` is appended to the flight's config file (after its `[station]` table),
+    `extra_args` to its command line; `keys` are the metrics kept (default: the table's).
+    """
     folder.mkdir(parents=True, exist_ok=True)
     config = folder / "station.toml"
-    config.write_text(f'[station]\nruns_dir = "{folder / "runs"}"\n')
+    config.write_text(f'[station]\nruns_dir = "{folder / "runs"}"\n{config_toml}')
     cmd = [sys.executable, "-m", "gcs.cli", "--config", str(config), "--sim"]
     if vehicle != "model":
         cmd += ["--firmware", vehicle]
-    cmd += ["--mission", mission, "--rerun", "off"]
+    cmd += ["--mission", mission, "--rerun", "off", *extra_args]
     t0 = time.monotonic()
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=FLIGHT_TIMEOUT_S)
     wall_s = time.monotonic() - t0
     out: dict = {"exit_code": proc.returncode, "wall_s": round(wall_s, 1)}
     match = re.search(r"run folder ([^\s,]+)", proc.stderr)
-    metrics_file = Path(match.group(1)) / "metrics.json" if match else None
+    run_folder = Path(match.group(1)) if match else None
+    if run_folder is not None:
+        out["events"] = _events(run_folder)
+    metrics_file = run_folder / "metrics.json" if run_folder is not None else None
     if metrics_file is not None and metrics_file.is_file():
         metrics = json.loads(metrics_file.read_text())
         out["balanced"] = metrics.get("balanced")
-        for key in KEYS[mission]:
+        for key in keys if keys is not None else KEYS[mission]:
             value = metrics.get(key)
             out[key] = round(value, 2) if isinstance(value, float) else value
     else:
         out["error"] = (proc.stderr.strip().splitlines() or ["no output"])[-1]
     return out
+
+
+def _events(run_folder: Path) -> dict:
+    """Station times (s) of the knock and the fall in the flight's events.log, if any."""
+    try:
+        text = (run_folder / "events.log").read_text()
+    except OSError:
+        return {}
+    found = {}
+    for key, pattern in (("knock_s", r"\] knock [\d.]+ N"), ("fell_s", r"\].*pendulum fallen")):
+        match = re.search(r"^\s*([\d.]+) \w+\s+\[[^\]]*" + pattern, text, re.M)
+        if match:
+            found[key] = float(match.group(1))
+    return found
 
 
 def attitude(vehicle: str) -> dict:
