@@ -256,11 +256,19 @@ class CascadeADRC(DeferredDelayFit):
         s_rate = self._s.state[1]
         r_d = self._x.step(t, x, r, r_rate, *ref.axis(0), gains.b_x)
         s_d = self._y.step(t, y, s, s_rate, *ref.axis(1), gains.b_x)
-        r_d, s_d = _limit_norm(r_d, s_d, c.position.pendulum_ref_limit_m)
+        limit = c.position.pendulum_ref_limit_m
+        clipped = math.hypot(r_d, s_d) > limit
+        r_d, s_d = _limit_norm(r_d, s_d, limit)
+        # A clipped reference does not move with the law's derivatives: following them
+        # would drive the pendulum past the clipped lean (lost knocks).
+        hold = clipped and c.position.pendulum_ref_clip_holds_derivatives
         for axis, ref_m in ((self._x, r_d), (self._y, s_d)):
             axis.ref_m = ref_m
-            axis.ref_rate_m_s = axis.ff_rate_m_s + axis.fb_rate_m_s
-            axis.ref_acc_m_s2 = axis.ff_acc_m_s2 + axis.fb_acc_m_s2
+            if hold:
+                axis.ref_rate_m_s = axis.ref_acc_m_s2 = 0.0
+            else:
+                axis.ref_rate_m_s = axis.ff_rate_m_s + axis.fb_rate_m_s
+                axis.ref_acc_m_s2 = axis.ff_acc_m_s2 + axis.fb_acc_m_s2
         if c.position.observer_input == "pendulum_ref":
             self._x.loop.apply(t, gains.b_x * r_d)
             self._y.loop.apply(t, gains.b_x * s_d)

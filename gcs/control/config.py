@@ -100,6 +100,15 @@ class PositionLoopConfig(LoopBandwidths):
     output's reference (Ḟ_d = v + (4/3)(L/g)·j, F̈_d = a + (4/3)(L/g)·snap) and feed
     dr_d/dt = j/b_x, d²r_d/dt² = snap/b_x to the middle loop, so a circle's rotating
     lean is not lagged.
+    `pendulum_ref_rate_limit_m_s` and `pendulum_ref_acc_limit_m_s2` bound the feedback
+    part of those derivatives (None: unbounded). Near hover and on a circle they are a
+    few cm/s and cm/s²; a knock makes them ten times larger, and following them asks
+    for tilts the attitude loop cannot give at 100 ms of latency (the pendulum is lost or
+    the vehicle sinks). Bounded, the middle loop follows small moves of r_d without lag
+    and large ones as without the derivatives.
+    `pendulum_ref_clip_holds_derivatives`: while r_d is clipped to
+    `pendulum_ref_limit_m` it is not moving, so the middle loop is given zero rate and
+    acceleration for it instead of the unclipped law's.
     """
 
     omega_c_rad_s: float = 1.5
@@ -110,11 +119,19 @@ class PositionLoopConfig(LoopBandwidths):
     pendulum_ref_limit_m: float = 0.10
     output: OuterOutput = "flat"
     observer_input: OuterObserverInput = "pendulum"
-    pendulum_ref_derivatives: bool = False
+    pendulum_ref_derivatives: bool = True
+    pendulum_ref_clip_holds_derivatives: bool = True
+    # Larger bounds settle the hover faster at 40 ms (0.04 m/s: worst of ten seeds 3.2 s)
+    # but the catch after engaging sinks the vehicle at 100 ms of latency.
+    pendulum_ref_rate_limit_m_s: float | None = 0.03
+    pendulum_ref_acc_limit_m_s2: float | None = 0.03
 
     def __post_init__(self) -> None:
         super().__post_init__()
         _positive("pendulum_ref_limit_m", self.pendulum_ref_limit_m)
+        for name in ("pendulum_ref_rate_limit_m_s", "pendulum_ref_acc_limit_m_s2"):
+            if getattr(self, name) is not None:
+                _positive(name, getattr(self, name))
         if self.output not in ("flat", "vehicle"):
             raise ValueError(f"output {self.output!r}: expected 'flat' or 'vehicle'")
         if self.observer_input not in ("pendulum", "pendulum_ref"):

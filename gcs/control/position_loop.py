@@ -75,6 +75,8 @@ class OuterAxis:
             acc_hat = b_x * lean_m + f
             self.fb_rate_m_s = (lp.kp * (target_rate - rate) + lp.kd * (target_acc - acc_hat)) / b_x
             self.fb_acc_m_s2 = (lp.kp * (target_acc - acc_hat) - lp.kd * b_x * lean_rate_m_s) / b_x
+            self.fb_rate_m_s = _clip(self.fb_rate_m_s, cfg.pendulum_ref_rate_limit_m_s)
+            self.fb_acc_m_s2 = _clip(self.fb_acc_m_s2, cfg.pendulum_ref_acc_limit_m_s2)
         self.ref_m = r_d
         self.t_s = t_s
         return r_d
@@ -95,3 +97,9 @@ class OuterAxis:
         """(r_d, dr_d/dt, d²r_d/dt²) for the middle loop at `t_s` (first-order hold)."""
         dt = t_s - self.t_s
         return self.ref_m + self.ref_rate_m_s * dt, self.ref_rate_m_s, self.ref_acc_m_s2
+
+
+def _clip(value: float, limit: float | None) -> float:
+    if limit is None:
+        return value
+    return min(max(value, -limit), limit)
