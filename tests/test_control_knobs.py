@@ -126,15 +126,21 @@ def test_the_commanded_tilt_as_observer_input_recovers_from_a_knock_more_slowly(
 
 
 def test_pendulum_ref_derivatives_trade_the_knock_for_fast_tracking():
-    # dr_d/dt and d²r_d/dt² from the outer law let the middle loop follow r_d without lag:
-    # circle-fast tracking rmse 291 -> 160 mm; but the larger braking lean after the
-    # default knock overshoots and the pendulum falls.
-    derivatives = _with("position", pendulum_ref_derivatives=True)
+    # Unbounded, dr_d/dt and d²r_d/dt² from the outer law let the middle loop follow r_d
+    # without lag: circle-fast tracking rmse 293 -> 156 mm; but the default knock is
+    # lost (tests/test_control_ref_derivatives.py has the bounded default).
+    derivatives = _with(
+        "position",
+        pendulum_ref_derivatives=True,
+        pendulum_ref_rate_limit_m_s=None,
+        pendulum_ref_acc_limit_m_s2=None,
+    )
+    without = _with("position", pendulum_ref_derivatives=False)
     assert (
         _fly("circle-fast", config=derivatives)["track_rmse_mm"]
-        < 0.7 * _fly("circle-fast")["track_rmse_mm"]
+        < 0.7 * _fly("circle-fast", config=without)["track_rmse_mm"]
     )
-    assert _fly("knock")["balanced"]
+    assert _fly("knock", config=without)["balanced"]
     assert not _fly("knock", config=derivatives)["balanced"]
 
 
@@ -252,6 +258,10 @@ FLOWN = {
     "position.output",
     "position.observer_input",
     "position.pendulum_ref_derivatives",
+    # flown in tests/test_control_ref_derivatives.py
+    "position.pendulum_ref_clip_holds_derivatives",
+    "position.pendulum_ref_rate_limit_m_s",
+    "position.pendulum_ref_acc_limit_m_s2",
     "delay.method",
     "delay.measured_tilt_input",
     "delay.estimate_horizon",
