@@ -35,6 +35,9 @@ def _with(section: str | None = None, **changes: Any) -> ControllerConfig:
     return dataclasses.replace(DEFAULT, **{section: part})
 
 
+NO_REF_DERIVATIVES = _with("position", pendulum_ref_derivatives=False)
+
+
 @functools.cache
 def _fly(scenario: str, controller: str = "adrc", config: ControllerConfig = DEFAULT):
     return run_scenario(scenario, controller, "paper", 0, config=config).metrics
@@ -88,17 +91,23 @@ def test_the_vehicle_position_output_limit_cycles_where_the_flat_output_holds():
 def test_the_papers_outer_observer_input_leaves_the_lean_unmodelled():
     # Told b_x·r_d (the paper) the outer observer assumes the pendulum follows its
     # reference at once; the lag of the middle loop becomes a disturbance it chases.
-    # Hover x rms: 4.2 mm with the measured lean, 392 mm with r_d.
-    paper = _fly("hover", config=_with("position", observer_input="pendulum_ref"))
+    # Hover x rms: 4.2 mm with the measured lean, 392 mm with r_d (without the reference
+    # derivatives, which take most of that lag away: 3.0 against 17.8 mm with them).
+    lagging = {"pendulum_ref_derivatives": False}
+    paper = _fly("hover", config=_with("position", observer_input="pendulum_ref", **lagging))
     assert paper["balanced"]
-    assert paper["x_rms_mm"] > 10.0 * _fly("hover")["x_rms_mm"]
+    assert paper["x_rms_mm"] > 10.0 * _fly("hover", config=_with("position", **lagging))["x_rms_mm"]
 
 
 def test_the_forward_euler_observer_recovers_from_a_knock_more_slowly():
     # The paper's Eq. 15: poles at 1 - ω_o·h instead of exp(-ω_o·h) and no use of the
-    # newest sample, so more phase lag. Knock: x rms 5.7 -> 10.0 mm, recovery 5.0 -> 5.6 s.
-    zoh = _fly("knock")
-    euler = _fly("knock", config=_with(eso_discretisation="euler"))
+    # newest sample, so more phase lag. Knock: x rms 5.7 -> 10.0 mm, recovery 5.0 -> 5.6 s,
+    # flown without the reference derivatives (with them the recovery's slow tail, x rms
+    # 24 mm, hides the difference).
+    zoh = _fly("knock", config=NO_REF_DERIVATIVES)
+    euler = _fly(
+        "knock", config=dataclasses.replace(NO_REF_DERIVATIVES, eso_discretisation="euler")
+    )
     assert zoh["balanced"] and euler["balanced"]
     assert euler["x_rms_mm"] > 1.5 * zoh["x_rms_mm"]
     assert euler["knock_recovery_s"] > zoh["knock_recovery_s"] + 0.4
@@ -110,8 +119,8 @@ def test_the_commanded_tilt_as_observer_input_recovers_from_a_knock_more_slowly(
     # tilt, the pendulum observers take the difference for a disturbance.
     # Knock: x rms 5.2 -> 9.0 mm, recovery 4.8 -> 7.4 s. Flown without the tilt
     # smoothing, whose extra lag the commanded-tilt observer also has to absorb (with it:
-    # x rms 5.7 -> 7.9 mm).
-    raw = _with(tilt_smoothing_s=None)
+    # x rms 5.7 -> 7.9 mm). Without the reference derivatives, as above.
+    raw = dataclasses.replace(NO_REF_DERIVATIVES, tilt_smoothing_s=None)
     measured = _fly("knock", config=raw)
     commanded = _fly(
         "knock",

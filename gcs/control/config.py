@@ -121,10 +121,11 @@ class PositionLoopConfig(LoopBandwidths):
     observer_input: OuterObserverInput = "pendulum"
     pendulum_ref_derivatives: bool = True
     pendulum_ref_clip_holds_derivatives: bool = True
-    # Larger bounds settle the hover faster at 40 ms (0.04 m/s: worst of ten seeds 3.2 s)
-    # but the catch after engaging sinks the vehicle at 100 ms of latency.
-    pendulum_ref_rate_limit_m_s: float | None = 0.03
-    pendulum_ref_acc_limit_m_s2: float | None = 0.03
+    # Larger bounds settle the hover faster at 40 ms (0.04 m/s: worst of ten seeds 3.2 s),
+    # but in the catch after engaging they sink a vehicle with 77 ms of latency and 1 mm
+    # of mocap noise (0.03) or one knocked at 100 ms (0.04).
+    pendulum_ref_rate_limit_m_s: float | None = 0.02
+    pendulum_ref_acc_limit_m_s2: float | None = 0.02
 
     def __post_init__(self) -> None:
         super().__post_init__()
