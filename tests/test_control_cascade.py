@@ -268,7 +268,11 @@ def test_pendulum_gaps_while_balancing_never_leave_a_nan_in_the_observers():
 
 
 def test_outer_loop_runs_at_50hz_and_middle_at_100hz_from_time_stamps():
-    ctrl = CascadeADRC()
+    # without the reference's derivatives, whose first-order hold moves r_d in between
+    base = ControllerConfig()
+    ctrl = CascadeADRC(
+        replace(base, position=replace(base.position, pendulum_ref_derivatives=False))
+    )
     refs, tilts = [], []
     for k in range(60):
         m = Measurement(0.01 * k, [0.002 * math.sin(k), 0, 0.8], [1, 0, 0, 0], 0.0, 0.0)
