@@ -65,7 +65,8 @@ def test_holds_the_configured_horizon_without_excitation():
 
 
 def test_moves_no_faster_than_its_slew_rate():
-    delay = DelayCompensationConfig(estimate_slew=0.02)
+    # the steady slew (the start-up's faster one: tests/test_control_delay_startup.py)
+    delay = DelayCompensationConfig(estimate_slew=0.02, estimate_startup_s=0.0)
     est = LoopDelayEstimator(delay)
     horizons = np.array(_fly(est, 0.2, 4.0))
     steps = np.abs(np.diff(horizons))

@@ -225,6 +225,13 @@ class DelayCompensationConfig:
     horizon_range_s: tuple[float, float] = (0.04, 0.25)
     estimate_window_s: float = 0.5
     estimate_slew: float = 0.2
+    # Start-up of the horizon estimate: for its first `estimate_startup_s` of data the fit
+    # runs over `estimate_startup_window_s` and moves at `estimate_startup_slew` s/s, so the
+    # horizon has reached the measured loop delay before the catch of the starting lean is
+    # over; 0 s: the steady window and slew from the start.
+    estimate_startup_s: float = 2.0
+    estimate_startup_window_s: float = 0.25
+    estimate_startup_slew: float = 1.0
 
     def __post_init__(self) -> None:
         lo, hi = self.horizon_range_s
@@ -234,6 +241,9 @@ class DelayCompensationConfig:
             )
         _positive("estimate_window_s", self.estimate_window_s)
         _positive("estimate_slew", self.estimate_slew)
+        _non_negative("estimate_startup_s", self.estimate_startup_s)
+        _positive("estimate_startup_window_s", self.estimate_startup_window_s)
+        _positive("estimate_startup_slew", self.estimate_startup_slew)
         if self.method not in ("model", "td", "none"):
             raise ValueError(f"method {self.method!r}: expected 'model', 'td' or 'none'")
         _non_negative("latency_s", self.latency_s)

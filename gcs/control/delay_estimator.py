@@ -43,6 +43,9 @@ class LoopDelayEstimator:
         self.candidates_s = np.arange(lo, hi + 0.5 * GRID_STEP_S, GRID_STEP_S)
         self.window_s = delay.estimate_window_s
         self.slew = delay.estimate_slew
+        self.startup_s = delay.estimate_startup_s
+        self.startup_window_s = delay.estimate_startup_window_s
+        self.startup_slew = delay.estimate_startup_slew
         self.initial_s = min(max(delay.horizon_s, lo), hi)
         self.reset()
 
@@ -123,7 +126,13 @@ class LoopDelayEstimator:
         sample = self._sample
         residual = np.subtract([[tilt_x], [tilt_y]], sent, out=sample[:2])
         np.multiply(residual, residual, out=sample[2:])
-        a = min(dt / self.window_s, 1.0)
+        # the start-up: the first flight seconds carry the most command motion (the catch
+        # of the starting lean) and the horizon is still the configured guess, so the fit
+        # runs over a shorter window and moves faster until `startup_s` of data is in
+        starting = self._seen_s < self.startup_s
+        window_s = self.startup_window_s if starting else self.window_s
+        slew = self.startup_slew if starting else self.slew
+        a = min(dt / window_s, 1.0)
         moments = self._moments
         moments += a * (sample - moments)
         c_x, c_y = float(sent[0, 0]), float(sent[1, 0])
@@ -134,7 +143,7 @@ class LoopDelayEstimator:
         q_y += a * (c_y * c_y - q_y)
         self._cmd_moments = (m_x, m_y, q_x, q_y)
         self._seen_s += dt
-        if self._seen_s < self.window_s:
+        if self._seen_s < window_s:
             return self.horizon_s
         mean = moments[:2]
         spread = (moments[2:] - mean * mean).sum(axis=0)
@@ -143,7 +152,7 @@ class LoopDelayEstimator:
         if command_var < MIN_COMMAND_VAR_RAD2 or spread[k] > MIN_CONTRAST * spread.max():
             return self.horizon_s
         self.best_s = _parabolic_minimum(self.candidates_s, spread, k)
-        step = self.slew * dt
+        step = slew * dt
         self._horizon_s += min(max(self.best_s - self._horizon_s, -step), step)
         return self.horizon_s
 

@@ -1,0 +1,77 @@
+"""The loop-delay estimate's start-up: a short window and a fast slew for the first seconds."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from gcs.control.config import DelayCompensationConfig
+from gcs.control.delay_estimator import LoopDelayEstimator
+
+PERIOD_S = 0.01
+TRUE_DELAY_S = 0.15  # 110 ms of transport and the attitude loop's lag
+
+
+def _fly(estimator: LoopDelayEstimator, seconds: float, seed: int = 0) -> np.ndarray:
+    """A low-passed random tilt command, seen `TRUE_DELAY_S` later with mocap noise;
+    the horizon after every sample."""
+    rng = np.random.default_rng(seed)
+    n = round(seconds / PERIOD_S)
+    lag = round(TRUE_DELAY_S / PERIOD_S)
+    raw = rng.normal(0.0, 0.02, (n + lag, 2))
+    cmd = np.empty_like(raw)
+    state = np.zeros(2)
+    for i, value in enumerate(raw):
+        state += 0.5 * (value - state)
+        cmd[i] = state
+    out = []
+    for i in range(lag, n + lag):
+        t = (i - lag) * PERIOD_S
+        estimator.command(t, *cmd[i])
+        seen = cmd[i - lag] + rng.normal(0.0, math.radians(0.2), 2)
+        out.append(estimator.observe(t, *seen))
+    return np.array(out)
+
+
+def _at(horizons: np.ndarray, t_s: float) -> float:
+    return float(horizons[round(t_s / PERIOD_S) - 1])
+
+
+# The data clock starts once the command history spans the candidate grid (0.25 s).
+
+
+def test_the_start_up_reaches_the_loop_delay_in_the_first_three_quarters_of_a_second():
+    horizons = _fly(LoopDelayEstimator(DelayCompensationConfig()), 3.0)
+    assert horizons[0] == pytest.approx(0.09)
+    assert abs(_at(horizons, 0.7) - TRUE_DELAY_S) <= 0.011
+
+
+def test_without_the_start_up_it_still_holds_the_configured_guess_then():
+    steady = DelayCompensationConfig(estimate_startup_s=0.0)
+    horizons = _fly(LoopDelayEstimator(steady), 3.0)
+    # the 0.5 s window is not full before 0.75 s
+    assert _at(horizons, 0.7) == pytest.approx(0.09)
+    assert abs(_at(horizons, 3.0) - TRUE_DELAY_S) <= 0.011  # it gets there later
+
+
+def test_after_the_start_up_the_steady_slew_applies():
+    delay = DelayCompensationConfig(estimate_startup_s=1.0, estimate_slew=0.02)
+    est = LoopDelayEstimator(delay)
+    horizons = _fly(est, 4.0)
+    after = horizons[round(1.4 / PERIOD_S) :]
+    assert np.abs(np.diff(after)).max() <= 0.02 * PERIOD_S + 1e-3  # plus the 1 ms rounding
+
+
+@pytest.mark.parametrize(
+    "key, value",
+    [
+        ("estimate_startup_s", -1.0),
+        ("estimate_startup_window_s", 0.0),
+        ("estimate_startup_slew", 0.0),
+    ],
+)
+def test_config_rejects_a_bad_start_up(key, value):
+    with pytest.raises(ValueError, match=key):
+        DelayCompensationConfig(**{key: value})
