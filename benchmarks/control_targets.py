@@ -153,19 +153,23 @@ def montecarlo(
     for c in controllers:
         mine = [r for r in rows if r["controller"] == c]
         failed = [r for r in mine if not r["balanced"]]
+
+        def listed(r: dict[str, Any]) -> dict[str, Any]:
+            return {
+                **dataclasses.asdict(draws[int(r["tag"])]),
+                "balanced": r["balanced"],
+                "sank": r.get("sank"),
+                "z_min_error_mm": r.get("z_min_error_mm"),
+                "max_tilt_deg": r.get("max_tilt_deg"),
+            }
+
         out[c] = {
             "success_rate": 1.0 - len(failed) / len(mine),
             "failures": len(failed),
             "sinks": sum(1 for r in mine if r.get("sank")),
-            "failed_flights": [
-                {
-                    **dataclasses.asdict(draws[int(r["tag"])]),
-                    "sank": r.get("sank"),
-                    "z_min_error_mm": r.get("z_min_error_mm"),
-                    "max_tilt_deg": r.get("max_tilt_deg"),
-                }
-                for r in failed
-            ],
+            "failed_flights": [listed(r) for r in failed],
+            # balanced, but more than SINK_M below the reference at some time
+            "sank_flights": [listed(r) for r in mine if r["balanced"] and r.get("sank")],
         }
     return out
 

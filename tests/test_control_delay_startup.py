@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
-from gcs.control.config import DelayCompensationConfig
+from gcs.control.config import ControllerConfig, DelayCompensationConfig
 from gcs.control.delay_estimator import LoopDelayEstimator
+from gcs.core.profiles import parse_latency
+from gcs.eval.montecarlo import draw_flights
+from gcs.eval.runner import run_scenario
 
 PERIOD_S = 0.01
 TRUE_DELAY_S = 0.15  # 110 ms of transport and the attitude loop's lag
@@ -75,3 +79,37 @@ def test_after_the_start_up_the_steady_slew_applies():
 def test_config_rejects_a_bad_start_up(key, value):
     with pytest.raises(ValueError, match=key):
         DelayCompensationConfig(**{key: value})
+
+
+def _monte_carlo_flight(index: int, startup_s: float) -> dict:
+    """Flight `index` of `flypend-eval sweep montecarlo` (seed 0), ADRC."""
+    draw = draw_flights(index + 1)[index]
+    base = ControllerConfig()
+    config = dataclasses.replace(
+        base, delay=dataclasses.replace(base.delay, estimate_startup_s=startup_s)
+    )
+    result = run_scenario(
+        "hover",
+        "adrc",
+        parse_latency(f"{draw.latency_ms:.6g}"),
+        draw.seed,
+        config=config,
+        sim_params=draw.sim_params(),
+        hover_thrust_norm=draw.hover_thrust_estimate_norm,
+        noise=draw.noise(),
+    )
+    a = result.log.array
+    return {**result.metrics, "z_min_error_m": float(np.min(a[:, 3] - a[:, 6]))}
+
+
+def test_the_start_up_saves_a_noisy_slow_link_flight_of_the_monte_carlo():
+    # Flight 85: 73 ms of latency (the station assumes 40), 0.82 mm of mocap noise. With
+    # the horizon at its 90 ms guess through the catch of the starting lean, the noisy
+    # tilt command takes the collective thrust and the vehicle sinks to the floor
+    # (measured -555 mm at 2.6 s); with the start-up it dips 124 mm and balances.
+    steady = _monte_carlo_flight(85, 0.0)
+    assert not steady["balanced"]
+    assert steady["z_min_error_m"] < -0.3
+    started = _monte_carlo_flight(85, DelayCompensationConfig().estimate_startup_s)
+    assert started["balanced"]
+    assert started["z_min_error_m"] > -0.2

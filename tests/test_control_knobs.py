@@ -96,9 +96,12 @@ def test_the_papers_outer_observer_input_leaves_the_lean_unmodelled():
 
 def test_the_forward_euler_observer_recovers_from_a_knock_more_slowly():
     # The paper's Eq. 15: poles at 1 - ω_o·h instead of exp(-ω_o·h) and no use of the
-    # newest sample, so more phase lag. Knock: x rms 5.7 -> 10.0 mm, recovery 5.0 -> 5.6 s.
-    zoh = _fly("knock")
-    euler = _fly("knock", config=_with(eso_discretisation="euler"))
+    # newest sample, so more phase lag. Knock: x rms 6.1 -> 9.9 mm, recovery 5.0 -> 5.6 s,
+    # at a 45° tilt limit (at the default 52° the catch is shorter: 6.0 -> 7.4 mm,
+    # 4.9 -> 5.4 s).
+    at_45 = _with(tilt_limit_deg=45.0)
+    zoh = _fly("knock", config=at_45)
+    euler = _fly("knock", config=dataclasses.replace(at_45, eso_discretisation="euler"))
     assert zoh["balanced"] and euler["balanced"]
     assert euler["x_rms_mm"] > 1.5 * zoh["x_rms_mm"]
     assert euler["knock_recovery_s"] > zoh["knock_recovery_s"] + 0.4
@@ -192,8 +195,10 @@ def test_tilt_smoothing_keeps_a_noisy_high_latency_vehicle_from_sinking():
     # Monte Carlo flight 28 (`flypend-eval sweep montecarlo`, seed 0): 77 ms of latency
     # (the station assumes 40), 0.96 mm of mocap noise. Unfiltered, the tilt command
     # chatters, the mixer gives the roll/pitch torques the collective and the vehicle
-    # sinks to the floor within 1.3 s; with the 10 ms low-pass it balances.
+    # sinks to the floor within 1.3 s; with the 10 ms low-pass it balances. (Measured with
+    # the horizon estimate's start-up off: with it, the unfiltered flight is lost at 23 s.)
     draw = draw_flights(29)[28]
+    steady_start = _with("delay", estimate_startup_s=0.0)
 
     def fly(config: ControllerConfig) -> dict[str, Any]:
         return run_scenario(
@@ -207,8 +212,8 @@ def test_tilt_smoothing_keeps_a_noisy_high_latency_vehicle_from_sinking():
             noise=draw.noise(),
         ).metrics
 
-    assert fly(DEFAULT)["balanced"]
-    raw = fly(_with(tilt_smoothing_s=None))
+    assert fly(steady_start)["balanced"]
+    raw = fly(dataclasses.replace(steady_start, tilt_smoothing_s=None))
     assert not raw["balanced"]
     assert raw["sim_seconds"] < 5.0
 
@@ -292,7 +297,11 @@ SCRIPTED: dict[str, tuple[Any, str, dict[str, Any]]] = {
     "delay.td_h0_s": (0.05, "adrc", TD),
     "delay.horizon_range_s": ((0.15, 0.25), "adrc", {}),
     "delay.estimate_window_s": (0.1, "adrc", {}),
-    "delay.estimate_slew": (1.0, "adrc", {}),
+    # the steady slew: the start-up's has done the moving within the 4 s otherwise
+    "delay.estimate_slew": (1.0, "adrc", {"delay": {"estimate_startup_s": 0.0}}),
+    "delay.estimate_startup_s": (0.0, "adrc", {}),
+    "delay.estimate_startup_window_s": (0.1, "adrc", {}),
+    "delay.estimate_startup_slew": (0.05, "adrc", {}),
     "lqr.q_diag": ((10.0, 0.0, 10.0, 0.0, 4.0, 0.0, 4.0, 0.0), "lqr", {}),
     "lqr.r_diag": ((2.0, 2.0), "lqr", {}),
     "lqr.rate_hz": (50.0, "lqr", {}),

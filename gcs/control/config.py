@@ -293,7 +293,11 @@ class ControllerConfig:
     pendulum_length_m: float = 0.39
     pivot_offset_m: float = 0.07
     gravity_m_s2: float = 9.81
-    tilt_limit_deg: float = 45.0
+    # After a knock the vehicle must out-accelerate the falling rod: at 45° it leans at
+    # the limit ~0.4 s, gains ~4 m/s and stops just beyond the 3 m geofence. 52° is
+    # about where the 0.95 thrust limit still holds the bundled vehicle's altitude
+    # (acos(0.6 / 0.95) ≈ 51°) and shortens the catch (docs/control.md, "Knocks").
+    tilt_limit_deg: float = 52.0
     tilt_rate_limit_rad_s: float | None = 8.0
     # Mocap noise through the observers makes the tilt command chatter from sample to
     # sample; the onboard attitude loop turns each jump into a torque spike and the mixer,
