@@ -121,11 +121,11 @@ class PositionLoopConfig(LoopBandwidths):
     observer_input: OuterObserverInput = "pendulum"
     pendulum_ref_derivatives: bool = True
     pendulum_ref_clip_holds_derivatives: bool = True
-    # Larger bounds settle the hover faster at 40 ms (0.04 m/s: worst of ten seeds 3.2 s),
-    # but in the catch after engaging they sink a vehicle with 77 ms of latency and 1 mm
-    # of mocap noise (0.03) or one knocked at 100 ms (0.04).
-    pendulum_ref_rate_limit_m_s: float | None = 0.02
-    pendulum_ref_acc_limit_m_s2: float | None = 0.02
+    # Chosen with tilt_smoothing_s = 0.02 and the 52° tilt limit (docs/control.md): 0.04
+    # settles the hover of ten seeds within 3.2 s (0.02: 4.5 s) and keeps the 200-flight
+    # Monte Carlo whole; unbounded, the 0.01 N·s knock is lost at most latencies.
+    pendulum_ref_rate_limit_m_s: float | None = 0.04
+    pendulum_ref_acc_limit_m_s2: float | None = 0.04
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -243,6 +243,13 @@ class DelayCompensationConfig:
     horizon_range_s: tuple[float, float] = (0.04, 0.25)
     estimate_window_s: float = 0.5
     estimate_slew: float = 0.2
+    # Start-up of the horizon estimate: for its first `estimate_startup_s` of data the fit
+    # runs over `estimate_startup_window_s` and moves at `estimate_startup_slew` s/s, so the
+    # horizon has reached the measured loop delay before the catch of the starting lean is
+    # over; 0 s: the steady window and slew from the start.
+    estimate_startup_s: float = 2.0
+    estimate_startup_window_s: float = 0.25
+    estimate_startup_slew: float = 1.0
 
     def __post_init__(self) -> None:
         lo, hi = self.horizon_range_s
@@ -252,6 +259,9 @@ class DelayCompensationConfig:
             )
         _positive("estimate_window_s", self.estimate_window_s)
         _positive("estimate_slew", self.estimate_slew)
+        _non_negative("estimate_startup_s", self.estimate_startup_s)
+        _positive("estimate_startup_window_s", self.estimate_startup_window_s)
+        _positive("estimate_startup_slew", self.estimate_startup_slew)
         if self.method not in ("model", "td", "none"):
             raise ValueError(f"method {self.method!r}: expected 'model', 'td' or 'none'")
         _non_negative("latency_s", self.latency_s)
@@ -301,14 +311,19 @@ class ControllerConfig:
     pendulum_length_m: float = 0.39
     pivot_offset_m: float = 0.07
     gravity_m_s2: float = 9.81
-    tilt_limit_deg: float = 45.0
+    # After a knock the vehicle must out-accelerate the falling rod: at 45° it leans at
+    # the limit ~0.4 s, gains ~4 m/s and stops just beyond the 3 m geofence. 52° is
+    # about where the 0.95 thrust limit still holds the bundled vehicle's altitude
+    # (acos(0.6 / 0.95) ≈ 51°) and shortens the catch (docs/control.md, "Knocks").
+    tilt_limit_deg: float = 52.0
     tilt_rate_limit_rad_s: float | None = 8.0
     # Mocap noise through the observers makes the tilt command chatter from sample to
     # sample; the onboard attitude loop turns each jump into a torque spike and the mixer,
     # which keeps roll and pitch first, takes it from the collective thrust (the vehicle
     # sinks). A first-order low-pass of this time constant on the cascade's tilt command
-    # (before the rate limit); None: unfiltered.
-    tilt_smoothing_s: float | None = 0.01
+    # (before the rate limit); None: unfiltered. 20 ms: with the reference derivatives fed
+    # to the middle loop, 10 ms let 8 of 200 Monte Carlo flights sink (docs/control.md).
+    tilt_smoothing_s: float | None = 0.02
     yaw_setpoint_rad: float | None = None
     switch_on_window_m: float = 0.03
     engage_blend_s: float = 0.1
