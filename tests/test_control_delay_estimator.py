@@ -93,17 +93,18 @@ def _hover(latency: str, estimate: bool):
 
 
 def test_closed_loop_follows_a_slow_link():
-    # 80 ms of transport delay against the configured τ̂ = 40 ms: with the horizon fixed
-    # at τ̂ + actuator lag the pendulum falls; measured in flight it balances.
-    fixed, _ = _hover("80", estimate=False)
+    # 100 ms of transport delay against the configured τ̂ = 40 ms: with the horizon fixed
+    # at τ̂ + actuator lag the pendulum falls; measured in flight it balances. (At 80 ms
+    # the default tilt smoothing and tilt limit now balance even the fixed horizon.)
+    fixed, _ = _hover("100", estimate=False)
     assert not fixed.metrics["balanced"]
-    measured, cols = _hover("80", estimate=True)
+    measured, cols = _hover("100", estimate=True)
     assert measured.metrics["balanced"]
-    assert measured.metrics["r_mae_mm"] < 15.0  # steady, not a limit cycle (7.1 mm measured)
+    assert measured.metrics["r_mae_mm"] < 15.0  # steady, not a limit cycle (12.8 mm measured)
     horizon = cols["est/loop_delay_s"]
     assert horizon[0] == pytest.approx(0.09)
-    # transport 80 ms + the attitude loop's ~50 ms: the horizon settles well above 90 ms
-    assert 0.115 <= float(np.median(horizon[-1000:])) <= 0.15
+    # transport 100 ms + the attitude loop's ~50 ms: the horizon settles well above 90 ms
+    assert 0.135 <= float(np.median(horizon[-1000:])) <= 0.17  # 0.147 measured
 
 
 def test_closed_loop_at_the_paper_latency_stays_near_the_configured_horizon():

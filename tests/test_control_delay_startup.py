@@ -84,7 +84,13 @@ def test_config_rejects_a_bad_start_up(key, value):
 def _monte_carlo_flight(index: int, startup_s: float) -> dict:
     """Flight `index` of `flypend-eval sweep montecarlo` (seed 0), ADRC."""
     draw = draw_flights(index + 1)[index]
-    base = ControllerConfig()
+    # Flown as measured: 10 ms tilt smoothing, no reference derivatives. With the
+    # defaults this flight balances without the start-up too, but dips 212 mm (110 mm
+    # with it).
+    base = ControllerConfig(tilt_smoothing_s=0.01)
+    base = dataclasses.replace(
+        base, position=dataclasses.replace(base.position, pendulum_ref_derivatives=False)
+    )
     config = dataclasses.replace(
         base, delay=dataclasses.replace(base.delay, estimate_startup_s=startup_s)
     )

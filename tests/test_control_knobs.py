@@ -137,7 +137,8 @@ def test_the_commanded_tilt_as_observer_input_recovers_from_a_knock_more_slowly(
 def test_pendulum_ref_derivatives_trade_the_knock_for_fast_tracking():
     # Unbounded, dr_d/dt and d²r_d/dt² from the outer law let the middle loop follow r_d
     # without lag: circle-fast tracking rmse 293 -> 156 mm; but the default knock is
-    # lost (tests/test_control_ref_derivatives.py has the bounded default).
+    # lost at 80 ms of latency (tests/test_control_ref_derivatives.py has the bounded
+    # default).
     derivatives = _with(
         "position",
         pendulum_ref_derivatives=True,
@@ -149,8 +150,8 @@ def test_pendulum_ref_derivatives_trade_the_knock_for_fast_tracking():
         _fly("circle-fast", config=derivatives)["track_rmse_mm"]
         < 0.7 * _fly("circle-fast", config=without)["track_rmse_mm"]
     )
-    assert _fly("knock", config=without)["balanced"]
-    assert not _fly("knock", config=derivatives)["balanced"]
+    assert run_scenario("knock", "adrc", "80", 0, config=without).metrics["balanced"]
+    assert not run_scenario("knock", "adrc", "80", 0, config=derivatives).metrics["balanced"]
 
 
 def test_the_tilt_rate_limit_is_what_survives_the_default_knock():
