@@ -24,8 +24,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-from benchmarks.vehicles_in_the_loop import _firmware_missing, fly
-from gcs.core.results import check_results_dir, write_result
+from benchmarks.vehicles_in_the_loop import _firmware_missing, emit, fly
+from gcs.core.results import check_results_dir
 
 VEHICLES = ("ardupilot", "px4")
 METHODS = ("model", "td", "none")
@@ -97,17 +97,7 @@ def main(argv: list[str] | None = None) -> int:
         latencies,
         lambda line: print(line, file=sys.stderr),
     )
-    if args.results_dir is not None:
-        path = write_result(
-            args.results_dir,
-            "ablation-in-the-loop",
-            result,
-            ["python", "-m", "benchmarks.ablation_in_the_loop", *(argv or sys.argv[1:])],
-        )
-        print(f"wrote {path}", file=sys.stderr)
-    if args.json:
-        print(json.dumps(result))
-    return 0
+    return emit(result, "ablation-in-the-loop", "benchmarks.ablation_in_the_loop", argv, args)
 
 
 if __name__ == "__main__":

@@ -163,13 +163,14 @@ def main(argv: list[str] | None = None) -> int:
     result = measure(
         vehicles, missions, not args.no_attitude, lambda line: print(line, file=sys.stderr)
     )
+    return emit(result, "vehicles", "benchmarks.vehicles_in_the_loop", argv, args)
+
+
+def emit(result: dict, kind: str, module: str, argv: list[str] | None, args) -> int:
+    """Write the dated result file (`--results-dir`) and print the JSON (`--json`)."""
     if args.results_dir is not None:
-        path = write_result(
-            args.results_dir,
-            "vehicles",
-            result,
-            ["python", "-m", "benchmarks.vehicles_in_the_loop", *(argv or sys.argv[1:])],
-        )
+        command = ["python", "-m", module, *(argv or sys.argv[1:])]
+        path = write_result(args.results_dir, kind, result, command)
         print(f"wrote {path}", file=sys.stderr)
     if args.json:
         print(json.dumps(result))
