@@ -216,7 +216,7 @@ def test_readme_has_the_quickstart_commands():
     commands = _shell_commands(README)
     assert 'pip install -e ".[test]"' in commands
     assert "pytest" in commands
-    assert 'pytest -m "not realtime and not firmware"' in commands
+    assert 'pytest -n 2 -m "not realtime and not firmware"' in commands
 
 
 def test_a_wrong_flag_in_a_command_is_caught(parse_only):
