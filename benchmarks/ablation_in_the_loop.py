@@ -24,8 +24,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from benchmarks.vehicles_in_the_loop import _firmware_missing, emit, fly
-from gcs.core.results import check_results_dir
+from benchmarks.vehicles_in_the_loop import _firmware_missing, emit, fly, parse_args
 
 VEHICLES = ("ardupilot", "px4")
 METHODS = ("model", "td", "none")
@@ -80,17 +79,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--vehicle", action="append", choices=VEHICLES)
     parser.add_argument("--method", action="append", choices=METHODS)
     parser.add_argument("--mocap-latency-ms", action="append", type=float, metavar="MS")
-    parser.add_argument("--json", action="store_true", help="print one JSON object at the end")
-    parser.add_argument("--results-dir", metavar="DIR", help="also write a dated result file")
-    args = parser.parse_args(argv)
+    args = parse_args(parser, argv)
     latencies = tuple(args.mocap_latency_ms or MOCAP_LATENCIES_MS)
     if any(not 0.0 <= lat <= 250.0 for lat in latencies):
         parser.exit(2, f"{parser.prog}: error: --mocap-latency-ms must be in 0..250\n")
-    if args.results_dir is not None:
-        try:
-            check_results_dir(args.results_dir)
-        except ValueError as exc:
-            parser.exit(2, f"{parser.prog}: error: {exc}\n")
     result = measure(
         tuple(args.vehicle or VEHICLES),
         tuple(args.method or METHODS),

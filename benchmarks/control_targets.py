@@ -66,13 +66,8 @@ def _fly(job: tuple[_Flight, FlypendConfig | None]) -> dict[str, Any]:
         options["tau_hat_s"] = f.tau_hat_ms / 1e3
     latency: Any = "paper" if f.latency_ms is None else parse_latency(f"{f.latency_ms:.6g}")
     if f.draw is not None:
-        d = f.draw
-        options |= {
-            "sim_params": d.sim_params(),
-            "hover_thrust_norm": d.hover_thrust_estimate_norm,
-            "noise": d.noise(),
-        }
-        latency = parse_latency(f"{d.latency_ms:.6g}")
+        options |= f.draw.run_options()
+        latency = f.draw.latency()
     result = run_scenario(
         f.scenario, f.controller, latency, f.seed, knock_impulse_Ns=f.knock_Ns, **options
     )

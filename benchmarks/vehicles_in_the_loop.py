@@ -150,6 +150,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--vehicle", action="append", choices=VEHICLES)
     parser.add_argument("--mission", action="append", choices=MISSIONS)
     parser.add_argument("--no-attitude", action="store_true", help="skip the attitude steps")
+    args = parse_args(parser, argv)
+    vehicles = tuple(args.vehicle or VEHICLES)
+    missions = tuple(args.mission or MISSIONS)
+    result = measure(
+        vehicles, missions, not args.no_attitude, lambda line: print(line, file=sys.stderr)
+    )
+    return emit(result, "vehicles", "benchmarks.vehicles_in_the_loop", argv, args)
+
+
+def parse_args(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.Namespace:
+    """Parse with the output flags (`--json`, `--results-dir`) added and checked."""
     parser.add_argument("--json", action="store_true", help="print one JSON object at the end")
     parser.add_argument("--results-dir", metavar="DIR", help="also write a dated result file")
     args = parser.parse_args(argv)
@@ -158,12 +169,7 @@ def main(argv: list[str] | None = None) -> int:
             check_results_dir(args.results_dir)
         except ValueError as exc:
             parser.exit(2, f"{parser.prog}: error: {exc}\n")
-    vehicles = tuple(args.vehicle or VEHICLES)
-    missions = tuple(args.mission or MISSIONS)
-    result = measure(
-        vehicles, missions, not args.no_attitude, lambda line: print(line, file=sys.stderr)
-    )
-    return emit(result, "vehicles", "benchmarks.vehicles_in_the_loop", argv, args)
+    return args
 
 
 def emit(result: dict, kind: str, module: str, argv: list[str] | None, args) -> int:

@@ -10,7 +10,6 @@ import pytest
 
 from gcs.control.config import ControllerConfig, DelayCompensationConfig
 from gcs.control.delay_estimator import LoopDelayEstimator
-from gcs.core.profiles import parse_latency
 from gcs.eval.montecarlo import draw_flights
 from gcs.eval.runner import run_scenario
 
@@ -95,14 +94,7 @@ def _monte_carlo_flight(index: int, startup_s: float) -> dict:
         base, delay=dataclasses.replace(base.delay, estimate_startup_s=startup_s)
     )
     result = run_scenario(
-        "hover",
-        "adrc",
-        parse_latency(f"{draw.latency_ms:.6g}"),
-        draw.seed,
-        config=config,
-        sim_params=draw.sim_params(),
-        hover_thrust_norm=draw.hover_thrust_estimate_norm,
-        noise=draw.noise(),
+        "hover", "adrc", draw.latency(), draw.seed, config=config, **draw.run_options()
     )
     a = result.log.array
     return {**result.metrics, "z_min_error_m": float(np.min(a[:, 3] - a[:, 6]))}

@@ -19,7 +19,6 @@ import pytest
 from gcs.control.cascade import CascadeADRC
 from gcs.control.config import ControllerConfig
 from gcs.control.protocol import make_controller
-from gcs.core.profiles import parse_latency
 from gcs.core.types import Measurement, RefSample
 from gcs.eval.montecarlo import draw_flights
 from gcs.eval.runner import run_scenario
@@ -215,14 +214,7 @@ def test_tilt_smoothing_keeps_a_noisy_high_latency_vehicle_from_sinking():
 
     def fly(config: ControllerConfig) -> dict[str, Any]:
         return run_scenario(
-            "hover",
-            "adrc",
-            parse_latency(f"{draw.latency_ms:.6g}"),
-            draw.seed,
-            config=config,
-            sim_params=draw.sim_params(),
-            hover_thrust_norm=draw.hover_thrust_estimate_norm,
-            noise=draw.noise(),
+            "hover", "adrc", draw.latency(), draw.seed, config=config, **draw.run_options()
         ).metrics
 
     assert fly(steady_start)["balanced"]

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from gcs.core.metrics import METRIC_KEYS
-from gcs.core.profiles import NoiseProfile, parse_latency
+from gcs.core.profiles import LatencyProfile, NoiseProfile, parse_latency
 from gcs.core.scenarios import Scenario, get_scenario
 from gcs.eval.executor import ExecutorSpec, as_executor
 from gcs.eval.progress import Progress, parallel_map
@@ -99,6 +99,19 @@ class FlightDraw:
 
     def noise(self) -> NoiseProfile:
         return NoiseProfile(self.pos_sigma_mm / 1e3, math.radians(self.rot_sigma_deg))
+
+    def latency(self) -> LatencyProfile:
+        """The drawn total latency, split like the paper's."""
+        return parse_latency(f"{self.latency_ms:.6g}")
+
+    def run_options(self) -> dict[str, Any]:
+        """The `run_scenario` options that fly this draw: its vehicle, the controller's
+        hover-thrust estimate and its mocap noise."""
+        return {
+            "sim_params": self.sim_params(),
+            "hover_thrust_norm": self.hover_thrust_estimate_norm,
+            "noise": self.noise(),
+        }
 
 
 def draw_flights(
@@ -271,14 +284,10 @@ def montecarlo(
             options = {
                 "config": config,
                 "delay_comp": case.delay_comp,
-                "sim_params": d.sim_params(),
-                "hover_thrust_norm": d.hover_thrust_estimate_norm,
-                "noise": d.noise(),
+                **d.run_options(),
                 "tau_hat_s": resolve_tau_hat_s(tau_hat, d.latency_ms),
             }
-            spec = RunSpec(
-                scen, case.controller, parse_latency(f"{d.latency_ms:.6g}"), d.seed, options
-            )
+            spec = RunSpec(scen, case.controller, d.latency(), d.seed, options)
             tau_s = options["tau_hat_s"]
             extra = {
                 "case": case.name,
