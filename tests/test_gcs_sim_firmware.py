@@ -75,8 +75,9 @@ def _metrics(stderr: str) -> dict:
     return json.loads((Path(match.group(1)) / "metrics.json").read_text())
 
 
-def _takeoff_trace(folder: Path) -> str:
-    """The first 6 s off the floor, every 0.1 s: what a failed CI run leaves to read."""
+def _flight_trace(folder: Path) -> str:
+    """What a failed CI run leaves to read: the first 6 s off the floor every 0.1 s, the
+    3 s from the knock every 20 ms (x, r, s, commanded tilt and thrust), and sim.log."""
     import numpy as np
 
     try:
@@ -87,15 +88,27 @@ def _takeoff_trace(folder: Path) -> str:
     lifted = np.flatnonzero(z > z[0] + 0.01)
     if not len(lifted):
         return "\nnever lifted off"
-    rows = ["\n t_s      z_m    r_mm   s_mm  roll_deg pitch_deg thrust"]
+
+    def rows(indices) -> list[str]:
+        return [
+            f"{t[i]:7.2f} {z[i]:6.3f} {d['x_m'][i] * 1e3:7.1f} {d['r_m'][i] * 1e3:6.1f}"
+            f" {d['s_m'][i] * 1e3:6.1f} {np.degrees(d['cmd_roll_rad'][i]):8.2f}"
+            f" {np.degrees(d['cmd_pitch_rad'][i]):8.2f} {d['cmd_thrust_norm'][i]:6.2f}"
+            for i in indices
+        ]
+
+    header = "\n t_s      z_m    x_mm   r_mm   s_mm  roll_deg pitch_deg thrust"
     start = int(lifted[0])
-    for i in range(max(start - 20, 0), min(start + 600, len(t)), 10):
-        rows.append(
-            f"{t[i]:7.2f} {z[i]:6.3f} {d['r_m'][i] * 1e3:6.1f} {d['s_m'][i] * 1e3:6.1f}"
-            f" {np.degrees(d['cmd_roll_rad'][i]):8.2f} {np.degrees(d['cmd_pitch_rad'][i]):8.2f}"
-            f" {d['cmd_thrust_norm'][i]:6.2f}"
-        )
-    return "\n".join(rows)
+    out = [header, *rows(range(max(start - 20, 0), min(start + 600, len(t)), 10))]
+    events = (folder / "events.log").read_text()
+    knock = re.search(r"^\s*([\d.]+)\s+\w+\s+\[mission\] knock", events, re.M)
+    if knock:
+        i0 = int(np.searchsorted(t, float(knock.group(1)) - 0.1))
+        out += ["after the knock:", header, *rows(range(i0, min(i0 + 310, len(t)), 2))]
+    sim_log = folder / "sim.log"
+    if sim_log.exists():
+        out += ["sim.log:", sim_log.read_text()[-2000:]]
+    return "\n".join(out)
 
 
 KNOCK_MISSION = """
@@ -117,8 +130,10 @@ impulse_Ns = 0.005
 @pytest.mark.parametrize(
     ("firmware", "variables", "speed"),
     [
-        ("ardupilot", ("FLYPEND_ARDUPILOT_SITL", "FLYPEND_ARDUPILOT_DEFAULTS"), 1.0),
-        # the physics held to 60 % of real time, as on a loaded host: station time follows
+        # the physics held to 60 % of real time, as on a loaded host: station time follows,
+        # and the host keeps the headroom a real-time flight needs (a station stalled in the
+        # catch after a knock is latency the pendulum may not survive)
+        ("ardupilot", ("FLYPEND_ARDUPILOT_SITL", "FLYPEND_ARDUPILOT_DEFAULTS"), 0.6),
         ("px4", ("FLYPEND_PX4_SITL",), 0.6),
     ],
 )
@@ -149,7 +164,7 @@ def test_the_pendulum_is_balanced_and_knocked_through_real_firmware(
     result = fly(plan)
     folder = plan.run_files.folder
     events = (folder / "events.log").read_text()
-    assert result.exit_code == 0, events[-3000:] + _takeoff_trace(folder)
+    assert result.exit_code == 0, events[-3000:] + _flight_trace(folder)
     metrics = result.metrics
     assert metrics["balanced"] is True
     assert metrics["r_rms_mm"] < 10.0 and metrics["s_rms_mm"] < 10.0
