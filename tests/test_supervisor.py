@@ -431,3 +431,78 @@ def test_a_vehicle_that_never_disarms_fails_loudly():
     assert f.sup.phase is Phase.ABORTED and f.sup.exit_code == 1
     assert "VEHICLE STILL ARMED" in f.texts()[-1]
     assert 3 <= f.actions().count(Action.DISARM) <= 5
+
+
+def _refusing_plain_disarms(f: Flight) -> None:
+    """A land detector that never confirms: plain disarms refused, a forced one obeyed."""
+
+    def react(out):
+        if Action.FORCE_DISARM in out.actions:
+            f.link = replace(f.link, armed=False)
+
+    f.react = react
+
+
+def test_a_disarm_refused_at_rest_on_the_floor_is_forced_once():
+    f = _landing(StationConfig(disarm_retry_s=1.0, disarm_timeout_s=15.0))
+    _refusing_plain_disarms(f)
+    f.pos_m = (0.0, 0.0, 0.02)
+    f.run(20.0, until=Phase.DONE)
+    assert f.sup.phase is Phase.DONE
+    assert f.actions().count(Action.FORCE_DISARM) == 1
+    forced = [e for e in f.sup.events if "forcing it" in e.text]
+    assert len(forced) == 1 and forced[0].level == "warn"
+    touchdown = next(e.t_s for e in f.sup.events if "-> disarm" in e.text)
+    # disarm_delay_s 0.5 + force_disarm_after_s 3 after the touch-down
+    assert forced[0].t_s - touchdown == pytest.approx(3.5, abs=0.02)
+    assert f.actions().count(Action.DISARM) >= 3  # asked plainly first
+
+
+@pytest.mark.parametrize(
+    ("pos_of_t", "why"),
+    [
+        (lambda t: (0.03 * math.sin(3.0 * t), 0.0, 0.02), "moving on the floor"),
+        (lambda t: (0.0, 0.0, 0.5), "not on the floor"),
+    ],
+)
+def test_a_disarm_is_not_forced_unless_the_vehicle_is_at_rest_on_the_floor(pos_of_t, why):
+    f = _landing(StationConfig(disarm_retry_s=1.0, disarm_timeout_s=6.0))
+    f.pos_m = (0.0, 0.0, 0.05)
+    f.run(10.0, until=Phase.DISARM)
+    assert f.sup.phase is Phase.DISARM
+    _refusing_plain_disarms(f)
+    for _ in range(900):
+        if f.sup.phase is not Phase.DISARM:
+            break
+        f.pos_m = pos_of_t(f.t_s)
+        f.run(DT_S)
+    assert f.sup.phase is Phase.ABORTED, why
+    assert Action.FORCE_DISARM not in f.actions(), why
+    assert "VEHICLE STILL ARMED" in f.texts()[-1]
+
+
+def test_a_disarm_is_not_forced_with_the_mocap_gone():
+    f = _landing(StationConfig(disarm_retry_s=1.0, disarm_timeout_s=6.0))
+    f.pos_m = (0.0, 0.0, 0.05)
+    f.run(10.0, until=Phase.DISARM)
+    assert f.sup.phase is Phase.DISARM
+    _refusing_plain_disarms(f)
+    f.vehicle_visible = False
+    f.run(10.0, until=Phase.ABORTED)
+    assert Action.FORCE_DISARM not in f.actions()
+
+
+def test_the_station_sends_a_forced_disarm_as_the_autopilot_s_force_command():
+    from gcs.station.vehicle_actions import VehicleActions
+
+    calls = []
+
+    class Link:
+        def disarm(self, force: bool = False):
+            calls.append(force)
+            return f"pending force={force}"
+
+    actions = object.__new__(VehicleActions)
+    actions.link, actions._disarm_command = Link(), None
+    actions._act(Action.FORCE_DISARM, 0.0)
+    assert calls == [True] and actions._disarm_command == "pending force=True"

@@ -48,7 +48,7 @@ OBJECT_CHECK_S = 3.0
 # How far the mocap stream's measured frame period may be from 1 / mocap_rate_hz.
 RATE_TOLERANCE = 0.1
 # The supervisor's one-shot requests that only the link can carry out.
-LINK_ACTIONS = frozenset({Action.ENGAGE, Action.DISARM, Action.AUTOPILOT_LAND})
+LINK_ACTIONS = frozenset({Action.ENGAGE, Action.DISARM, Action.FORCE_DISARM, Action.AUTOPILOT_LAND})
 
 
 class StationError(Exception):

@@ -98,6 +98,12 @@ class StationConfig:
     # for at most disarm_timeout_s; then the station fails loudly with the vehicle armed.
     disarm_retry_s: float = 1.0
     disarm_timeout_s: float = 15.0
+    # An autopilot's land detector can stay unconvinced long after a crash (ArduCopter in
+    # LAND mode refused for more than 15 s with the vehicle at rest on the floor). A disarm
+    # still refused this long, with the mocap showing the vehicle on the floor and within
+    # 2 cm of one place for the last second, is forced (MAV_CMD_COMPONENT_ARM_DISARM
+    # param2 21196). Above disarm_timeout_s: never forced.
+    force_disarm_after_s: float = 3.0
     # How long to wait for the 3 cm switch-on rule before giving up and landing.
     balance_wait_s: float = 10.0
     # Hold the last reference this long after the mission ends before landing.
@@ -158,6 +164,7 @@ class StationConfig:
             "autopilot_land_timeout_s",
             "disarm_retry_s",
             "disarm_timeout_s",
+            "force_disarm_after_s",
             "takeoff_thrust_rise_per_s",
         ):
             _positive(name, getattr(self, name))

@@ -12,7 +12,10 @@ Failsafes (each one an `Event`, and a reason the run ends with exit status 1):
 - pendulum fallen (leaning more than `fallen_lean_deg`): stop balancing, hover, land;
 - geofence breach: land;
 - vehicle heartbeat lost: `aborted` at once (nothing more can be commanded);
-- interrupt (Ctrl-C): land, then done.
+- interrupt (Ctrl-C): land, then done;
+- a disarm refused after touch-down: asked again; forced once the mocap shows the vehicle
+  at rest on the floor (`force_disarm_after_s`); the flight aborts loudly, still armed,
+  after `disarm_timeout_s`.
 
 Time is passed in; nothing here reads a clock or touches a socket. The station calls
 `on_mocap` for every frame and `step` once per loop iteration, and acts on the returned
@@ -37,6 +40,7 @@ from gcs.station.supervisor_types import (  # noqa: F401 (the supervisor's vocab
     Output,
     Phase,
     Setpoint,
+    Stillness,
     SupervisorOutput,
 )
 
@@ -76,6 +80,8 @@ class Supervisor(Failsafes):
         self._vehicle = BodyTrack(config.preflight_window_s)
         self._pendulum = BodyTrack(config.preflight_window_s)
         self._pos_m: tuple[float, float, float] | None = None
+        self._still = Stillness()
+        self._disarm_forced = False
         self._lean_rad: float | None = None
         self._t0_s: float | None = None
         self._phase_t_s = 0.0
@@ -111,6 +117,7 @@ class Supervisor(Failsafes):
             self._vehicle.seen(t_s)
             x, y, z = vehicle_pos_m
             self._pos_m = (float(x), float(y), float(z))
+            self._still.update(t_s, self._pos_m)
         if r_m is not None and s_m is not None and math.isfinite(r_m) and math.isfinite(s_m):
             self._pendulum.seen(t_s)
             lean = math.hypot(r_m, s_m) / self.pendulum_length_m
@@ -276,6 +283,16 @@ class Supervisor(Failsafes):
         pos = self._pos_m
         return pos is not None and pos[2] < self.floor_z_m + self.config.landed_height_m
 
+    def _should_force_disarm(self, t_s: float, in_phase_s: float) -> bool:
+        fresh = self._vehicle.last_s is not None and t_s - self._vehicle.last_s <= 0.1
+        return (
+            not self._disarm_forced
+            and in_phase_s >= self.config.disarm_delay_s + self.config.force_disarm_after_s
+            and fresh
+            and self._near_floor()
+            and self._still.still_for_s(t_s) >= 1.0
+        )
+
     def _landed(self, link: LinkState) -> bool:
         return link.landed if link.landed is not None else self._near_floor()
 
@@ -349,7 +366,9 @@ class Supervisor(Failsafes):
         """Disarm, again every disarm_retry_s while refused: a land detector takes a while.
 
         Done only once the vehicle's own heartbeat says disarmed; an autopilot that disarms
-        itself after touch-down (PX4) ends the phase the same way.
+        itself after touch-down (PX4) ends the phase the same way. Refused for
+        `force_disarm_after_s` while the mocap shows the vehicle at rest on the floor, the
+        disarm is forced once.
         """
         cfg = self.config
         if not link.armed:
@@ -360,6 +379,15 @@ class Supervisor(Failsafes):
                 Phase.ABORTED,
                 f"VEHICLE STILL ARMED: it refused to disarm for {cfg.disarm_timeout_s:g} s; "
                 "disarm it by hand (RC kill switch or the autopilot's own ground station)",
+            )
+        elif self._should_force_disarm(t_s, in_phase_s):
+            self._disarm_forced = True
+            self._actions.append(Action.FORCE_DISARM)
+            self._event(
+                t_s,
+                f"disarm refused for {in_phase_s - cfg.disarm_delay_s:.0f} s with the vehicle"
+                " at rest on the floor (mocap): forcing it",
+                "warn",
             )
         elif in_phase_s >= cfg.disarm_delay_s and (
             self._disarm_at_s is None or t_s >= self._disarm_at_s

@@ -20,6 +20,7 @@ class Phase(StrEnum):
     LAND = "land"
     AUTOPILOT_LAND = "autopilot_land"
     DISARM = "disarm"
+    FORCE_DISARM = "force_disarm"  # the autopilot's land detector overruled (on the floor)
     DONE = "done"
     ABORTED = "aborted"
 
@@ -45,6 +46,7 @@ class Action(StrEnum):
     ENGAGE = "engage"  # start the autopilot's engage sequence (mode + arm)
     RESET_CONTROLLER = "reset_controller"
     DISARM = "disarm"
+    FORCE_DISARM = "force_disarm"  # the autopilot's land detector overruled (on the floor)
     AUTOPILOT_LAND = "autopilot_land"
 
 
@@ -114,3 +116,19 @@ class BodyTrack:
 
     def age_s(self, now_s: float) -> float:
         return math.inf if self.last_s is None else now_s - self.last_s
+
+
+@dataclass
+class Stillness:
+    """Since when a body has stayed within `radius_m` of where it was then (mocap)."""
+
+    radius_m: float = 0.02
+    since_s: float | None = None
+    at_m: tuple[float, float, float] | None = None
+
+    def update(self, t_s: float, pos_m: tuple[float, float, float]) -> None:
+        if self.at_m is None or math.dist(pos_m, self.at_m) > self.radius_m:
+            self.at_m, self.since_s = pos_m, t_s
+
+    def still_for_s(self, t_s: float) -> float:
+        return 0.0 if self.since_s is None else t_s - self.since_s

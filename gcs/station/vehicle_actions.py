@@ -147,6 +147,8 @@ class VehicleActions:
                 )
             if self._disarm_command is None:  # one in flight at a time
                 self._disarm_command = link.disarm()
+        elif action is Action.FORCE_DISARM:
+            self._disarm_command = link.disarm(force=True)
         elif action is Action.AUTOPILOT_LAND:
             link.land()
             self._event(t_s, "warn", "asked the autopilot to land on its own estimate")
