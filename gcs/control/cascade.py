@@ -16,6 +16,9 @@
 - Switch-on (Section 4.2): until |r|, |s| < `switch_on_window_m` the vehicle holds
   position without balancing (`no_pendulum_position` loop driving attitude directly);
   then the cascade engages bumplessly (the first command equals the last hover command).
+  Balancing turned off (the pendulum fallen or lost) hands back to that loop starting
+  level: the catch's last command (up to the tilt limit) is no hover command, and held
+  on it the vehicle ran out of the geofence after a lost knock.
 - `no_pendulum=True`: only that position loop; the pendulum is ignored.
 """
 
@@ -314,8 +317,8 @@ class CascadeADRC(DeferredDelayFit):
 
     def _disengage(self) -> None:
         g = self.config.gravity_m_s2
-        self._xh.match_output(self._v[0], g, self._xh.state[0])
-        self._yh.match_output(self._v[1], g, self._yh.state[0])
+        self._xh.match_output(0.0, g, self._xh.state[0])
+        self._yh.match_output(0.0, g, self._yh.state[0])
         self._balancing = False
 
     # --- telemetry ---------------------------------------------------------------------

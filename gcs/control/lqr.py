@@ -175,8 +175,8 @@ class LQRController(DeferredDelayFit):
         self._requested = bool(enabled)
         if not enabled and self._balancing:
             g = self.config.gravity_m_s2
-            self._xh.match_output(self._v[0], g, self._xh.state[0])
-            self._yh.match_output(self._v[1], g, self._yh.state[0])
+            self._xh.match_output(0.0, g, self._xh.state[0])
+            self._yh.match_output(0.0, g, self._yh.state[0])
             self._balancing = False
 
     def update(self, meas: Measurement, ref: RefSample) -> AttitudeCommand:

@@ -20,7 +20,6 @@ class Phase(StrEnum):
     LAND = "land"
     AUTOPILOT_LAND = "autopilot_land"
     DISARM = "disarm"
-    FORCE_DISARM = "force_disarm"  # the autopilot's land detector overruled (on the floor)
     DONE = "done"
     ABORTED = "aborted"
 
