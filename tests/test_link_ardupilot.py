@@ -119,4 +119,5 @@ def test_ardupilot_land_and_force_disarm(copter):
     (land,) = vehicle.commands(SET_MODE)
     assert land.msg.param2 == 9.0  # LAND mode
     (disarm,) = vehicle.commands(ARM)
-    assert disarm.msg.param1 == 0.0 and disarm.msg.param2 == 2989.0
+    # ArduPilot forces a disarm with 21196; 2989 is its force-arm value, not a forced disarm
+    assert disarm.msg.param1 == 0.0 and disarm.msg.param2 == 21196.0

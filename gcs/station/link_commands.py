@@ -23,6 +23,7 @@ ARDUCOPTER_MODE_LAND = 9
 GUID_OPTIONS_THRUST_BIT = 8
 PX4_FORCE_ARM_MAGIC = 21196
 ARDUPILOT_FORCE_ARM_MAGIC = 2989
+FORCE_DISARM_MAGIC = 21196  # ArduPilot and PX4
 
 MAV_RESULT_TEMPORARILY_REJECTED = mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
 MAV_RESULT_IN_PROGRESS = mavlink2.MAV_RESULT_IN_PROGRESS
@@ -101,8 +102,11 @@ class LinkCommands:
         )
 
     def disarm(self, force: bool = False) -> PendingCommand:
+        # ArduPilot's force-disarm value is not its force-arm one (GCS.h:
+        # magic_force_disarm_value); PX4 takes 21196 for both
         return self.command_long(
-            mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, self._force_magic() if force else 0.0)
+            mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
+            (0.0, float(FORCE_DISARM_MAGIC) if force else 0.0),
         )
 
     def _force_magic(self) -> float:
