@@ -130,10 +130,10 @@ impulse_Ns = 0.005
 @pytest.mark.parametrize(
     ("firmware", "variables", "speed"),
     [
-        # the physics held to 60 % of real time, as on a loaded host: station time follows,
-        # and the host keeps the headroom a real-time flight needs (a station stalled in the
-        # catch after a knock is latency the pendulum may not survive)
-        ("ardupilot", ("FLYPEND_ARDUPILOT_SITL", "FLYPEND_ARDUPILOT_DEFAULTS"), 0.6),
+        # ArduCopter in real time: held to 60 % its JSON lockstep changed its frame rate
+        # about 2,000 times a flight (136 in real time) and one take-off crashed
+        ("ardupilot", ("FLYPEND_ARDUPILOT_SITL", "FLYPEND_ARDUPILOT_DEFAULTS"), 1.0),
+        # the physics held to 60 % of real time, as on a loaded host: station time follows
         ("px4", ("FLYPEND_PX4_SITL",), 0.6),
     ],
 )
