@@ -284,11 +284,10 @@ class Supervisor(Failsafes):
         return pos is not None and pos[2] < self.floor_z_m + self.config.landed_height_m
 
     def _should_force_disarm(self, t_s: float, in_phase_s: float) -> bool:
-        fresh = self._vehicle.last_s is not None and t_s - self._vehicle.last_s <= 0.1
         return (
             not self._disarm_forced
             and in_phase_s >= self.config.disarm_delay_s + self.config.force_disarm_after_s
-            and fresh
+            and self._vehicle.age_s(t_s) <= 0.1
             and self._near_floor()
             and self._still.still_for_s(t_s) >= 1.0
         )
