@@ -77,7 +77,8 @@ def _metrics(stderr: str) -> dict:
 
 def _flight_trace(folder: Path) -> str:
     """What a failed CI run leaves to read: the first 6 s off the floor every 0.1 s, the
-    3 s from the knock every 20 ms (x, r, s, commanded tilt and thrust), and sim.log."""
+    3 s from the knock every 20 ms (x, r, s, commanded tilt and thrust), the ends of
+    sim.log and the firmware's log, and the station's timing."""
     import numpy as np
 
     try:
@@ -105,9 +106,9 @@ def _flight_trace(folder: Path) -> str:
     if knock:
         i0 = int(np.searchsorted(t, float(knock.group(1)) - 0.1))
         out += ["after the knock:", header, *rows(range(i0, min(i0 + 310, len(t)), 2))]
-    sim_log = folder / "sim.log"
-    if sim_log.exists():
-        out += ["sim.log:", sim_log.read_text()[-2000:]]
+    for name in ("sim.log", "timing.json", "firmware/arducopter.log", "firmware/px4.log"):
+        if (folder / name).exists():
+            out += [f"{name}:", (folder / name).read_text(errors="replace")[-2000:]]
     return "\n".join(out)
 
 

@@ -26,6 +26,7 @@ from vehicle_sim.hil.ardupilot_json import (
     MAGIC_32,
     ArduPilotJsonPhysics,
     BadPacketError,
+    FrameRateWatch,
     ServoPacket,
     encode_servo_packet,
     encode_state,
@@ -202,6 +203,21 @@ def test_lockstep_one_step_per_frame_repeats_answered_garbage_dropped(server):
     assert srv.counters["bad_packets"] == 4
     assert srv.counters["repeats"] == 1
     assert srv.counters["frames"] == 12
+
+
+def test_a_frame_rate_departure_after_the_start_up_walk_is_counted_and_logged():
+    lines = []
+    watch = FrameRateWatch(lines.append, settle_frames=50)
+    t = 0.0
+    rates = [*range(1200, 1000, -2), *[1000] * 60, 500, *range(501, 1001), *[1000] * 10, 999]
+    for rate in rates:
+        watch.observe(rate, t)
+        t += 1.0 / rate
+    assert watch.settled_hz == 1000
+    assert watch.departures == 2  # the walk back from 500 is not counted again
+    assert watch.min_departure_hz == 500
+    assert lines[0].startswith("sim: the firmware's frame rate left 1000 Hz for 500 Hz at t=")
+    assert len(lines) == 2
 
 
 def test_full_throttle_lifts_the_vehicle_and_releases_the_stand(server):
