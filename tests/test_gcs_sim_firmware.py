@@ -131,15 +131,7 @@ impulse_Ns = 0.005
 @pytest.mark.parametrize(
     ("firmware", "variables", "speed"),
     [
-        # ArduCopter not in the default run: 3 of the last 5 whole-suite runs on a clean
-        # clone lost this flight, while its JSON lockstep changed frame rate 2,071-2,259
-        # times (136 with the test run alone); docs/hitl.md, "Tests"
-        pytest.param(
-            "ardupilot",
-            ("FLYPEND_ARDUPILOT_SITL", "FLYPEND_ARDUPILOT_DEFAULTS"),
-            1.0,
-            marks=pytest.mark.realtime_flight,
-        ),
+        ("ardupilot", ("FLYPEND_ARDUPILOT_SITL", "FLYPEND_ARDUPILOT_DEFAULTS"), 1.0),
         # the physics held to 60 % of real time, as on a loaded host: station time follows
         ("px4", ("FLYPEND_PX4_SITL",), 0.6),
     ],
@@ -177,6 +169,9 @@ def test_the_pendulum_is_balanced_and_knocked_through_real_firmware(
     assert metrics["r_rms_mm"] < 10.0 and metrics["s_rms_mm"] < 10.0
     sim_log = (folder / "sim.log").read_text()
     assert "stand released the pendulum" in sim_log
+    if firmware == "ardupilot":
+        # the lockstep stayed in step: no frame of SITL's was answered twice
+        assert " repeats=0 " in sim_log, sim_log[-2000:]
     # the knock reached the physics through the knock link, and the pendulum felt it
     assert "knock 0.005 Ns along x (pendulum)" in sim_log
     assert "not delivered" not in events

@@ -17,6 +17,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -26,7 +27,6 @@ from vehicle_sim.hil.ardupilot_json import (
     MAGIC_32,
     ArduPilotJsonPhysics,
     BadPacketError,
-    FrameRateWatch,
     ServoPacket,
     encode_servo_packet,
     encode_state,
@@ -189,7 +189,8 @@ def test_lockstep_one_step_per_frame_repeats_answered_garbage_dropped(server):
     try:
         stamps = [sitl.exchange(packet(k))["timestamp"] for k in range(1, 11)]
         np.testing.assert_allclose(np.diff(stamps), 0.001, atol=1e-9)
-        again = sitl.exchange(packet(10))  # SITL's resend after a lost answer
+        time.sleep(0.6)  # SITL resends a frame after 1 s without an answer
+        again = sitl.exchange(packet(10))  # the answer was lost: the same one again
         assert again["timestamp"] == stamps[-1]
         for junk in (b"", b"\xff" * 40, packet(11)[:-1], b"x" * 5000):
             sitl.sock.sendto(junk, sitl.dest)
@@ -205,19 +206,26 @@ def test_lockstep_one_step_per_frame_repeats_answered_garbage_dropped(server):
     assert srv.counters["frames"] == 12
 
 
-def test_a_frame_rate_departure_after_the_start_up_walk_is_counted_and_logged():
-    lines = []
-    watch = FrameRateWatch(lines.append, settle_frames=50)
-    t = 0.0
-    rates = [*range(1200, 1000, -2), *[1000] * 60, 500, *range(501, 1001), *[1000] * 10, 999]
-    for rate in rates:
-        watch.observe(rate, t)
-        t += 1.0 / rate
-    assert watch.settled_hz == 1000
-    assert watch.departures == 2  # the walk back from 500 is not counted again
-    assert watch.min_departure_hz == 500
-    assert lines[0].startswith("sim: the firmware's frame rate left 1000 Hz for 500 Hz at t=")
-    assert len(lines) == 2
+def test_resends_queued_while_the_physics_was_busy_get_one_answer(server):
+    """SITL resends its frame every second while no answer comes, for example while the
+    physics starts. Answering each queued copy would leave the extra answers in SITL's
+    socket, and SITL would apply every state late by one frame per copy from then on."""
+    srv, _, _ = server
+    sitl = ScriptedSitl(srv.address[1])
+    try:
+        for _ in range(11):
+            sitl.sock.sendto(packet(1), sitl.dest)
+        first = json.loads(sitl.sock.recvfrom(4096)[0])
+        second = sitl.exchange(packet(2))
+        assert second["timestamp"] == pytest.approx(first["timestamp"] + 0.001, abs=1e-9)
+        sitl.sock.settimeout(0.3)
+        with pytest.raises(TimeoutError):
+            sitl.sock.recvfrom(4096)
+    finally:
+        sitl.close()
+    assert srv.counters["crossed_resends"] == 10
+    assert srv.counters["repeats"] == 0
+    assert srv.counters["frames"] == 2
 
 
 def test_full_throttle_lifts_the_vehicle_and_releases_the_stand(server):

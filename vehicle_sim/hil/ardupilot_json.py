@@ -99,44 +99,6 @@ def encode_state(state: FirmwareState) -> bytes:
     ).encode()
 
 
-class FrameRateWatch:
-    """Reports the firmware's frame rate leaving the rate it settled on.
-
-    SITL starts at its default rate and walks to SIM_RATE_HZ in the first frames; once a
-    rate has held for `settle_frames`, any other rate is a departure: SITL sets its rate
-    from the time step of the state it applies, so a departure means it applied a state
-    more (or less) than one step after the last one. Each departure is counted; the first
-    `max_lines` are logged with the simulated time."""
-
-    def __init__(self, log: Callable[[str], None], settle_frames: int = 200, max_lines: int = 10):
-        self._log = log
-        self._settle_frames = settle_frames
-        self._max_lines = max_lines
-        self._rate_hz = 0
-        self._held = 0
-        self.settled_hz = 0
-        self.departures = 0
-        self.min_departure_hz = 0
-
-    def observe(self, rate_hz: int, t_s: float) -> None:
-        if rate_hz == self._rate_hz:
-            self._held += 1
-            if not self.settled_hz and self._held >= self._settle_frames:
-                self.settled_hz = rate_hz
-            return
-        if self.settled_hz and self._rate_hz == self.settled_hz:
-            self.departures += 1
-            if not self.min_departure_hz or rate_hz < self.min_departure_hz:
-                self.min_departure_hz = rate_hz
-            if self.departures <= self._max_lines:
-                self._log(
-                    f"sim: the firmware's frame rate left {self.settled_hz} Hz for "
-                    f"{rate_hz} Hz at t={t_s:.3f} s"
-                )
-        self._rate_hz = rate_hz
-        self._held = 1
-
-
 class ArduPilotJsonPhysics:
     """The UDP end of SITL's JSON backend around a `HilPhysics`."""
 
@@ -155,6 +117,7 @@ class ArduPilotJsonPhysics:
         physics_options: dict | None = None,
         max_speed: float | None = 1.0,
         knock_urls: tuple[str, ...] = (),
+        resend_guard_s: float = 0.5,
     ) -> None:
         self.physics_options = physics_options or {}
         self.cap = RealTimeCap(max_speed)
@@ -185,13 +148,15 @@ class ArduPilotJsonPhysics:
         self._last_count: int | None = None
         self._last_reply = b""
         self._last_rx_s: float | None = None
+        self._answered_at_s = -math.inf
+        self.resend_guard_s = resend_guard_s
         self.outcome = "running"
         self.pwm_max_us = 0
-        self._rate = FrameRateWatch(log)
         self.counters = {
             "frames": 0,
             "bad_packets": 0,
             "repeats": 0,
+            "crossed_resends": 0,
             "restarts": 0,
             "skipped_frames": 0,
             "rate_changes": 0,
@@ -209,6 +174,12 @@ class ArduPilotJsonPhysics:
             self.counters["bad_packets"] += 1
             return None
         if self._last_count is not None and packet.frame_count == self._last_count:
+            if time.monotonic() - self._answered_at_s < self.resend_guard_s:
+                # SITL resent the frame while our answer was on its way (it resends after
+                # 1 s without one). A second answer would wait in its socket and make it
+                # apply every state one frame late from then on, one more per copy.
+                self.counters["crossed_resends"] += 1
+                return None
             self.counters["repeats"] += 1
             return self._last_reply
         if self.physics is None:
@@ -234,7 +205,6 @@ class ArduPilotJsonPhysics:
             # SITL walks its frame rate towards SIM_RATE_HZ 1 Hz per frame
             self.counters["rate_changes"] += 1
             physics.set_step(frame_dt_s)
-        self._rate.observe(packet.frame_rate_hz, physics.t_s)
         motors = packet.pwm_us[:4]
         self.pwm_max_us = max(self.pwm_max_us, *motors)
         physics.command(motors)
@@ -290,6 +260,7 @@ class ArduPilotJsonPhysics:
                     self.sock.sendto(reply, addr)
                 except OSError:
                     self.counters["send_errors"] += 1
+                self._answered_at_s = time.monotonic()
         self.outcome = "stopped"
         return self.outcome
 
@@ -306,9 +277,6 @@ class ArduPilotJsonPhysics:
             "knocks": p.knocks_delivered if p else 0,
             **knock_port_counters(self.knock_ports),
             "motor_pwm_max_us": self.pwm_max_us,
-            "frame_rate_hz": self._rate.settled_hz or "unsettled",
-            "frame_rate_departures": self._rate.departures,
-            "frame_rate_min_hz": self._rate.min_departure_hz or "none",
             "mocap_frames": self.mocap.frames_sent if self.mocap else 0,
         }
         return " ".join(f"{k}={v}" for k, v in items.items())
