@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from gcs.core.profiles import parse_latency
 from gcs.eval.montecarlo import draw_flights
 from gcs.eval.progress import parallel_map
 from gcs.eval.sweep_runs import run_job
@@ -126,6 +127,39 @@ def test_small_tune_from_a_bad_start_writes_a_config_no_worse_than_the_start(
     assert tuned.control.pendulum.omega_c_rad_s == pytest.approx(
         result["best"]["values"]["pendulum.omega_c_rad_s"], rel=1e-12
     )
+
+
+def test_the_knock_is_also_flown_at_the_latency_ranges_top_and_the_circle_fast() -> None:
+    desc = VehicleDescription(latency_ms=40.0, latency_range_ms=(20.0, 90.0))
+    jobs = Objective(desc, flights=0, hover_seeds=1).jobs("adrc", FlypendConfig(), 0)
+    by_role = {job.extra["role"]: job.spec for job in jobs}
+    assert set(by_role) == {"hover", "knock", "knock_late", "circle", "circle-fast"}
+    assert by_role["knock"].latency == by_role["hover"].latency
+    assert by_role["knock_late"].scenario == "knock"
+    assert by_role["knock_late"].latency == parse_latency("90")
+    assert by_role["circle-fast"].scenario == "circle-fast"
+
+    def row(role: str, balanced: bool = True, **values: float) -> dict:
+        return {"role": role, "balanced": balanced, **values}
+
+    hover = row("hover", settling_time_s=2.5, x_mae_mm=8, y_mae_mm=8, r_mae_mm=2, s_mae_mm=2)
+    rows = [
+        hover,
+        row("knock", knock_peak_r_mm=50.0),
+        row("knock_late", knock_peak_r_mm=150.0),
+        row("circle", track_rmse_mm=25.0),
+        row("circle-fast", track_rmse_mm=75.0),
+    ]
+    s = score(rows)
+    assert s["knock_term"] == pytest.approx(1.0)  # (0.5 + 1.5) / 2
+    assert s["tracking_term"] == pytest.approx(1.0)  # (0.5 + 1.5) / 2
+    assert s["knock_late_peak_r_mm"] == 150.0 and s["circle_fast_track_rmse_mm"] == 75.0
+    assert s["cost"] == pytest.approx(1.0 + 0.3 + 0.3)
+    # a late knock that falls costs its share of the fixed runs and a fall's term
+    fell = score([*rows[:2], row("knock_late", balanced=False), *rows[3:]])
+    assert fell["fixed_runs_fallen"] == 1
+    assert fell["knock_term"] == pytest.approx((0.5 + 10.0) / 2)
+    assert fell["cost"] == pytest.approx(100.0 / 5 + 1.0 + 0.3 * 5.25 + 0.3)
 
 
 def test_both_controllers_go_into_one_file_flying_the_better(tmp_path: Path) -> None:

@@ -13,8 +13,13 @@ random numbers, so two candidates differ only by their gains):
 - hover error, over `hover_seeds` seeds at the described latency and noise: the mean of
   settling time / 2.5 s, max(X, Y maximal error) / 8 mm, max(r, s) / 2 mm (1 at the
   issue's targets);
-- knock: the `knock` scenario's (0.01 N·s) peak pendulum excursion / 100 mm;
-- tracking: the `circle` scenario's RMSE / 50 mm (knock and circle can be left out).
+- knock: the `knock` scenario's (0.01 N·s) peak pendulum excursion / 100 mm, the mean
+  of two flights: at the described latency (`knock`) and at the top of the latency
+  range (`knock_late`), where the margin runs out first;
+- tracking: the tracking RMSE / 50 mm, the mean of `circle` and `circle-fast` (the same
+  circle at twice the speed, where clipped references show).
+
+Each of the four extra runs can be left out.
 
 A fall costs 100 through its share and counts as 10 in its own term, so Monte Carlo
 success and balancing come first, then hover error, knock margin and tracking.
@@ -51,6 +56,14 @@ from gcs.eval.tune_vehicle import VehicleDescription, actuator_lag_s, flight_dra
 from gcs.station.config import FlypendConfig
 
 TARGETS = {"settling_time_s": 2.5, "xy_mae_mm": 8.0, "rs_mae_mm": 2.0}
+# the extra runs of a candidate: role -> scenario (knock_late flies at the latency range's top)
+EXTRA_SCENARIO = {
+    "knock": "knock",
+    "knock_late": "knock",
+    "circle": "circle",
+    "circle-fast": "circle-fast",
+}
+EXTRAS = tuple(EXTRA_SCENARIO)
 FALL_TERM = 10.0
 
 
@@ -138,16 +151,16 @@ class Objective:
     hover_seeds: int = 2
     seed: int = 0
     duration_s: float | None = 15.0  # hover and Monte Carlo flights; None: the scenario's 30 s
-    extras: tuple[str, ...] = ("knock", "circle")
+    extras: tuple[str, ...] = EXTRAS
 
     def __post_init__(self) -> None:
         if self.flights < 0 or self.hover_seeds < 1:
             raise ValueError("need flights >= 0 and hover_seeds >= 1")
         if self.duration_s is not None and not 3.0 <= self.duration_s <= 600.0:
             raise ValueError(f"hover duration must be in [3, 600] s, got {self.duration_s!r}")
-        unknown = set(self.extras) - {"knock", "circle"}
+        unknown = set(self.extras) - set(EXTRAS)
         if unknown:
-            raise ValueError(f"extra scenarios are knock and circle, not {sorted(unknown)}")
+            raise ValueError(f"extra runs are {', '.join(EXTRAS)}, not {sorted(unknown)}")
 
     def hover(self) -> Scenario:
         scenario = get_scenario("hover")
@@ -157,7 +170,7 @@ class Objective:
 
     def sim_seconds(self) -> float:
         """Simulated seconds one candidate flies (at most: a fall ends a run early)."""
-        extras = sum(get_scenario(name).duration_s for name in self.extras)
+        extras = sum(get_scenario(EXTRA_SCENARIO[name]).duration_s for name in self.extras)
         return (self.hover_seeds + self.flights) * self.hover().duration_s + extras
 
     def verification_jobs(self, controller: str, config: FlypendConfig, seeds: int) -> list[Job]:
@@ -176,8 +189,10 @@ class Objective:
             Job(RunSpec(hover, controller, nominal, s, fixed), {"tag": tag, "role": "hover"})
             for s in range(self.hover_seeds)
         ]
+        late = parse_latency(f"{desc.latency_range_ms[1]:g}")
         for role in self.extras:
-            spec = RunSpec(role, controller, nominal, self.seed, fixed)
+            latency = late if role == "knock_late" else nominal
+            spec = RunSpec(EXTRA_SCENARIO[role], controller, latency, self.seed, fixed)
             out.append(Job(spec, {"tag": tag, "role": role}))
         for draw, drawn in flight_draws(desc, self.flights, self.seed) if self.flights else []:
             options = {
@@ -194,10 +209,8 @@ class Objective:
 
 def score(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """The objective's terms and `cost` from one candidate's rows (see the module doc)."""
-    by = {
-        role: [r for r in rows if r["role"] == role] for role in ("hover", "knock", "circle", "mc")
-    }
-    fixed = by["hover"] + by["knock"] + by["circle"]
+    by = {role: [r for r in rows if r["role"] == role] for role in ("hover", "mc", *EXTRAS)}
+    fixed = by["hover"] + [r for role in EXTRAS for r in by[role]]
     fell = sum(1 for r in fixed if not r["balanced"])
     mc = by["mc"]
     success = sum(1 for r in mc if r["balanced"]) / len(mc) if mc else 1.0
@@ -212,16 +225,20 @@ def score(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
         t = TARGETS
         return (settle / t["settling_time_s"] + xy / t["xy_mae_mm"] + rs / t["rs_mae_mm"]) / 3.0
 
-    def one(rows_: list[dict[str, Any]], key: str, scale: float) -> float:
-        if not rows_:
-            return 0.0
-        r = rows_[0]
-        value = r.get(key)
-        return FALL_TERM if not r["balanced"] or value is None else min(FALL_TERM, value / scale)
+    def mean_term(roles: Sequence[str], key: str, scale: float) -> float:
+        terms = [
+            FALL_TERM if not r["balanced"] or r.get(key) is None else min(FALL_TERM, r[key] / scale)
+            for role in roles
+            for r in by[role]
+        ]
+        return float(np.mean(terms)) if terms else 0.0
+
+    def first(role: str, key: str) -> float | None:
+        return by[role][0].get(key) if by[role] else None
 
     hover = float(np.mean([hover_term(r) for r in by["hover"]])) if by["hover"] else 0.0
-    knock = one(by["knock"], "knock_peak_r_mm", 100.0)
-    tracking = one(by["circle"], "track_rmse_mm", 50.0)
+    knock = mean_term(("knock", "knock_late"), "knock_peak_r_mm", 100.0)
+    tracking = mean_term(("circle", "circle-fast"), "track_rmse_mm", 50.0)
     cost = (
         100.0 * (1.0 - success) + 100.0 * fell / len(fixed) + hover + 0.3 * knock + 0.3 * tracking
     )
@@ -239,8 +256,10 @@ def score(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "knock_term": knock,
         "tracking_term": tracking,
         "hover_worst": worst,
-        "knock_peak_r_mm": by["knock"][0].get("knock_peak_r_mm") if by["knock"] else None,
-        "circle_track_rmse_mm": by["circle"][0].get("track_rmse_mm") if by["circle"] else None,
+        "knock_peak_r_mm": first("knock", "knock_peak_r_mm"),
+        "knock_late_peak_r_mm": first("knock_late", "knock_peak_r_mm"),
+        "circle_track_rmse_mm": first("circle", "track_rmse_mm"),
+        "circle_fast_track_rmse_mm": first("circle-fast", "track_rmse_mm"),
     }
 
 

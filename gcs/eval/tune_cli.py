@@ -31,7 +31,7 @@ from typing import Any, NoReturn
 
 from gcs.core.results import check_results_dir, write_result
 from gcs.eval.executor import add_executor_flag
-from gcs.eval.tune import Objective, meets_targets, tune
+from gcs.eval.tune import EXTRAS, Objective, meets_targets, tune
 from gcs.eval.tune_vehicle import VehicleDescription, load_vehicle
 from gcs.station.config import ConfigError, FlypendConfig, load_config
 
@@ -175,11 +175,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument(
         "--extra-scenarios",
         nargs="*",
-        choices=("knock", "circle"),
-        default=["knock", "circle"],
+        choices=EXTRAS,
+        default=list(EXTRAS),
         metavar="NAME",
-        help="also fly these per candidate: knock (margin), circle (tracking); none: hover "
-        "and Monte Carlo only (default: knock circle)",
+        help="also fly these per candidate: knock, knock_late (the knock at the latency "
+        "range's top), circle, circle-fast; none: hover and Monte Carlo only (default: all)",
     )
     t.add_argument("--seed", type=_count(0), default=0, help="draws and CMA-ES (default 0)")
     t.add_argument("--workers", type=_count(1), default=None, help="processes (default 2)")
@@ -367,8 +367,10 @@ def format_summary(doc: dict[str, Any]) -> str:
         lines.append(
             f"  best: Monte Carlo {100 * s['montecarlo_success_rate']:.1f} %, hover worst "
             f"settling {_fmt(w['settling_time_s'])} s, X/Y {_fmt(w['xy_mae_mm'])} mm, "
-            f"r/s {_fmt(w['rs_mae_mm'])} mm, knock peak r {_fmt(s['knock_peak_r_mm'])} mm, "
-            f"circle RMSE {_fmt(s['circle_track_rmse_mm'])} mm; targets "
+            f"r/s {_fmt(w['rs_mae_mm'])} mm, knock peak r {_fmt(s['knock_peak_r_mm'])} / "
+            f"{_fmt(s['knock_late_peak_r_mm'])} mm (late), circle RMSE "
+            f"{_fmt(s['circle_track_rmse_mm'])} / {_fmt(s['circle_fast_track_rmse_mm'])} mm "
+            "(fast); targets "
             + ("met" if doc["meets_targets_on_search_runs"][r["controller"]] else "not met")
         )
         v = r["verification"]

@@ -38,9 +38,10 @@ class VehicleDescription:
     `attitude_t90_s` None keeps the bundled attitude loop (its 10° step reaches 90 % in
     69 ms). `hover_thrust_norm` None: the simulated vehicle's own (0.60 for every mass,
     the motors being sized for the mass). Latency: `latency_ms` is what the station's
-    compensation starts from (τ̂) and the hover, knock and circle runs fly; the Monte
-    Carlo draws uniformly in `latency_range_ms`. Noise: one mocap sigma per axis; the
-    Monte Carlo draws each in [0.5, 2] × the given one (the bundled distribution).
+    compensation starts from (τ̂) and the hover, knock and circle runs fly; `knock_late`
+    flies at the top of `latency_range_ms`, where the Monte Carlo draws uniformly. Noise:
+    one mocap sigma per axis; the Monte Carlo draws each in [0.5, 2] × the given one (the
+    bundled distribution).
     """
 
     vehicle_mass_kg: float = 0.55
