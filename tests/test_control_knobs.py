@@ -34,12 +34,14 @@ def _with(section: str | None = None, **changes: Any) -> ControllerConfig:
     return dataclasses.replace(DEFAULT, **{section: part})
 
 
-NO_REF_DERIVATIVES = _with("position", pendulum_ref_derivatives=False)
-
-
 @functools.cache
 def _fly(scenario: str, controller: str = "adrc", config: ControllerConfig = DEFAULT):
     return run_scenario(scenario, controller, "paper", 0, config=config).metrics
+
+
+@functools.cache
+def _fly_at(scenario: str, latency: str, config: ControllerConfig):
+    return run_scenario(scenario, "adrc", latency, 0, config=config).metrics
 
 
 # --- the paper's versions of the defaults (docs/control.md, "Why the defaults differ") ---
@@ -100,13 +102,11 @@ def test_the_papers_outer_observer_input_leaves_the_lean_unmodelled():
 
 def test_the_forward_euler_observer_recovers_from_a_knock_more_slowly():
     # The paper's Eq. 15: poles at 1 - ω_o·h instead of exp(-ω_o·h) and no use of the
-    # newest sample, so more phase lag. Flown where its figures were measured: without the
-    # reference derivatives (with them the recovery's slow tail hides the difference) and
-    # at a 45° tilt limit (at 52° the catch is shorter). Knock: x rms 6.0 -> 9.9 mm,
-    # recovery 5.0 -> 5.6 s.
-    at_45 = dataclasses.replace(NO_REF_DERIVATIVES, tilt_limit_deg=45.0)
-    zoh = _fly("knock", config=at_45)
-    euler = _fly("knock", config=dataclasses.replace(at_45, eso_discretisation="euler"))
+    # newest sample, so more phase lag. It shows where latency already eats the phase
+    # margin: knock at 60 ms, x rms 3.4 -> 7.6 mm, recovery 4.8 -> 6.1 s (at the paper's
+    # 40 ms the two recover alike).
+    zoh = _fly_at("knock", "60", DEFAULT)
+    euler = _fly_at("knock", "60", dataclasses.replace(DEFAULT, eso_discretisation="euler"))
     assert zoh["balanced"] and euler["balanced"]
     assert euler["x_rms_mm"] > 1.5 * zoh["x_rms_mm"]
     assert euler["knock_recovery_s"] > zoh["knock_recovery_s"] + 0.4
@@ -116,14 +116,15 @@ def test_the_commanded_tilt_as_observer_input_recovers_from_a_knock_more_slowly(
     # After a knock the tilt command is large and rate-limited and the attitude loop lags
     # it by more than its small-signal 50 ms; fed that command instead of the measured
     # tilt, the pendulum observers take the difference for a disturbance.
-    # Knock: x rms 5.2 -> 9.0 mm, recovery 4.8 -> 7.4 s. Flown without the tilt
+    # Knock at 60 ms: x rms 3.2 -> 8.3 mm, recovery 4.8 -> 6.7 s. Flown without the tilt
     # smoothing, whose extra lag the commanded-tilt observer also has to absorb (with it:
-    # x rms 5.7 -> 7.9 mm). Without the reference derivatives, as above.
-    raw = dataclasses.replace(NO_REF_DERIVATIVES, tilt_smoothing_s=None)
-    measured = _fly("knock", config=raw)
-    commanded = _fly(
+    # x rms 3.4 -> 5.1 mm).
+    raw = dataclasses.replace(DEFAULT, tilt_smoothing_s=None)
+    measured = _fly_at("knock", "60", raw)
+    commanded = _fly_at(
         "knock",
-        config=dataclasses.replace(raw, delay=_with("delay", measured_tilt_input=False).delay),
+        "60",
+        dataclasses.replace(raw, delay=dataclasses.replace(raw.delay, measured_tilt_input=False)),
     )
     assert commanded["balanced"]
     assert commanded["x_rms_mm"] > 1.4 * measured["x_rms_mm"]
@@ -135,9 +136,9 @@ def test_the_commanded_tilt_as_observer_input_recovers_from_a_knock_more_slowly(
 
 def test_pendulum_ref_derivatives_trade_the_knock_for_fast_tracking():
     # Unbounded, dr_d/dt and d²r_d/dt² from the outer law let the middle loop follow r_d
-    # without lag: circle-fast tracking rmse 293 -> 156 mm; but the default knock is
-    # lost at 80 ms of latency (tests/test_control_ref_derivatives.py has the bounded
-    # default).
+    # without lag: circle-fast tracking rmse 176 -> 36 mm; but the default knock is
+    # lost at 30 ms of latency (and at 90-120 ms; tests/test_control_ref_derivatives.py
+    # has the bounded default).
     derivatives = _with(
         "position",
         pendulum_ref_derivatives=True,
@@ -149,8 +150,8 @@ def test_pendulum_ref_derivatives_trade_the_knock_for_fast_tracking():
         _fly("circle-fast", config=derivatives)["track_rmse_mm"]
         < 0.7 * _fly("circle-fast", config=without)["track_rmse_mm"]
     )
-    assert run_scenario("knock", "adrc", "80", 0, config=without).metrics["balanced"]
-    assert not run_scenario("knock", "adrc", "80", 0, config=derivatives).metrics["balanced"]
+    assert run_scenario("knock", "adrc", "30", 0, config=without).metrics["balanced"]
+    assert not run_scenario("knock", "adrc", "30", 0, config=derivatives).metrics["balanced"]
 
 
 def test_the_tilt_rate_limit_is_what_survives_the_default_knock():

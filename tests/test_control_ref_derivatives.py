@@ -97,10 +97,10 @@ def _fly(scenario: str, config: ControllerConfig) -> dict[str, Any]:
 
 
 def test_bounded_derivatives_keep_the_knock_and_track_the_fast_circle_better():
-    # Raw derivatives lose the default knock at 80 ms of latency; bounded, the knock is
+    # Raw derivatives lose the default knock at 100 ms of latency; bounded, the knock is
     # balanced there and circle-fast is flown nearer its radius than without derivatives.
-    assert not run_scenario("knock", "adrc", "80", 0, config=RAW).metrics["balanced"]
-    assert run_scenario("knock", "adrc", "80", 0, config=DEFAULT).metrics["balanced"]
+    assert not run_scenario("knock", "adrc", "100", 0, config=RAW).metrics["balanced"]
+    assert run_scenario("knock", "adrc", "100", 0, config=DEFAULT).metrics["balanced"]
     assert _fly("knock", DEFAULT)["balanced"]
     assert DEFAULT.position.pendulum_ref_derivatives
     bounded = _fly("circle-fast", DEFAULT)

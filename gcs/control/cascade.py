@@ -49,11 +49,16 @@ _MIN_ZETA_SQ_FRACTION = 0.25
 
 
 class PendulumGains:
-    """The adaptive input gains of Eq. 15/17/21 from a measured (r, s)."""
+    """The adaptive input gains of Eq. 15/17/21 from a measured (r, s).
 
-    def __init__(self, length_m: float, gravity_m_s2: float) -> None:
+    `lever_gain` k divides b_x: with lever compensation the outer loop's lean is the
+    middle loop's r + ¾·d·n_x, for which ẍ = g/(ζ·k)·lean (`position_loop`).
+    """
+
+    def __init__(self, length_m: float, gravity_m_s2: float, lever_gain: float = 1.0) -> None:
         self.length_m = length_m
         self.gravity_m_s2 = gravity_m_s2
+        self.lever_gain = lever_gain
         self.update(0.0, 0.0)
 
     def update(self, r_m: float, s_m: float) -> None:
@@ -63,7 +68,7 @@ class PendulumGains:
         g = self.gravity_m_s2
         self.b_r = -0.75 * g * zeta_sq / max(L2 - s_m * s_m, floor)
         self.b_s = -0.75 * g * zeta_sq / max(L2 - r_m * r_m, floor)
-        self.b_x = g / math.sqrt(zeta_sq)
+        self.b_x = g / (math.sqrt(zeta_sq) * self.lever_gain)
 
 
 class CascadeADRC(DeferredDelayFit):
@@ -80,10 +85,12 @@ class CascadeADRC(DeferredDelayFit):
         disc = c.eso_discretisation
         pendulum_pole_1_s2 = 0.75 * c.gravity_m_s2 / c.pendulum_length_m
         stiffness = pendulum_pole_1_s2 if c.pendulum.model_assisted else 0.0
+        lever = c.pivot_offset_m if c.pendulum.lever_compensation else 0.0
+        self._lever_gain = 1.0 + pendulum_pole_1_s2 * lever / c.gravity_m_s2
         self._r = LADRCLoop(c.pendulum, c.delay, disc, pendulum_pole_1_s2, stiffness)
         self._s = LADRCLoop(c.pendulum, c.delay, disc, pendulum_pole_1_s2, stiffness)
-        self._x = OuterAxis(c)
-        self._y = OuterAxis(c)
+        self._x = OuterAxis(c, self._lever_gain)
+        self._y = OuterAxis(c, self._lever_gain)
         self._xh = LADRCLoop(c.no_pendulum_position, c.delay, disc)
         self._yh = LADRCLoop(c.no_pendulum_position, c.delay, disc)
         self._alt = AltitudeLoop(c.altitude, c.delay, disc, c.gravity_m_s2)
@@ -91,9 +98,7 @@ class CascadeADRC(DeferredDelayFit):
         self._middle_gate = RateGate(c.pendulum.rate_hz)
         self._outer_gate = RateGate(c.position.rate_hz)
         self._hover_gate = RateGate(c.no_pendulum_position.rate_hz)
-        self._gains = PendulumGains(c.pendulum_length_m, c.gravity_m_s2)
-        lever = c.pivot_offset_m if c.pendulum.lever_compensation else 0.0
-        self._lever_gain = 1.0 + pendulum_pole_1_s2 * lever / c.gravity_m_s2
+        self._gains = PendulumGains(c.pendulum_length_m, c.gravity_m_s2, self._lever_gain)
         self._requested = c.auto_engage and not c.no_pendulum
         self._balancing = False
         self._yaw_setpoint_rad: float | None = c.yaw_setpoint_rad

@@ -97,9 +97,9 @@ class PositionLoopConfig(LoopBandwidths):
     follows r_d without lag and the two loops' poles stay where each was placed.
     The reference enters the law with its velocity, acceleration, and its jerk and snap
     (finite differences of its acceleration at the outer rate), which complete the flat
-    output's reference (Ḟ_d = v + (4/3)(L/g)·j, F̈_d = a + (4/3)(L/g)·snap) and feed
-    dr_d/dt = j/b_x, d²r_d/dt² = snap/b_x to the middle loop, so a circle's rotating
-    lean is not lagged.
+    output's reference (Ḟ_d = v + (4/3)(L/g)·j, F̈_d = a + (4/3)(L/g)·snap), and the
+    first two derivatives of F̈_d (by the same differences) over b_x feed the middle loop
+    as dr_d/dt and d²r_d/dt², so a circle's rotating lean is not lagged.
     `pendulum_ref_rate_limit_m_s` and `pendulum_ref_acc_limit_m_s2` bound the feedback
     part of those derivatives (None: unbounded). Near hover and on a circle they are a
     few cm/s and cm/s²; a knock makes them ten times larger, and following them asks

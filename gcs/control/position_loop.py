@@ -4,6 +4,14 @@
 flat output x + (4/3)·r by default (`PositionLoopConfig.output`), and the law turns the
 reference's position, velocity, acceleration, jerk and snap into the pendulum reference
 r_d and the derivatives the middle loop follows it with.
+
+With the middle loop's lever compensation the lean this loop is given and asks for is
+the middle loop's y = r + ¾·d·n_x (`PendulumLoopConfig.lever_compensation`), not r.
+The linearised Eq. 4 with ẍ = g·n_x gives ÿ = (3g/4L)·y - ¾·k·ẍ, k = 1 + (3g/4L)·d/g,
+so ẍ + (4/3k)·ÿ = (g/(L·k))·y: the flat output is x + (4/3k)·y and b_x is divided by k
+(`lever_gain`). Taken as r, y is about k times too large (13 % at d = 7 cm), a gain
+error the observer could only absorb slowly: on a fast circle the vehicle flew inside
+the radius.
 """
 
 from __future__ import annotations
@@ -15,11 +23,14 @@ from gcs.control.ladrc import LADRCLoop
 class OuterAxis:
     """One horizontal axis of the outer loop: position (or flat output) -> pendulum ref."""
 
-    def __init__(self, config: ControllerConfig) -> None:
+    def __init__(self, config: ControllerConfig, lever_gain: float = 1.0) -> None:
         self.config = config.position
-        self.length_m = config.pendulum_length_m
-        self.gravity_m_s2 = config.gravity_m_s2
-        self.flat_gain = 4.0 / 3.0 if self.config.output == "flat" else 0.0
+        flat = self.config.output == "flat"
+        self.flat_gain = 4.0 / (3.0 * lever_gain) if flat else 0.0
+        # the flat output's reference carries the steady lean L·a/g of the reference
+        self.lean_gain_s2 = 4.0 / 3.0 * config.pendulum_length_m / config.gravity_m_s2
+        if not flat:
+            self.lean_gain_s2 = 0.0
         self.loop = LADRCLoop(config.position, config.delay, config.eso_discretisation)
         if self.config.observer_input == "pendulum":
             # input (b_x·r) and output (x + 4r/3) come from the same mocap sample: nothing
@@ -34,6 +45,8 @@ class OuterAxis:
         self.t_s = 0.0
         self._acc_prev = None
         self._jerk_prev = None
+        self._target_acc_prev = None
+        self._target_jerk_prev = None
 
     def output(self, pos_m: float, lean_m: float) -> float:
         return pos_m + self.flat_gain * lean_m
@@ -43,6 +56,8 @@ class OuterAxis:
         self.ref_m, self.ref_rate_m_s, self.ref_acc_m_s2, self.t_s = 0.0, 0.0, 0.0, t_s
         self._acc_prev: tuple[float, float] | None = None
         self._jerk_prev: float | None = None
+        self._target_acc_prev: tuple[float, float] | None = None
+        self._target_jerk_prev: float | None = None
 
     def step(
         self,
@@ -61,14 +76,16 @@ class OuterAxis:
         lp.update(t_s, self.output(pos_m, lean_m))
         acc, vel = ref_acc_m_s2, ref_vel_m_s
         jerk, snap = self._reference_jerk(t_s, acc)
-        # the flat output's reference carries the steady lean L·a/g of the reference
-        lean_gain = self.flat_gain * self.length_m / self.gravity_m_s2
+        lean_gain = self.lean_gain_s2
         target = ref_pos_m + lean_gain * acc
         target_rate = vel + lean_gain * jerk
         target_acc = acc + lean_gain * snap
         r_d = lp.control(target, target_rate, b_x, target_acc)
-        # the reference's own part of r_d's derivatives (feed-forward)
-        self.ff_rate_m_s, self.ff_acc_m_s2 = jerk / b_x, snap / b_x
+        # the reference's own part of r_d's derivatives (feed-forward): those of
+        # target_acc/b_x, whose lean part (a circle's: -λΩ² of it) the reference's own
+        # jerk and snap leave out
+        target_jerk, target_snap = self._target_jerk(t_s, target_acc)
+        self.ff_rate_m_s, self.ff_acc_m_s2 = target_jerk / b_x, target_snap / b_x
         self.fb_rate_m_s, self.fb_acc_m_s2 = 0.0, 0.0
         if cfg.pendulum_ref_derivatives:
             _, rate, f = lp.state
@@ -83,20 +100,40 @@ class OuterAxis:
 
     def _reference_jerk(self, t_s: float, acc: float) -> tuple[float, float]:
         """Jerk and snap of the reference by finite differences at the outer rate."""
-        jerk, snap = 0.0, 0.0
-        if self._acc_prev is not None and t_s > self._acc_prev[0]:
-            dt = t_s - self._acc_prev[0]
-            jerk = (acc - self._acc_prev[1]) / dt
-            if self._jerk_prev is not None:
-                snap = (jerk - self._jerk_prev) / dt
-            self._jerk_prev = jerk
-        self._acc_prev = (t_s, acc)
+        jerk, snap, self._acc_prev, self._jerk_prev = _differences(
+            t_s, acc, self._acc_prev, self._jerk_prev
+        )
+        return jerk, snap
+
+    def _target_jerk(self, t_s: float, target_acc: float) -> tuple[float, float]:
+        """The first two derivatives of the flat output's reference acceleration."""
+        jerk, snap, self._target_acc_prev, self._target_jerk_prev = _differences(
+            t_s, target_acc, self._target_acc_prev, self._target_jerk_prev
+        )
         return jerk, snap
 
     def reference_at(self, t_s: float) -> tuple[float, float, float]:
         """(r_d, dr_d/dt, d²r_d/dt²) for the middle loop at `t_s` (first-order hold)."""
         dt = t_s - self.t_s
         return self.ref_m + self.ref_rate_m_s * dt, self.ref_rate_m_s, self.ref_acc_m_s2
+
+
+def _differences(
+    t_s: float,
+    value: float,
+    prev: tuple[float, float] | None,
+    prev_rate: float | None,
+) -> tuple[float, float, tuple[float, float], float | None]:
+    """(rate, rate's rate, new prev, new prev_rate) of a sampled signal by finite
+    differences; zero until there are samples to difference."""
+    rate, rate2 = 0.0, 0.0
+    if prev is not None and t_s > prev[0]:
+        dt = t_s - prev[0]
+        rate = (value - prev[1]) / dt
+        if prev_rate is not None:
+            rate2 = (rate - prev_rate) / dt
+        prev_rate = rate
+    return rate, rate2, (t_s, value), prev_rate
 
 
 def _clip(value: float, limit: float | None) -> float:
