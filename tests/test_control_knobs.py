@@ -134,11 +134,11 @@ def test_the_commanded_tilt_as_observer_input_recovers_from_a_knock_more_slowly(
 # --- tuning trade-offs -----------------------------------------------------------------
 
 
-def test_pendulum_ref_derivatives_trade_the_knock_for_fast_tracking():
-    # Unbounded, dr_d/dt and d²r_d/dt² from the outer law let the middle loop follow r_d
-    # without lag: circle-fast tracking rmse 176 -> 36 mm; but the default knock is
-    # lost at 30 ms of latency (and at 90-120 ms; tests/test_control_ref_derivatives.py
-    # has the bounded default).
+def test_unbounded_pendulum_ref_derivatives_lose_the_knock_and_the_fast_circle():
+    # Unbounded, dr_d/dt and d²r_d/dt² from the outer law carry the observers' transients
+    # into the middle loop: circle-fast runs away (709 mm, against 161 mm without the
+    # derivatives and 80 mm bounded), and the default knock is lost at 30 ms of latency
+    # (and at 90-120 ms; tests/test_control_ref_derivatives.py has the bounded default).
     derivatives = _with(
         "position",
         pendulum_ref_derivatives=True,
@@ -146,10 +146,9 @@ def test_pendulum_ref_derivatives_trade_the_knock_for_fast_tracking():
         pendulum_ref_acc_limit_m_s2=None,
     )
     without = _with("position", pendulum_ref_derivatives=False)
-    assert (
-        _fly("circle-fast", config=derivatives)["track_rmse_mm"]
-        < 0.7 * _fly("circle-fast", config=without)["track_rmse_mm"]
-    )
+    unbounded = _fly("circle-fast", config=derivatives)["track_rmse_mm"]
+    assert unbounded > 2.0 * _fly("circle-fast", config=without)["track_rmse_mm"]
+    assert unbounded > 2.0 * _fly("circle-fast")["track_rmse_mm"]
     assert run_scenario("knock", "adrc", "30", 0, config=without).metrics["balanced"]
     assert not run_scenario("knock", "adrc", "30", 0, config=derivatives).metrics["balanced"]
 

@@ -28,9 +28,12 @@ def test_smooth_step_has_bounded_continuous_derivatives():
     ref = SmoothStep([0, 0, 0.8], [1.0, 0, 0.8], 5.0, 4.0)
     P, V, A = _check_derivatives(ref, 0.0, 12.0)
     assert P[0].tolist() == [0, 0, 0.8] and P[-1] == pytest.approx([1.0, 0, 0.8])
-    assert V[:, 0].max() == pytest.approx(2.1875 / 4.0, rel=1e-3)
-    assert np.abs(A[:, 0]).max() == pytest.approx(7.5132 / 16.0, rel=1e-3)
+    assert V[:, 0].max() == pytest.approx(2.4609 / 4.0, rel=1e-3)
+    assert np.abs(A[:, 0]).max() == pytest.approx(9.372 / 16.0, rel=1e-3)
     assert np.abs(np.diff(A[:, 0])).max() < 0.01  # no acceleration jumps
+    # nor snap jumps (a septic blend's snap jumps by 840·|Δ|/T⁴ = 3.3 m/s⁴ at each end)
+    snap = np.gradient(np.gradient(A[:, 0], 1e-3), 1e-3)
+    assert np.abs(np.diff(snap[2:-2])).max() < 0.05
 
 
 def test_circle_spins_up_smoothly_then_runs_at_its_radius_and_period():

@@ -41,10 +41,11 @@ def test_step_moves_to_one_metre_at_five_seconds(name):
     ref = scenario.reference
     np.testing.assert_allclose(ref.sample(4.99).pos_m, HOVER)
     np.testing.assert_allclose(ref.sample(scenario.duration_s).pos_m, [1.0, 0.0, 0.8])
-    # smooth: velocity and acceleration stay bounded and continuous at the start
+    # smooth: velocity and acceleration stay bounded and continuous at the start (the
+    # 3 s nonic move's peak acceleration is 9.372 / 3² = 1.04 m/s², i.e. 1.04e-3 per ms)
     times = np.arange(0.0, 15.0, 0.001)
     vel = np.array([ref.sample(t).vel_m_s[0] for t in times])
-    assert vel.max() < 1.0 and np.max(np.abs(np.diff(vel))) < 1e-3
+    assert vel.max() < 1.0 and np.max(np.abs(np.diff(vel))) < 1.1e-3
 
 
 @pytest.mark.parametrize("name", ["knock", "paper"])

@@ -14,22 +14,24 @@ from gcs.core.types import RefSample
 
 
 def smooth_blend(tau: float) -> tuple[float, float, float]:
-    """Septic blend s(τ) = 35τ⁴ - 84τ⁵ + 70τ⁶ - 20τ⁷ on [0, 1] and its first two derivatives.
+    """Nonic blend s(τ) = 126τ⁵ - 420τ⁶ + 540τ⁷ - 315τ⁸ + 70τ⁹ on [0, 1] and its first two
+    derivatives.
 
-    Velocity, acceleration and jerk are zero at both ends, so the jerk is continuous too
-    (the controller's feed-forward differentiates the reference acceleration).
+    Velocity, acceleration, jerk and snap are zero at both ends, so the snap is continuous
+    too: the outer loop's flat-output reference carries (4/3)(L/g)·snap in its
+    acceleration, which is the lean it asks for, and a snap that jumps made that lean
+    jump at both ends of a move.
     """
     if tau <= 0.0:
         return 0.0, 0.0, 0.0
     if tau >= 1.0:
         return 1.0, 0.0, 0.0
     t2 = tau * tau
-    t3 = t2 * tau
     one = 1.0 - tau
     return (
-        t2 * t2 * (35.0 - 84.0 * tau + 70.0 * t2 - 20.0 * t3),
-        140.0 * t3 * one**3,
-        420.0 * t2 * one**2 * (1.0 - 2.0 * tau),
+        t2 * t2 * tau * (126.0 - 420.0 * tau + 540.0 * t2 - 315.0 * t2 * tau + 70.0 * t2 * t2),
+        630.0 * (tau * one) ** 4,
+        2520.0 * t2 * tau * one**3 * (1.0 - 2.0 * tau),
     )
 
 
@@ -53,8 +55,8 @@ class Hover:
 class SmoothStep:
     """Smooth move from `start` to `end` beginning at `t0_s`, lasting `duration_s`.
 
-    Septic blend (`smooth_blend`): peak speed 2.1875·|Δ|/T, peak acceleration
-    7.51·|Δ|/T², jerk continuous.
+    Nonic blend (`smooth_blend`): peak speed 2.4609·|Δ|/T, peak acceleration
+    9.372·|Δ|/T², snap continuous.
     """
 
     def __init__(
@@ -83,7 +85,7 @@ class Circle:
 
     Before t0 it holds the centre. During the spin-up (`spin_up_s`, default one period)
     the radius and the angular rate both grow from zero with `smooth_blend`, so position
-    and its first three derivatives are continuous; afterwards it is the plain circle at
+    and its first four derivatives are continuous; afterwards it is the plain circle at
     angular rate 2π/period.
     """
 
@@ -117,8 +119,13 @@ class Circle:
         s, ds, dds = smooth_blend(tau)
         rho, d_rho, dd_rho = self.radius_m * s, self.radius_m * ds / T, self.radius_m * dds / T**2
         if tau < 1.0:
-            # phase = ω ∫ s dt = ω T (7τ⁵ - 14τ⁶ + 10τ⁷ - 2.5τ⁸)
-            phase = omega * T * tau**5 * (7.0 - 14.0 * tau + 10.0 * tau**2 - 2.5 * tau**3)
+            # phase = ω ∫ s dt = ω T (21τ⁶ - 60τ⁷ + 67.5τ⁸ - 35τ⁹ + 7τ¹⁰)
+            phase = (
+                omega
+                * T
+                * tau**6
+                * (21.0 - 60.0 * tau + 67.5 * tau**2 - 35.0 * tau**3 + 7.0 * tau**4)
+            )
         else:
             phase = omega * (0.5 * T + (elapsed - T))
         d_phase, dd_phase = omega * s, omega * ds / T
