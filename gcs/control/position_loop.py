@@ -10,8 +10,8 @@ the middle loop's y = r + ¾·d·n_x (`PendulumLoopConfig.lever_compensation`), 
 The linearised Eq. 4 with ẍ = g·n_x gives ÿ = (3g/4L)·y - ¾·k·ẍ, k = 1 + (3g/4L)·d/g,
 so ẍ + (4/3k)·ÿ = (g/(L·k))·y: the flat output is x + (4/3k)·y and b_x is divided by k
 (`lever_gain`). Taken as r, y is about k times too large (13 % at d = 7 cm), a gain
-error the observer could only absorb slowly: on a fast circle the vehicle flew inside
-the radius.
+error the observer absorbs only slowly: on a fast circle the vehicle flies inside the
+radius.
 """
 
 from __future__ import annotations

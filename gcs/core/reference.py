@@ -19,8 +19,8 @@ def smooth_blend(tau: float) -> tuple[float, float, float]:
 
     Velocity, acceleration, jerk and snap are zero at both ends, so the snap is continuous
     too: the outer loop's flat-output reference carries (4/3)(L/g)·snap in its
-    acceleration, which is the lean it asks for, and a snap that jumps made that lean
-    jump at both ends of a move.
+    acceleration, which is the lean it asks for, and a snap that jumps would make that
+    lean jump at both ends of a move.
     """
     if tau <= 0.0:
         return 0.0, 0.0, 0.0
