@@ -28,9 +28,8 @@ class OuterAxis:
         flat = self.config.output == "flat"
         self.flat_gain = 4.0 / (3.0 * lever_gain) if flat else 0.0
         # the flat output's reference carries the steady lean L·a/g of the reference
-        self.lean_gain_s2 = 4.0 / 3.0 * config.pendulum_length_m / config.gravity_m_s2
-        if not flat:
-            self.lean_gain_s2 = 0.0
+        lean = 4.0 / 3.0 * config.pendulum_length_m / config.gravity_m_s2
+        self.lean_gain_s2 = lean if flat else 0.0
         self.loop = LADRCLoop(config.position, config.delay, config.eso_discretisation)
         if self.config.observer_input == "pendulum":
             # input (b_x·r) and output (x + 4r/3) come from the same mocap sample: nothing
@@ -43,10 +42,9 @@ class OuterAxis:
         self.ff_rate_m_s = self.ff_acc_m_s2 = 0.0
         self.fb_rate_m_s = self.fb_acc_m_s2 = 0.0
         self.t_s = 0.0
-        self._acc_prev = None
-        self._jerk_prev = None
-        self._target_acc_prev = None
-        self._target_jerk_prev = None
+        # jerk and snap of the reference, and the derivatives of the target acceleration
+        self._reference_jerk = _Differences()
+        self._target_jerk = _Differences()
 
     def output(self, pos_m: float, lean_m: float) -> float:
         return pos_m + self.flat_gain * lean_m
@@ -54,10 +52,8 @@ class OuterAxis:
     def reset(self, t_s: float, pos_m: float, vel_m_s: float, lean_m: float) -> None:
         self.loop.reset(t_s, self.output(pos_m, lean_m), vel_m_s)
         self.ref_m, self.ref_rate_m_s, self.ref_acc_m_s2, self.t_s = 0.0, 0.0, 0.0, t_s
-        self._acc_prev: tuple[float, float] | None = None
-        self._jerk_prev: float | None = None
-        self._target_acc_prev: tuple[float, float] | None = None
-        self._target_jerk_prev: float | None = None
+        self._reference_jerk = _Differences()
+        self._target_jerk = _Differences()
 
     def step(
         self,
@@ -98,42 +94,31 @@ class OuterAxis:
         self.t_s = t_s
         return r_d
 
-    def _reference_jerk(self, t_s: float, acc: float) -> tuple[float, float]:
-        """Jerk and snap of the reference by finite differences at the outer rate."""
-        jerk, snap, self._acc_prev, self._jerk_prev = _differences(
-            t_s, acc, self._acc_prev, self._jerk_prev
-        )
-        return jerk, snap
-
-    def _target_jerk(self, t_s: float, target_acc: float) -> tuple[float, float]:
-        """The first two derivatives of the flat output's reference acceleration."""
-        jerk, snap, self._target_acc_prev, self._target_jerk_prev = _differences(
-            t_s, target_acc, self._target_acc_prev, self._target_jerk_prev
-        )
-        return jerk, snap
-
     def reference_at(self, t_s: float) -> tuple[float, float, float]:
         """(r_d, dr_d/dt, d²r_d/dt²) for the middle loop at `t_s` (first-order hold)."""
         dt = t_s - self.t_s
         return self.ref_m + self.ref_rate_m_s * dt, self.ref_rate_m_s, self.ref_acc_m_s2
 
 
-def _differences(
-    t_s: float,
-    value: float,
-    prev: tuple[float, float] | None,
-    prev_rate: float | None,
-) -> tuple[float, float, tuple[float, float], float | None]:
-    """(rate, rate's rate, new prev, new prev_rate) of a sampled signal by finite
-    differences; zero until there are samples to difference."""
-    rate, rate2 = 0.0, 0.0
-    if prev is not None and t_s > prev[0]:
-        dt = t_s - prev[0]
-        rate = (value - prev[1]) / dt
-        if prev_rate is not None:
-            rate2 = (rate - prev_rate) / dt
-        prev_rate = rate
-    return rate, rate2, (t_s, value), prev_rate
+class _Differences:
+    """First and second derivative of a sampled signal by finite differences (zero until
+    there are samples to difference)."""
+
+    def __init__(self) -> None:
+        self._last: tuple[float, float] | None = None
+        self._last_rate: float | None = None
+
+    def __call__(self, t_s: float, value: float) -> tuple[float, float]:
+        rate, rate2 = 0.0, 0.0
+        last = self._last
+        if last is not None and t_s > last[0]:
+            dt = t_s - last[0]
+            rate = (value - last[1]) / dt
+            if self._last_rate is not None:
+                rate2 = (rate - self._last_rate) / dt
+            self._last_rate = rate
+        self._last = (t_s, value)
+        return rate, rate2
 
 
 def _clip(value: float, limit: float | None) -> float:
