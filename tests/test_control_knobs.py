@@ -35,13 +35,13 @@ def _with(section: str | None = None, **changes: Any) -> ControllerConfig:
 
 
 @functools.cache
-def _fly(scenario: str, controller: str = "adrc", config: ControllerConfig = DEFAULT):
-    return run_scenario(scenario, controller, "paper", 0, config=config).metrics
-
-
-@functools.cache
-def _fly_at(scenario: str, latency: str, config: ControllerConfig):
-    return run_scenario(scenario, "adrc", latency, 0, config=config).metrics
+def _fly(
+    scenario: str,
+    controller: str = "adrc",
+    config: ControllerConfig = DEFAULT,
+    latency: str = "paper",
+):
+    return run_scenario(scenario, controller, latency, 0, config=config).metrics
 
 
 # --- the paper's versions of the defaults (docs/control.md, "Why the defaults differ") ---
@@ -105,8 +105,10 @@ def test_the_forward_euler_observer_recovers_from_a_knock_more_slowly():
     # newest sample, so more phase lag. It shows where latency already eats the phase
     # margin: knock at 60 ms, x rms 3.4 -> 7.6 mm, recovery 4.8 -> 6.1 s (at the paper's
     # 40 ms the two recover alike).
-    zoh = _fly_at("knock", "60", DEFAULT)
-    euler = _fly_at("knock", "60", dataclasses.replace(DEFAULT, eso_discretisation="euler"))
+    zoh = _fly("knock", latency="60")
+    euler = _fly(
+        "knock", config=dataclasses.replace(DEFAULT, eso_discretisation="euler"), latency="60"
+    )
     assert zoh["balanced"] and euler["balanced"]
     assert euler["x_rms_mm"] > 1.5 * zoh["x_rms_mm"]
     assert euler["knock_recovery_s"] > zoh["knock_recovery_s"] + 0.4
@@ -120,11 +122,13 @@ def test_the_commanded_tilt_as_observer_input_recovers_from_a_knock_more_slowly(
     # smoothing, whose extra lag the commanded-tilt observer also has to absorb (with it:
     # x rms 3.4 -> 5.1 mm).
     raw = dataclasses.replace(DEFAULT, tilt_smoothing_s=None)
-    measured = _fly_at("knock", "60", raw)
-    commanded = _fly_at(
+    measured = _fly("knock", config=raw, latency="60")
+    commanded = _fly(
         "knock",
-        "60",
-        dataclasses.replace(raw, delay=dataclasses.replace(raw.delay, measured_tilt_input=False)),
+        config=dataclasses.replace(
+            raw, delay=dataclasses.replace(raw.delay, measured_tilt_input=False)
+        ),
+        latency="60",
     )
     assert commanded["balanced"]
     assert commanded["x_rms_mm"] > 1.4 * measured["x_rms_mm"]
