@@ -1,10 +1,13 @@
-"""The fused predictor of the command path against the list-based model it replaces."""
+"""The fused predictor of the command path against the list-based model it replaces, and
+the law acting on its prediction."""
 
 import math
 import random
 
 import pytest
 
+from gcs.control.config import DelayCompensationConfig, PendulumLoopConfig
+from gcs.control.ladrc import LADRCLoop
 from gcs.control.predictor import InputHistory, predict, propagate
 
 
@@ -71,3 +74,39 @@ def test_predict_over_an_empty_interval_returns_the_state():
     hist.record(0.5, 2.0)
     assert predict(hist, 1.0, 1.0, 0.3, -0.2, 1.0, 18.0, 0.5, 0.03) == (0.3, -0.2)
     assert predict(hist, 1.0, 0.9, 0.3, -0.2, 1.0, 0.0) == (0.3, -0.2)
+
+
+def test_the_law_cancels_the_stiffness_where_the_prediction_ends():
+    # A pendulum channel ÿ = a·y + w with its input 100 ms late and an exact observer:
+    # acting on the predicted state with the disturbance a·y of that state, the law
+    # places the predicted state's poles at ω_c exactly, so y follows the critically
+    # damped response from where the prediction starts. Cancelling a·y at the measured
+    # y instead leaves a·(y_predicted - y) in the loop: 1.9 mm off this response, 10
+    # times the 0.2 mm of the exact law (from y0 = 20 mm).
+    a, b, h, y0 = 18.86, -8.35, 0.1, 0.02
+    cfg = PendulumLoopConfig()
+    delay = DelayCompensationConfig(
+        latency_s=h, actuator_lag_s=0.0, attitude_time_constant_s=0.0, estimate_horizon=False
+    )
+    loop = LADRCLoop(cfg, delay, "zoh", a, a)
+    loop.reset(0.0, y0, 0.0, a * y0)
+    dt, w_c, k = cfg.period_s, cfg.omega_c_rad_s, math.sqrt(a)
+    in_flight = [0.0] * round(h / dt)
+    y, v = y0, 0.0
+    y_h, v_h = y0 * math.cosh(k * h), y0 * k * math.sinh(k * h)  # where the prediction starts
+    worst = 0.0
+    for step in range(300):
+        t = step * dt
+        loop.update(t, y)
+        u = loop.control(0.0, 0.0, b)
+        loop.apply(t, b * u)
+        in_flight.append(b * u)
+        w = in_flight.pop(0)
+        e = y + w / a
+        ch, sh = math.cosh(k * dt), math.sinh(k * dt)
+        y, v = -w / a + e * ch + v * sh / k, e * k * sh + v * ch
+        s = t + dt - h
+        if s > 0.0:
+            ideal = (y_h + (v_h + w_c * y_h) * s) * math.exp(-w_c * s)
+            worst = max(worst, abs(y - ideal))
+    assert worst < 0.5e-3

@@ -84,7 +84,9 @@ class LADRCLoop:
     def update(
         self, t_s: float, y: float, w_measured: float | None = None
     ) -> tuple[float, float, float]:
-        """Feed a measurement taken at `t_s`; returns the state the law acts on.
+        """Feed a measurement taken at `t_s`; returns the state the law acts on: with the
+        "model" predictor, (y, ẏ) run forward over the horizon and the total disturbance
+        there (its stiffness term a·y at the predicted y).
 
         `w_measured` (method "model" only): the input acceleration measured together
         with y (the pendulum loops: b times the vehicle's *measured* tilt). The observer
@@ -118,6 +120,7 @@ class LADRCLoop:
         self._t_last_s = t_s
         z1, z2, z3 = self.eso.state
         if self.method == "model" and self.horizon_s > 0.0:
+            z1_now = z1
             z1, z2 = predict(
                 self.history,
                 t_s - self.horizon_s,
@@ -129,6 +132,9 @@ class LADRCLoop:
                 mismatch,
                 self.attitude_tau_s,
             )
+            # The law cancels the disturbance the command will meet: its stiffness part
+            # a·z1 where the prediction ends, not where the measurement was.
+            z3 += self.linear_gain_1_s2 * (z1 - z1_now)
         self.state = (z1, z2, z3)
         return self.state
 
