@@ -7,10 +7,22 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
 from gcs.core.types import RefSample
+
+
+def _blend(tau):
+    t2 = tau * tau
+    one = 1.0 - tau
+    return (
+        t2 * t2 * tau * (126.0 - 420.0 * tau + 540.0 * t2 - 315.0 * t2 * tau + 70.0 * t2 * t2),
+        630.0 * (tau * one) ** 4,
+        2520.0 * t2 * tau * one**3 * (1.0 - 2.0 * tau),
+    )
 
 
 def smooth_blend(tau: float) -> tuple[float, float, float]:
@@ -26,13 +38,21 @@ def smooth_blend(tau: float) -> tuple[float, float, float]:
         return 0.0, 0.0, 0.0
     if tau >= 1.0:
         return 1.0, 0.0, 0.0
-    t2 = tau * tau
-    one = 1.0 - tau
-    return (
-        t2 * t2 * tau * (126.0 - 420.0 * tau + 540.0 * t2 - 315.0 * t2 * tau + 70.0 * t2 * t2),
-        630.0 * (tau * one) ** 4,
-        2520.0 * t2 * tau * one**3 * (1.0 - 2.0 * tau),
-    )
+    return _blend(tau)
+
+
+def smooth_blends(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`smooth_blend` element-wise."""
+    return _blend(np.clip(tau, 0.0, 1.0))
+
+
+def _spin_up_phase(tau):
+    # ω ∫ s dt over the spin-up, divided by ω T: 21τ⁶ - 60τ⁷ + 67.5τ⁸ - 35τ⁹ + 7τ¹⁰
+    return tau**6 * (21.0 - 60.0 * tau + 67.5 * tau**2 - 35.0 * tau**3 + 7.0 * tau**4)
+
+
+# positions, velocities and accelerations at N instants, each (N, 3)
+Samples = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 def _vec3(v: Sequence[float] | np.ndarray) -> np.ndarray:
@@ -50,6 +70,10 @@ class Hover:
 
     def sample(self, t_s: float) -> RefSample:
         return RefSample(self.pos_m.copy(), np.zeros(3), np.zeros(3))
+
+    def samples(self, t_s: np.ndarray) -> Samples:
+        n = len(t_s)
+        return np.tile(self.pos_m, (n, 1)), np.zeros((n, 3)), np.zeros((n, 3))
 
 
 class SmoothStep:
@@ -78,6 +102,16 @@ class SmoothStep:
         delta = self.end_m - self.start_m
         T = self.duration_s
         return RefSample(self.start_m + s * delta, ds / T * delta, dds / (T * T) * delta)
+
+    def samples(self, t_s: np.ndarray) -> Samples:
+        s, ds, dds = smooth_blends((np.asarray(t_s) - self.t0_s) / self.duration_s)
+        delta = self.end_m - self.start_m
+        T = self.duration_s
+        return (
+            self.start_m + s[:, None] * delta,
+            (ds / T)[:, None] * delta,
+            (dds / (T * T))[:, None] * delta,
+        )
 
 
 class Circle:
@@ -118,16 +152,8 @@ class Circle:
         tau = elapsed / T
         s, ds, dds = smooth_blend(tau)
         rho, d_rho, dd_rho = self.radius_m * s, self.radius_m * ds / T, self.radius_m * dds / T**2
-        if tau < 1.0:
-            # phase = ω ∫ s dt = ω T (21τ⁶ - 60τ⁷ + 67.5τ⁸ - 35τ⁹ + 7τ¹⁰)
-            phase = (
-                omega
-                * T
-                * tau**6
-                * (21.0 - 60.0 * tau + 67.5 * tau**2 - 35.0 * tau**3 + 7.0 * tau**4)
-            )
-        else:
-            phase = omega * (0.5 * T + (elapsed - T))
+        spin_up = tau < 1.0
+        phase = omega * T * _spin_up_phase(tau) if spin_up else omega * (0.5 * T + (elapsed - T))
         d_phase, dd_phase = omega * s, omega * ds / T
         c, sn = math.cos(phase), math.sin(phase)
         radial = np.array([c, sn, 0.0])
@@ -138,3 +164,117 @@ class Circle:
         acc_tangent = 2.0 * d_rho * d_phase + rho * dd_phase
         acc = acc_radial * radial + acc_tangent * tangent
         return RefSample(pos, vel, acc)
+
+    def samples(self, t_s: np.ndarray) -> Samples:
+        omega = 2.0 * math.pi / self.period_s
+        T = self.spin_up_s
+        elapsed = np.maximum(np.asarray(t_s) - self.t0_s, 0.0)
+        tau = elapsed / T
+        s, ds, dds = smooth_blends(tau)
+        rho, d_rho, dd_rho = self.radius_m * s, self.radius_m * ds / T, self.radius_m * dds / T**2
+        phase = np.where(
+            tau < 1.0,
+            omega * T * _spin_up_phase(np.minimum(tau, 1.0)),
+            omega * (0.5 * T + (elapsed - T)),
+        )
+        d_phase, dd_phase = omega * s, omega * ds / T
+        c, sn = np.cos(phase), np.sin(phase)
+        zero = np.zeros_like(c)
+        radial = np.stack([c, sn, zero], axis=1)
+        tangent = np.stack([-sn, c, zero], axis=1)
+        acc_radial = dd_rho - rho * d_phase**2
+        acc_tangent = 2.0 * d_rho * d_phase + rho * dd_phase
+        return (
+            self.center_m + rho[:, None] * radial,
+            d_rho[:, None] * radial + (rho * d_phase)[:, None] * tangent,
+            acc_radial[:, None] * radial + acc_tangent[:, None] * tangent,
+        )
+
+
+def _exponential_rule(panels: int = 32, points: int = 3, u_max: float = 20.0):
+    """Nodes u and weights for ∫₀^∞ e^(-u) f(u) du: Gauss–Legendre on equal panels of
+    [0, u_max] (e^-20 of the kernel is left out). Panels, unlike one Gauss–Laguerre rule
+    over the half-line, keep the error local where a move's blend has a kink in its fifth
+    derivative: F - λ·F̈ = x holds to 1e-9 m on a steady circle and to 1 µm at the ends
+    of a 1.5 s move."""
+    x, w = np.polynomial.legendre.leggauss(points)
+    half = 0.5 * u_max / panels
+    centres = half * (2.0 * np.arange(panels) + 1.0)
+    u = (centres[:, None] + half * x[None, :]).ravel()
+    return u, np.tile(half * w, panels) * np.exp(-u)
+
+
+_KERNEL_U, _KERNEL_W = _exponential_rule()
+
+
+@dataclass(frozen=True)
+class FlatTarget:
+    """The flat output's reference F at one instant and its first four derivatives,
+    each a (3,) array in W (m, m/s, m/s², m/s³, m/s⁴)."""
+
+    pos_m: np.ndarray
+    vel_m_s: np.ndarray
+    acc_m_s2: np.ndarray
+    jerk_m_s3: np.ndarray
+    snap_m_s4: np.ndarray
+
+    def axis(self, k: int) -> tuple[float, float, float, float, float]:
+        """F and its four derivatives along axis k (0 = X, 1 = Y, 2 = Z) as floats."""
+        return (
+            float(self.pos_m[k]),
+            float(self.vel_m_s[k]),
+            float(self.acc_m_s2[k]),
+            float(self.jerk_m_s3[k]),
+            float(self.snap_m_s4[k]),
+        )
+
+
+def flat_target(reference: Previewable, t_s: float, lean_gain_s2: float) -> FlatTarget:
+    """The reference F(t) of a flat output with F - λ·F̈ = x: the stable inversion of
+    the reference x(t) over its known past and future.
+
+    The outer loop's flat output obeys F̈ = b·(lean) and the vehicle sits at F - λ·F̈
+    (λ = `lean_gain_s2`, (4/3)·L/g). 1/(1 - λs²) has the poles ±1/σ, σ = √λ: its only
+    bounded solution is the two-sided convolution F = x * exp(-|τ|/σ)/(2σ), which needs
+    the reference about 4σ (1 s) ahead. The same kernel gives Ḟ and F̈ from the
+    reference's velocity and acceleration, and F - λ·F̈ = x gives the rest exactly:
+    F⁽³⁾ = (Ḟ - ẋ)/λ, F⁽⁴⁾ = (F̈ - ẍ)/λ. With F tracked, the vehicle follows x without
+    the lag and shrinkage of a truncated series x + λẍ + …: on a circle at rate Ω that
+    series is 1 - λΩ² against the exact 1/(1 + λΩ²).
+    """
+    lam = float(lean_gain_s2)
+    if not lam > 0.0:
+        raise ValueError(f"lean_gain_s2 must be positive, got {lean_gain_s2!r}")
+    sigma = math.sqrt(lam)
+    offsets = sigma * _KERNEL_U
+    times = np.concatenate(([t_s], t_s + offsets, t_s - offsets))
+    pos, vel, acc = reference.samples(times)
+    w = 0.5 * _KERNEL_W
+    n = len(w)
+
+    def smooth(values: np.ndarray) -> np.ndarray:
+        return w @ values[1 : n + 1] + w @ values[n + 1 :]
+
+    f, f_dot, f_ddot = smooth(pos), smooth(vel), smooth(acc)
+    return FlatTarget(f, f_dot, f_ddot, (f_dot - vel[0]) / lam, (f_ddot - acc[0]) / lam)
+
+
+class Previewable(Protocol):
+    """A reference known over time, as a mission is: `samples` at any instants."""
+
+    def samples(self, t_s: np.ndarray) -> Samples: ...
+
+
+@dataclass(frozen=True)
+class Preview:
+    """A reference sample's view of its reference's past and future (`RefSample.preview`).
+
+    The station attaches one to every sample of a mission (known in advance); set-points
+    and hand-made samples carry none, and the controllers then use the sample alone.
+    """
+
+    reference: Previewable
+    t_s: float
+
+    def flat_target(self, lean_gain_s2: float) -> FlatTarget:
+        return flat_target(self.reference, self.t_s, lean_gain_s2)

@@ -12,9 +12,11 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
+import numpy as np
+
 from gcs.core.knock import Knock
 from gcs.core.profiles import START_HOVER
-from gcs.core.reference import Circle, Hover, SmoothStep
+from gcs.core.reference import Circle, Hover, Samples, SmoothStep
 from gcs.core.types import RefSample
 
 DEFAULT_KNOCK_IMPULSE_NS = 0.01
@@ -26,6 +28,8 @@ STEP_MOVE_S = 3.0
 
 class Reference(Protocol):
     def sample(self, t_s: float) -> RefSample: ...
+
+    def samples(self, t_s: np.ndarray) -> Samples: ...
 
 
 @dataclass(frozen=True)

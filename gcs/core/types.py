@@ -6,8 +6,12 @@ All in the controller's world frame W (Z up, X forward, Y left), SI units.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from gcs.core.reference import Preview
 
 
 def _vec3(value: object, name: str) -> np.ndarray:
@@ -65,11 +69,16 @@ class AttitudeCommand:
 
 @dataclass(frozen=True)
 class RefSample:
-    """Reference position and its first two time derivatives in W."""
+    """Reference position and its first two time derivatives in W.
+
+    `preview` (`gcs.core.reference.Preview`): the reference's past and future around this
+    sample, when it is known in advance (a mission); None for set-points.
+    """
 
     pos_m: np.ndarray
     vel_m_s: np.ndarray = field(default_factory=lambda: np.zeros(3))
     acc_m_s2: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    preview: Preview | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "pos_m", _vec3(self.pos_m, "pos_m"))

@@ -28,6 +28,7 @@ import numpy as np
 from gcs.control.protocol import Controller
 from gcs.control.tilt_trim import TiltTrim
 from gcs.core import frames
+from gcs.core.reference import Preview
 from gcs.core.scenarios import Scenario
 from gcs.core.types import AttitudeCommand, Measurement, RefSample
 from gcs.station.supervisor import Output, Phase, SupervisorOutput
@@ -40,7 +41,9 @@ def reference(
     if out is None:
         return None
     if out.mission_time_s is not None:
-        return mission.reference.sample(mission_time_s)
+        sample = mission.reference.sample(mission_time_s)
+        preview = Preview(mission.reference, mission_time_s)
+        return RefSample(sample.pos_m, sample.vel_m_s, sample.acc_m_s2, preview)
     if out.setpoint is not None:
         return RefSample(np.asarray(out.setpoint.pos_m), np.asarray(out.setpoint.vel_m_s))
     return None

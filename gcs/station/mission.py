@@ -32,10 +32,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from gcs.core.config_loader import ConfigError, build, read_toml
 from gcs.core.geofence import Geofence
 from gcs.core.knock import Knock
-from gcs.core.reference import Circle, Hover, SmoothStep
+from gcs.core.reference import Circle, Hover, Samples, SmoothStep
 from gcs.core.scenarios import SCENARIO_NAMES, Scenario, full_laps, get_scenario
 from gcs.core.types import RefSample
 
@@ -104,6 +106,16 @@ class Waypoints:
             if t_s >= move.t0_s:
                 current = move
         return current.sample(t_s)
+
+    def samples(self, t_s: np.ndarray) -> Samples:
+        t_s = np.asarray(t_s, dtype=float)
+        pos, vel, acc = self._hold.samples(t_s)
+        for move in self._moves:
+            now = t_s >= move.t0_s
+            if now.any():
+                p, v, a = move.samples(t_s[now])
+                pos[now], vel[now], acc[now] = p, v, a
+        return pos, vel, acc
 
 
 def _checked(cls, table: Any, where: str):
