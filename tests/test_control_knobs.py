@@ -138,23 +138,24 @@ def test_the_commanded_tilt_as_observer_input_recovers_from_a_knock_more_slowly(
 # --- tuning trade-offs -----------------------------------------------------------------
 
 
-def test_unbounded_pendulum_ref_derivatives_lose_the_knock_and_the_fast_circle():
-    # Unbounded, dr_d/dt and d²r_d/dt² from the outer law carry the observers' transients
-    # into the middle loop: circle-fast runs away (709 mm, against 161 mm without the
-    # derivatives and 80 mm bounded), and the default knock is lost at 30 ms of latency
-    # (and at 90-120 ms; tests/test_control_ref_derivatives.py has the bounded default).
-    derivatives = _with(
+def test_unbounded_pendulum_ref_derivatives_lose_the_knock():
+    # Unbounded, dr_d/dt and d²r_d/dt² from the outer law carry a knock's transients into
+    # the middle loop, which then asks for tilts the attitude loop cannot give: the
+    # default knock is lost from 50 ms of latency (bounded, the default holds it to
+    # 120 ms on this seed). Near a reference they stay small: bounded or not, circle-fast
+    # is flown to 30 mm, against 56 mm without them.
+    unbounded = _with(
         "position",
         pendulum_ref_derivatives=True,
         pendulum_ref_rate_limit_m_s=None,
         pendulum_ref_acc_limit_m_s2=None,
     )
     without = _with("position", pendulum_ref_derivatives=False)
-    unbounded = _fly("circle-fast", config=derivatives)["track_rmse_mm"]
-    assert unbounded > 2.0 * _fly("circle-fast", config=without)["track_rmse_mm"]
-    assert unbounded > 2.0 * _fly("circle-fast")["track_rmse_mm"]
-    assert run_scenario("knock", "adrc", "30", 0, config=without).metrics["balanced"]
-    assert not run_scenario("knock", "adrc", "30", 0, config=derivatives).metrics["balanced"]
+    assert run_scenario("knock", "adrc", "60", 0).metrics["balanced"]
+    assert not run_scenario("knock", "adrc", "60", 0, config=unbounded).metrics["balanced"]
+    bounded_mm = _fly("circle-fast")["track_rmse_mm"]
+    assert bounded_mm < 0.7 * _fly("circle-fast", config=without)["track_rmse_mm"]
+    assert abs(_fly("circle-fast", config=unbounded)["track_rmse_mm"] - bounded_mm) < 5.0
 
 
 def test_the_tilt_rate_limit_is_what_survives_the_default_knock():
@@ -270,6 +271,8 @@ FLOWN = {
     "position.pendulum_ref_clip_holds_derivatives",
     "position.pendulum_ref_rate_limit_m_s",
     "position.pendulum_ref_acc_limit_m_s2",
+    # flown in tests/test_reference_preview.py
+    "position.reference_preview",
     "delay.method",
     "delay.measured_tilt_input",
     "delay.estimate_horizon",

@@ -80,5 +80,31 @@ def test_the_lever_model_tracks_the_circle():
     consistent = _fly("circle", CascadeADRC())
     blind = _fly("circle", _LeverBlindOuterLoop())
     assert consistent["balanced"] and blind["balanced"]
-    # 1 m circle: 12.9 mm against 50.4 mm
+    # 1 m circle: 7.1 mm against 37.8 mm
     assert consistent["track_rmse_mm"] < 0.5 * blind["track_rmse_mm"]
+
+
+class _FeedbackDerivatives(CascadeADRC):
+    """The default cascade, keeping the outer law's feedback part of dr_d/dt, d²r_d/dt²."""
+
+    def reset(self) -> None:
+        super().reset()
+        self.fb: list[tuple[float, float, float]] = []
+
+    def _outer_step(self, t, x, y, r, s, ref):
+        super()._outer_step(t, x, y, r, s, ref)
+        self.fb.append((t, self._x.fb_rate_m_s, self._x.fb_acc_m_s2))
+
+
+def test_on_a_reference_the_feedback_derivatives_stay_inside_their_bounds():
+    # The bounds are for knocks. Flying circle-fast, the law's own derivatives of r_d
+    # (d/dt of its feedback terms, with F_d⁽³⁾ and the lean's rate at the outer sample)
+    # stay inside them (12 and 27 mm/s² of 40); taking the lean's rate from the end of the
+    # middle loop's prediction instead (100 ms ahead) pins d²r_d/dt² at its bound.
+    ctrl = _FeedbackDerivatives()
+    assert _fly("circle-fast", ctrl, NOISE_OFF)["balanced"]
+    t, rate, acc = np.array(ctrl.fb).T
+    laps = (t >= 11.0) & (t <= 38.0)  # after the spin-up (5-8 s), where they do reach them
+    position = DEFAULT.position
+    assert np.abs(rate[laps]).max() < 0.5 * position.pendulum_ref_rate_limit_m_s
+    assert np.abs(acc[laps]).max() < 0.8 * position.pendulum_ref_acc_limit_m_s2

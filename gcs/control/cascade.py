@@ -260,10 +260,16 @@ class CascadeADRC(DeferredDelayFit):
     def _outer_step(self, t: float, x: float, y: float, r: float, s: float, ref: RefSample):
         c = self.config
         gains = self._gains
-        r_rate = self._r.state[1]
-        s_rate = self._s.state[1]
-        r_d = self._x.step(t, x, r, r_rate, *ref.axis(0), gains.b_x)
-        s_d = self._y.step(t, y, s, s_rate, *ref.axis(1), gains.b_x)
+        # the lean's rate at this sample, as the outer states are (the middle loop's
+        # `state` is predicted over the loop delay)
+        r_rate = self._r.eso.state[1]
+        s_rate = self._s.eso.state[1]
+        flat_x = flat_y = None
+        if ref.preview is not None and c.position.reference_preview and self._x.lean_gain_s2:
+            flat = ref.preview.flat_target(self._x.lean_gain_s2)
+            flat_x, flat_y = flat.axis(0), flat.axis(1)
+        r_d = self._x.step(t, x, r, r_rate, *ref.axis(0), gains.b_x, flat_x)
+        s_d = self._y.step(t, y, s, s_rate, *ref.axis(1), gains.b_x, flat_y)
         limit = c.position.pendulum_ref_limit_m
         clipped = math.hypot(r_d, s_d) > limit
         r_d, s_d = _limit_norm(r_d, s_d, limit)

@@ -95,23 +95,29 @@ class PositionLoopConfig(LoopBandwidths):
     `pendulum_ref_derivatives` feeds dr_d/dt and d²r_d/dt² (from the outer law and the
     observers' states) to the middle loop's ref_dot/ref_ddot terms, so the middle loop
     follows r_d without lag and the two loops' poles stay where each was placed.
-    The reference enters the law with its velocity, acceleration, and its jerk and snap
-    (finite differences of its acceleration at the outer rate), which complete the flat
-    output's reference (Ḟ_d = v + (4/3)(L/g)·j, F̈_d = a + (4/3)(L/g)·snap), and the
-    first two derivatives of F̈_d (by the same differences) over b_x feed the middle loop
-    as dr_d/dt and d²r_d/dt², so a circle's rotating lean is not lagged.
+    Without a preview the reference enters the law with its velocity, acceleration, and
+    its jerk and snap (finite differences of its acceleration at the outer rate), which
+    complete the flat output's reference to first order (Ḟ_d = v + (4/3)(L/g)·j,
+    F̈_d = a + (4/3)(L/g)·snap), and the first two derivatives of F̈_d (by the same
+    differences) over b_x feed the middle loop as dr_d/dt and d²r_d/dt², so a circle's
+    rotating lean is not lagged.
     `pendulum_ref_rate_limit_m_s` and `pendulum_ref_acc_limit_m_s2` bound the feedback
     part of those derivatives (None: unbounded). Near hover and on a circle they are a
     few cm/s and cm/s²; a knock makes them ten times larger, and following them asks
     for tilts the attitude loop cannot give at 100 ms of latency (the pendulum is lost or
     the vehicle sinks). Bounded, the middle loop follows small moves of r_d without lag
     and large ones as without the derivatives.
+    `reference_preview`: with a reference known in advance (a mission; the sample's
+    `preview`), the flat output's reference is the stable inversion of the whole
+    trajectory (`gcs.core.reference.flat_target`) instead of the first-order
+    x + (4/3)(L/g)·a of the sample alone: the vehicle flies the reference's radius on
+    a fast circle and starts leaning before a step, so that it does not lag it.
     `pendulum_ref_clip_holds_derivatives`: while r_d is clipped to
     `pendulum_ref_limit_m` it is not moving, so the middle loop is given zero rate and
     acceleration for it instead of the unclipped law's.
     """
 
-    omega_c_rad_s: float = 1.5
+    omega_c_rad_s: float = 1.8
     omega_o_rad_s: float = 4.0
     rate_hz: float = 50.0
     # A larger limit lets the braking after a knock ask for a lean the pendulum loop
@@ -127,6 +133,7 @@ class PositionLoopConfig(LoopBandwidths):
     # unbounded (or 0.04 / 0.5) circle-fast runs away.
     pendulum_ref_rate_limit_m_s: float | None = 0.04
     pendulum_ref_acc_limit_m_s2: float | None = 0.04
+    reference_preview: bool = True
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -12,6 +12,15 @@ so ẍ + (4/3k)·ÿ = (g/(L·k))·y: the flat output is x + (4/3k)·y and b_x is
 (`lever_gain`). Taken as r, y is about k times too large (13 % at d = 7 cm), a gain
 error the observer absorbs only slowly: on a fast circle the vehicle flies inside the
 radius.
+
+The flat output's reference F_d solves F_d - λ·F̈_d = x_d (λ = (4/3)·L/g, the same for
+y and r): F̈_d/b_x is the lean that flies x_d exactly. With the reference's preview (a
+mission, known in advance) F_d is that equation's stable two-sided solution
+(`gcs.core.reference.flat_target`); from one sample alone it is the first-order
+x_d + λ·ẍ_d, which on circle-fast (λΩ² = 0.23) asks for 6 % too little lean.
+r_d's derivatives for the middle loop are those of the law: the reference's part
+F_d⁽³⁾/b_x and F_d⁽⁴⁾/b_x, and the feedback part from the observer's states with the
+lean's current rate (bounded, `pendulum_ref_rate_limit_m_s`, `..._acc_limit_m_s2`).
 """
 
 from __future__ import annotations
@@ -65,29 +74,40 @@ class OuterAxis:
         ref_vel_m_s: float,
         ref_acc_m_s2: float,
         b_x: float,
+        flat: tuple[float, float, float, float, float] | None = None,
     ) -> float:
-        """Observer update and the Eq. 22 law; returns the (unlimited) pendulum reference."""
+        """Observer update and the Eq. 22 law; returns the (unlimited) pendulum reference.
+
+        `flat`: the flat output's reference and its first four derivatives from the
+        reference's preview (`gcs.core.reference.flat_target`); without it they come
+        from the sample alone (F_d ≈ x + λ·ẍ, its derivatives by finite differences).
+        """
         cfg = self.config
         lp = self.loop
         lp.update(t_s, self.output(pos_m, lean_m))
         acc, vel = ref_acc_m_s2, ref_vel_m_s
+        # kept running with a preview too, so that they are current when it ends
         jerk, snap = self._reference_jerk(t_s, acc)
         lean_gain = self.lean_gain_s2
         target = ref_pos_m + lean_gain * acc
         target_rate = vel + lean_gain * jerk
         target_acc = acc + lean_gain * snap
-        r_d = lp.control(target, target_rate, b_x, target_acc)
         # the reference's own part of r_d's derivatives (feed-forward): those of
         # target_acc/b_x, whose lean part (a circle's: -λΩ² of it) the reference's own
         # jerk and snap leave out
         target_jerk, target_snap = self._target_jerk(t_s, target_acc)
+        if flat is not None:
+            target, target_rate, target_acc, target_jerk, target_snap = flat
+        r_d = lp.control(target, target_rate, b_x, target_acc)
         self.ff_rate_m_s, self.ff_acc_m_s2 = target_jerk / b_x, target_snap / b_x
         self.fb_rate_m_s, self.fb_acc_m_s2 = 0.0, 0.0
         if cfg.pendulum_ref_derivatives:
             _, rate, f = lp.state
             acc_hat = b_x * lean_m + f
             self.fb_rate_m_s = (lp.kp * (target_rate - rate) + lp.kd * (target_acc - acc_hat)) / b_x
-            self.fb_acc_m_s2 = (lp.kp * (target_acc - acc_hat) - lp.kd * b_x * lean_rate_m_s) / b_x
+            self.fb_acc_m_s2 = (
+                lp.kp * (target_acc - acc_hat) + lp.kd * (target_jerk - b_x * lean_rate_m_s)
+            ) / b_x
             self.fb_rate_m_s = _clip(self.fb_rate_m_s, cfg.pendulum_ref_rate_limit_m_s)
             self.fb_acc_m_s2 = _clip(self.fb_acc_m_s2, cfg.pendulum_ref_acc_limit_m_s2)
         self.ref_m = r_d
