@@ -51,6 +51,7 @@ COMMENTS = {
     "control.position.pendulum_ref_clip_holds_derivatives": "no r_d derivatives while clipped",
     "control.position.pendulum_ref_rate_limit_m_s": "bound of the law's part of dr_d/dt",
     "control.position.pendulum_ref_acc_limit_m_s2": "bound of the law's part of d2r_d/dt2",
+    "control.position.reference_preview": "flat target from the mission's known future",
     "control.no_pendulum_position": "Position loop driving attitude directly (--no-pendulum).",
     "control.altitude": "Altitude LADRC commanding collective thrust.",
     "control.altitude.hover_thrust_norm": "the vehicle's hover thrust (0..1)",

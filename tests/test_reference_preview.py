@@ -54,7 +54,7 @@ def test_on_a_circle_the_flat_reference_is_the_reference_over_1_plus_lambda_omeg
     for t in (12.0, 14.3, 27.9):  # after the spin-up (5-8 s) and the kernel's reach
         f = flat_target(CIRCLE, t, LAM)
         x = CIRCLE.sample(t)
-        close = {"rtol": 1e-6, "atol": 1e-9}
+        close = {"rtol": 1e-5, "atol": 1e-8}
         np.testing.assert_allclose(f.pos_m, centre + shrink * (x.pos_m - centre), **close)
         np.testing.assert_allclose(f.vel_m_s, shrink * x.vel_m_s, **close)
         np.testing.assert_allclose(f.acc_m_s2, shrink * x.acc_m_s2, **close)
@@ -62,22 +62,22 @@ def test_on_a_circle_the_flat_reference_is_the_reference_over_1_plus_lambda_omeg
         np.testing.assert_allclose(f.snap_m_s4, -(omega**2) * shrink * x.acc_m_s2, **close)
 
 
-# F - λ·F̈ = x (the vehicle sits on the reference): to 0.1 µm on the 3 s step and the
-# circle, 2 µm around the ends of the way-points' 1.5-2 s moves, where the blend's fifth
-# derivative jumps (`gcs.core.reference._exponential_rule`).
-@pytest.mark.parametrize(("name", "tol_m"), [("step", 1e-7), ("circle", 1e-7), ("waypoints", 2e-6)])
-def test_the_flat_reference_solves_its_equation_and_its_derivatives_are_its_own(name, tol_m):
+# F - λ·F̈ = x (the vehicle sits on the reference) to 2 µm, also around the ends of the
+# way-points' 1.5-2 s moves, where the blend's fifth derivative jumps
+# (`gcs.core.reference._exponential_rule`).
+@pytest.mark.parametrize("name", ["step", "circle", "waypoints"])
+def test_the_flat_reference_solves_its_equation_and_its_derivatives_are_its_own(name):
     ref = REFERENCES[name]
     h = 1e-3
     for t in np.linspace(1.0, 12.0, 23):
         before, now, after = (flat_target(ref, t + d, LAM) for d in (-h, 0.0, h))
         x = ref.sample(t).pos_m
-        np.testing.assert_allclose(now.pos_m - LAM * now.acc_m_s2, x, atol=tol_m)
+        np.testing.assert_allclose(now.pos_m - LAM * now.acc_m_s2, x, atol=2e-6)
         pairs = (
             (before.pos_m, after.pos_m, now.vel_m_s, 1e-5),
             (before.vel_m_s, after.vel_m_s, now.acc_m_s2, 5e-5),
-            (before.acc_m_s2, after.acc_m_s2, now.jerk_m_s3, 2e-3),
-            (before.jerk_m_s3, after.jerk_m_s3, now.snap_m_s4, 2e-3),
+            (before.acc_m_s2, after.acc_m_s2, now.jerk_m_s3, 5e-3),
+            (before.jerk_m_s3, after.jerk_m_s3, now.snap_m_s4, 5e-3),
         )
         for lo, hi, derivative, tol in pairs:
             np.testing.assert_allclose((hi - lo) / (2 * h), derivative, atol=tol)
@@ -118,3 +118,17 @@ def test_the_preview_flies_circle_fast_on_its_radius_and_the_step_without_lag():
     step = run_scenario("step", "adrc").metrics
     step_alone = run_scenario("step", "adrc", config=_without_preview()).metrics
     assert step["settling_time_s"] < step_alone["settling_time_s"] - 1.0
+
+
+@pytest.mark.parametrize("name", sorted(REFERENCES))
+def test_a_reference_is_still_only_where_it_does_not_move(name):
+    ref = REFERENCES[name]
+    rng = np.random.default_rng(5)
+    for t0 in rng.uniform(-3.0, 20.0, 60):
+        t1 = t0 + rng.uniform(0.0, 4.0)
+        pos, vel, acc = ref.samples(np.linspace(t0, t1, 200))
+        moving = np.ptp(pos, axis=0).max() > 0.0 or np.abs(np.hstack([vel, acc])).max() > 0.0
+        if ref.still(t0, t1):
+            assert not moving, (name, t0, t1)
+        elif t1 - t0 > 0.1:
+            assert moving, (name, t0, t1)

@@ -71,6 +71,9 @@ class Hover:
     def sample(self, t_s: float) -> RefSample:
         return RefSample(self.pos_m.copy(), np.zeros(3), np.zeros(3))
 
+    def still(self, t0_s: float, t1_s: float) -> bool:
+        return True
+
     def samples(self, t_s: np.ndarray) -> Samples:
         n = len(t_s)
         return np.tile(self.pos_m, (n, 1)), np.zeros((n, 3)), np.zeros((n, 3))
@@ -102,6 +105,10 @@ class SmoothStep:
         delta = self.end_m - self.start_m
         T = self.duration_s
         return RefSample(self.start_m + s * delta, ds / T * delta, dds / (T * T) * delta)
+
+    def still(self, t0_s: float, t1_s: float) -> bool:
+        """Whether the reference holds one position over [t0_s, t1_s]."""
+        return t1_s <= self.t0_s or t0_s >= self.t0_s + self.duration_s
 
     def samples(self, t_s: np.ndarray) -> Samples:
         s, ds, dds = smooth_blends((np.asarray(t_s) - self.t0_s) / self.duration_s)
@@ -165,38 +172,46 @@ class Circle:
         acc = acc_radial * radial + acc_tangent * tangent
         return RefSample(pos, vel, acc)
 
+    def still(self, t0_s: float, t1_s: float) -> bool:
+        return t1_s <= self.t0_s
+
     def samples(self, t_s: np.ndarray) -> Samples:
         omega = 2.0 * math.pi / self.period_s
         T = self.spin_up_s
-        elapsed = np.maximum(np.asarray(t_s) - self.t0_s, 0.0)
+        elapsed = np.maximum(np.asarray(t_s, dtype=float) - self.t0_s, 0.0)
         tau = elapsed / T
-        s, ds, dds = smooth_blends(tau)
+        if tau.min() >= 1.0:  # all on the plain circle
+            s, ds, dds = 1.0, 0.0, 0.0
+            phase = omega * (elapsed - 0.5 * T)
+        else:
+            s, ds, dds = smooth_blends(tau)
+            spin = np.minimum(tau, 1.0)
+            phase = np.where(
+                tau < 1.0, omega * T * _spin_up_phase(spin), omega * (elapsed - 0.5 * T)
+            )
         rho, d_rho, dd_rho = self.radius_m * s, self.radius_m * ds / T, self.radius_m * dds / T**2
-        phase = np.where(
-            tau < 1.0,
-            omega * T * _spin_up_phase(np.minimum(tau, 1.0)),
-            omega * (0.5 * T + (elapsed - T)),
-        )
         d_phase, dd_phase = omega * s, omega * ds / T
         c, sn = np.cos(phase), np.sin(phase)
-        zero = np.zeros_like(c)
-        radial = np.stack([c, sn, zero], axis=1)
-        tangent = np.stack([-sn, c, zero], axis=1)
+        along = rho * d_phase  # tangential speed
         acc_radial = dd_rho - rho * d_phase**2
         acc_tangent = 2.0 * d_rho * d_phase + rho * dd_phase
-        return (
-            self.center_m + rho[:, None] * radial,
-            d_rho[:, None] * radial + (rho * d_phase)[:, None] * tangent,
-            acc_radial[:, None] * radial + acc_tangent[:, None] * tangent,
-        )
+        pos, vel, acc = np.zeros((len(c), 3)), np.zeros((len(c), 3)), np.zeros((len(c), 3))
+        pos[:] = self.center_m
+        pos[:, 0] += rho * c
+        pos[:, 1] += rho * sn
+        vel[:, 0] = d_rho * c - along * sn
+        vel[:, 1] = d_rho * sn + along * c
+        acc[:, 0] = acc_radial * c - acc_tangent * sn
+        acc[:, 1] = acc_radial * sn + acc_tangent * c
+        return pos, vel, acc
 
 
-def _exponential_rule(panels: int = 32, points: int = 3, u_max: float = 20.0):
+def _exponential_rule(panels: int = 12, points: int = 4, u_max: float = 14.0):
     """Nodes u and weights for ∫₀^∞ e^(-u) f(u) du: Gauss–Legendre on equal panels of
-    [0, u_max] (e^-20 of the kernel is left out). Panels, unlike one Gauss–Laguerre rule
+    [0, u_max] (e^-14 of the kernel is left out). Panels, unlike one Gauss–Laguerre rule
     over the half-line, keep the error local where a move's blend has a kink in its fifth
-    derivative: F - λ·F̈ = x holds to 1e-9 m on a steady circle and to 1 µm at the ends
-    of a 1.5 s move."""
+    derivative: with 97 samples F - λ·F̈ = x holds to 1 µm, on a circle and at the ends
+    of a 1.5 s move alike."""
     x, w = np.polynomial.legendre.leggauss(points)
     half = 0.5 * u_max / panels
     centres = half * (2.0 * np.arange(panels) + 1.0)
@@ -246,6 +261,11 @@ def flat_target(reference: Previewable, t_s: float, lean_gain_s2: float) -> Flat
     if not lam > 0.0:
         raise ValueError(f"lean_gain_s2 must be positive, got {lean_gain_s2!r}")
     sigma = math.sqrt(lam)
+    reach = sigma * float(_KERNEL_U[-1])
+    if reference.still(t_s - reach, t_s + reach):  # a hover: F is the reference
+        pos = reference.samples(np.array([t_s]))[0][0]
+        zero = np.zeros(3)
+        return FlatTarget(pos, zero, zero.copy(), zero.copy(), zero.copy())
     offsets = sigma * _KERNEL_U
     times = np.concatenate(([t_s], t_s + offsets, t_s - offsets))
     pos, vel, acc = reference.samples(times)
@@ -260,9 +280,12 @@ def flat_target(reference: Previewable, t_s: float, lean_gain_s2: float) -> Flat
 
 
 class Previewable(Protocol):
-    """A reference known over time, as a mission is: `samples` at any instants."""
+    """A reference known over time, as a mission is: `samples` at any instants, and
+    whether it holds still over an interval (then its flat reference is itself)."""
 
     def samples(self, t_s: np.ndarray) -> Samples: ...
+
+    def still(self, t0_s: float, t1_s: float) -> bool: ...
 
 
 @dataclass(frozen=True)

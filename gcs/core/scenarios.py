@@ -31,6 +31,8 @@ class Reference(Protocol):
 
     def samples(self, t_s: np.ndarray) -> Samples: ...
 
+    def still(self, t0_s: float, t1_s: float) -> bool: ...
+
 
 @dataclass(frozen=True)
 class Scenario:

@@ -107,6 +107,9 @@ class Waypoints:
                 current = move
         return current.sample(t_s)
 
+    def still(self, t0_s: float, t1_s: float) -> bool:
+        return all(move.still(t0_s, t1_s) for move in self._moves)
+
     def samples(self, t_s: np.ndarray) -> Samples:
         t_s = np.asarray(t_s, dtype=float)
         pos, vel, acc = self._hold.samples(t_s)
