@@ -128,9 +128,9 @@ class PositionLoopConfig(LoopBandwidths):
     pendulum_ref_derivatives: bool = True
     pendulum_ref_clip_holds_derivatives: bool = True
     # Chosen with tilt_smoothing_s = 0.02 and the 52° tilt limit (docs/control.md): 0.04
-    # settles the hover of ten seeds within 2.9 s and keeps the 0.01 N·s knock to 110 ms
-    # of latency; wider bounds fly circle-fast nearer its radius but lose that knock, and
-    # unbounded (or 0.04 / 0.5) circle-fast runs away.
+    # settles the hover of ten seeds within 2.3 s and keeps the 0.01 N·s knock to 120 ms
+    # of latency; wider bounds, or none, lose that knock from 50-100 ms and settle later,
+    # and fly circle-fast alike (the feedback part stays inside the bounds there).
     pendulum_ref_rate_limit_m_s: float | None = 0.04
     pendulum_ref_acc_limit_m_s2: float | None = 0.04
     reference_preview: bool = True
