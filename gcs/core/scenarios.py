@@ -12,11 +12,9 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
-import numpy as np
-
 from gcs.core.knock import Knock
 from gcs.core.profiles import START_HOVER
-from gcs.core.reference import Circle, Hover, Samples, SmoothStep
+from gcs.core.reference import Circle, Hover, Previewable, SmoothStep
 from gcs.core.types import RefSample
 
 DEFAULT_KNOCK_IMPULSE_NS = 0.01
@@ -26,12 +24,8 @@ MOTION_START_S = 5.0
 STEP_MOVE_S = 3.0
 
 
-class Reference(Protocol):
+class Reference(Previewable, Protocol):
     def sample(self, t_s: float) -> RefSample: ...
-
-    def samples(self, t_s: np.ndarray) -> Samples: ...
-
-    def still(self, t0_s: float, t1_s: float) -> bool: ...
 
 
 @dataclass(frozen=True)
