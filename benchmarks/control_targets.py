@@ -5,8 +5,9 @@ profile unless varied), ADRC beside the LQR where the target compares them:
 
 - `hover_seeds`: hover metrics per seed, and the worst over the seeds per controller;
 - `montecarlo`: the `flypend-eval sweep montecarlo` distribution (`MonteCarloRanges`), the
-  success rate, sinks (altitude more than `SINK_M` below its reference at any time) and
-  every failed flight with its drawn parameters;
+  success rate, sinks (altitude more than `SINK_M` below its reference at any time),
+  every failed flight with its drawn parameters and the `DEEPEST_DIPS` deepest balanced
+  flights;
 - `knock_vs_latency`: the knock of `KNOCK_NS` at total latencies 0..120 ms;
 - `largest_knock`: the bisected largest knock and its ratio to the delay-free bound;
 - `circle_fast`: the `circle-fast` tracking RMSE;
@@ -35,6 +36,7 @@ KNOCK_NS = 0.01
 KNOCK_LATENCIES_MS = tuple(float(v) for v in range(0, 121, 10))
 ABLATION_LATENCIES_MS = (0.0, 20.0, 40.0, 60.0, 80.0, 100.0, 120.0)
 SINK_M = 0.2
+DEEPEST_DIPS = 5
 _Z, _ZR = 3, 6  # FlightLog columns z_m, z_ref_m
 
 
@@ -165,6 +167,14 @@ def montecarlo(
             "failed_flights": [listed(r) for r in failed],
             # balanced, but more than SINK_M below the reference at some time
             "sank_flights": [listed(r) for r in mine if r["balanced"] and r.get("sank")],
+            # how far from a sink the deepest balanced flights came
+            "deepest_dips": [
+                listed(r)
+                for r in sorted(
+                    (r for r in mine if r["balanced"] and "z_min_error_mm" in r),
+                    key=lambda r: r["z_min_error_mm"],
+                )[:DEEPEST_DIPS]
+            ],
         }
     return out
 

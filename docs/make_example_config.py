@@ -34,6 +34,8 @@ COMMENTS = {
     "control.gravity_m_s2": "g",
     "control.tilt_limit_deg": "largest commanded tilt",
     "control.tilt_rate_limit_rad_s": "slew limit of the tilt command (unset: none)",
+    "control.tilt_smoothing_noise_mm": "measured (r, s) noise above which it grows (unset: fixed)",
+    "control.tilt_smoothing_max_s": "the longest smoothing the measured noise asks for",
     "control.yaw_setpoint_rad": "hold the yaw measured at arming (the default)",
     "control.switch_on_window_m": "balancing engages once |r|, |s| are below this (3 cm)",
     "control.engage_blend_s": "bumpless blend from the hover command when balancing engages",

@@ -228,6 +228,25 @@ def test_tilt_smoothing_keeps_a_noisy_high_latency_vehicle_from_sinking():
     assert raw["sim_seconds"] < 5.0
 
 
+def test_smoothing_that_follows_the_measured_noise_keeps_a_noisy_vehicle_up():
+    # Monte Carlo flight 930 (seed 0): 70 ms of latency, 0.98 mm of mocap noise. At the
+    # fixed 20 ms the tilt command's chatter saturates the motors and the mixer takes the
+    # collective: at 19-20 s the thrust sits at its 0.95 limit while the vehicle sinks
+    # 0.40 m. The station measures 1.4 mm on (r, s) and smooths over 40 ms: 18 mm.
+    draw = draw_flights(931)[930]
+
+    def sink_m(config: ControllerConfig) -> float:
+        result = run_scenario(
+            "hover", "adrc", draw.latency(), draw.seed, config=config, **draw.run_options()
+        )
+        assert result.metrics["balanced"]
+        a = result.log.array
+        return float(np.min(a[:, 3] - a[:, 6]))
+
+    assert sink_m(_with(tilt_smoothing_noise_mm=None)) < -0.3
+    assert sink_m(DEFAULT) > -0.1
+
+
 def test_auto_engage_off_waits_for_the_station_to_allow_balancing():
     ctrl = CascadeADRC(_with(auto_engage=False))
     _upright(ctrl, 20)  # upright, inside the switch-on window: still only hovering
@@ -262,6 +281,7 @@ FLOWN = {
     "eso_discretisation",
     "tilt_rate_limit_rad_s",
     "tilt_smoothing_s",
+    "tilt_smoothing_noise_mm",
     "pendulum.lever_compensation",
     "pendulum.model_assisted",
     "position.output",
@@ -289,6 +309,8 @@ SCRIPTED: dict[str, tuple[Any, str, dict[str, Any]]] = {
     "tilt_limit_deg": (3.0, "adrc", {}),
     "switch_on_window_m": (0.005, "adrc", {}),
     "engage_blend_s": (0.0, "adrc", {}),
+    # the script's (r, s) carry 0.7 mm of noise: 0.3 mm asks for the longest smoothing
+    "tilt_smoothing_max_s": (0.08, "adrc", {"tilt_smoothing_noise_mm": 0.3}),
     "pendulum.omega_c_rad_s": (8.0, "adrc", {}),
     "pendulum.omega_o_rad_s": (20.0, "adrc", {}),
     "pendulum.rate_hz": (50.0, "adrc", {}),

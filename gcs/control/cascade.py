@@ -40,6 +40,7 @@ from gcs.control.attitude import (
 from gcs.control.config import ControllerConfig
 from gcs.control.delay_estimator import DeferredDelayFit, LoopDelayEstimator
 from gcs.control.ladrc import LADRCLoop
+from gcs.control.mocap_noise import MocapNoise
 from gcs.control.position_loop import OuterAxis
 from gcs.core import frames
 from gcs.core.types import AttitudeCommand, Measurement, RefSample
@@ -109,6 +110,7 @@ class CascadeADRC(DeferredDelayFit):
         self._engaged_at: tuple[float, tuple[float, float]] = (0.0, (0.0, 0.0))
         self._last_cmd: AttitudeCommand | None = None
         self._hover_pending: tuple[float, float, float] | None = None
+        self._noise = MocapNoise(prior_m=0.0)  # the base smoothing until measured
 
     @property
     def balancing(self) -> bool:
@@ -191,6 +193,7 @@ class CascadeADRC(DeferredDelayFit):
             self._delay_estimator.defer(t, tilt_x, tilt_y)
 
         if middle_due:
+            self._noise.update(t, r, s)
             measured = c.delay.method == "model" and c.delay.measured_tilt_input
             self._r.update(t, r_obs, b_r * tilt_x if measured else None)
             self._s.update(t, s_obs, b_s * tilt_y if measured else None)
@@ -202,8 +205,9 @@ class CascadeADRC(DeferredDelayFit):
                 u_s = self._s.control(s_d, s_d_rate, b_s, s_d_acc)
                 v = limit_tilt(u_r, u_s, self._alt.tilt_limit_rad(c.tilt_limit_rad))
                 v = self._blend(t, v)
-                if c.tilt_smoothing_s is not None and self._t_middle_s is not None:
-                    v = smooth_tilt(v, self._v, t - self._t_middle_s, c.tilt_smoothing_s)
+                smoothing_s = c.tilt_smoothing_at(self._noise.sigma_m)
+                if smoothing_s is not None and self._t_middle_s is not None:
+                    v = smooth_tilt(v, self._v, t - self._t_middle_s, smoothing_s)
                 if c.tilt_rate_limit_rad_s is not None and self._t_middle_s is not None:
                     step = c.tilt_rate_limit_rad_s * (t - self._t_middle_s)
                     v = limit_tilt_rate(v, self._v, step)
@@ -351,6 +355,7 @@ class CascadeADRC(DeferredDelayFit):
         out["b_r"], out["b_s"], out["b_x"] = self._gains.b_r, self._gains.b_s, self._gains.b_x
         out["balancing"] = 1.0 if self._balancing else 0.0
         out["loop_delay_s"] = self._r.horizon_s
+        out["mocap_noise_m"] = self._noise.sigma_m
         return out
 
 

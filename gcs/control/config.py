@@ -332,6 +332,12 @@ class ControllerConfig:
     # (before the rate limit); None: unfiltered. 20 ms: with the reference derivatives fed
     # to the middle loop, 10 ms let 8 of 200 Monte Carlo flights sink (docs/control.md).
     tilt_smoothing_s: float | None = 0.02
+    # The chatter grows with the mocap noise: above this noise (one sigma of the
+    # pendulum's (r, s) as the station measures it in flight, `mocap_noise.py`) the
+    # smoothing's time constant grows as the noise squared (the same command noise), up
+    # to `tilt_smoothing_max_s`. None: `tilt_smoothing_s` whatever the noise.
+    tilt_smoothing_noise_mm: float | None = 0.9
+    tilt_smoothing_max_s: float = 0.04
     yaw_setpoint_rad: float | None = None
     switch_on_window_m: float = 0.03
     engage_blend_s: float = 0.1
@@ -344,6 +350,16 @@ class ControllerConfig:
     altitude: AltitudeLoopConfig = field(default_factory=AltitudeLoopConfig)
     delay: DelayCompensationConfig = field(default_factory=DelayCompensationConfig)
     lqr: LQRConfig = field(default_factory=LQRConfig)
+
+    def tilt_smoothing_at(self, noise_m: float) -> float | None:
+        """The tilt command's smoothing time constant (s) at a measured mocap noise
+        (one sigma, m)."""
+        base = self.tilt_smoothing_s
+        ref_mm = self.tilt_smoothing_noise_mm
+        if base is None or ref_mm is None:
+            return base
+        scaled = base * (1e3 * noise_m / ref_mm) ** 2
+        return min(max(scaled, base), max(self.tilt_smoothing_max_s, base))
 
     def __post_init__(self) -> None:
         if self.controller not in ("adrc", "lqr"):
@@ -361,6 +377,9 @@ class ControllerConfig:
             _positive("tilt_rate_limit_rad_s", self.tilt_rate_limit_rad_s)
         if self.tilt_smoothing_s is not None:
             _positive("tilt_smoothing_s", self.tilt_smoothing_s)
+        if self.tilt_smoothing_noise_mm is not None:
+            _positive("tilt_smoothing_noise_mm", self.tilt_smoothing_noise_mm)
+        _positive("tilt_smoothing_max_s", self.tilt_smoothing_max_s)
         if self.yaw_setpoint_rad is not None and not math.isfinite(self.yaw_setpoint_rad):
             raise ValueError(f"yaw_setpoint_rad must be finite, got {self.yaw_setpoint_rad!r}")
         _positive("switch_on_window_m", self.switch_on_window_m)
