@@ -34,6 +34,12 @@ def _with(section: str | None = None, **changes: Any) -> ControllerConfig:
     return dataclasses.replace(DEFAULT, **{section: part})
 
 
+def _sink_m(result) -> float:
+    """How far the flight fell below its altitude reference at worst (m, negative)."""
+    a = result.log.array
+    return float(np.min(a[:, 3] - a[:, 6]))
+
+
 @functools.cache
 def _fly(
     scenario: str,
@@ -198,8 +204,7 @@ def test_the_thrust_headroom_tilt_limit_keeps_altitude_but_not_the_pendulum():
             hover_thrust_norm=heavy.hover_thrust_norm,
             knock_impulse_Ns=0.01,
         )
-        a = result.log.array
-        return result.metrics, float(np.min(a[:, 3] - a[:, 6]))
+        return result.metrics, _sink_m(result)
 
     fixed, sink_fixed_m = fly(DEFAULT)
     headroom, sink_headroom_m = fly(_with("altitude", tilt_headroom_min_deg=20.0))
@@ -240,8 +245,7 @@ def test_smoothing_that_follows_the_measured_noise_keeps_a_noisy_vehicle_up():
             "hover", "adrc", draw.latency(), draw.seed, config=config, **draw.run_options()
         )
         assert result.metrics["balanced"]
-        a = result.log.array
-        return float(np.min(a[:, 3] - a[:, 6]))
+        return _sink_m(result)
 
     assert sink_m(_with(tilt_smoothing_noise_mm=None)) < -0.3
     assert sink_m(DEFAULT) > -0.1

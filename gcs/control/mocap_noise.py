@@ -11,6 +11,7 @@ running estimate before it is averaged, so a knock barely moves it.
 from __future__ import annotations
 
 import math
+from collections import deque
 
 _VARIANCE_GAIN = 20.0  # 1 + 9 + 9 + 1
 _CLIP_SIGMAS = 3.0
@@ -33,8 +34,7 @@ class MocapNoise:
         self.warmup = warmup
         self._mean_square = 0.0
         self._count = 0
-        self._times: list[float] = []
-        self._samples: list[tuple[float, float]] = []
+        self._recent: deque[tuple[float, float, float]] = deque(maxlen=4)  # (t_s, r_m, s_m)
 
     @property
     def sigma_m(self) -> float:
@@ -44,28 +44,25 @@ class MocapNoise:
 
     def update(self, t_s: float, r_m: float, s_m: float) -> float:
         """Add one sample; returns the estimate (m)."""
-        times, samples = self._times, self._samples
-        if times:
-            dt = t_s - times[-1]
+        recent = self._recent
+        if recent:
+            dt = t_s - recent[-1][0]
             if dt <= 0.0:
                 return self.sigma_m
-            if len(times) >= 2:
-                last = times[-1] - times[-2]
+            if len(recent) >= 2:
+                last = recent[-1][0] - recent[-2][0]
                 if abs(dt - last) > _SPACING_TOLERANCE * last:
-                    times.clear()
-                    samples.clear()
-        times.append(t_s)
-        samples.append((r_m, s_m))
-        if len(times) < 4:
+                    recent.clear()
+        recent.append((t_s, r_m, s_m))
+        if len(recent) < 4:
             return self.sigma_m
-        del times[:-4], samples[:-4]
         warm = self._count >= self.warmup
-        alpha = (times[-1] - times[-2]) / self.window_s if warm else 0.0
+        alpha = min(1.0, dt / self.window_s) if warm else 0.0
         clip = _CLIP_SIGMAS * _CLIP_SIGMAS * self._mean_square if warm else math.inf
-        for axis in (0, 1):
-            y0, y1, y2, y3 = (sample[axis] for sample in samples)
+        for axis in (1, 2):
+            y0, y1, y2, y3 = (sample[axis] for sample in recent)
             d3 = y3 - 3.0 * y2 + 3.0 * y1 - y0
             self._count += 1
-            a = min(1.0, alpha) if warm else 1.0 / self._count
+            a = alpha if warm else 1.0 / self._count
             self._mean_square += a * (min(d3 * d3, clip) - self._mean_square)
         return self.sigma_m
