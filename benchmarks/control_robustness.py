@@ -99,6 +99,7 @@ def measure(flights: int = 20, workers: int | None = None) -> dict[str, Any]:
         "ideal_bound_Ns": {
             "closed_form": bound["closed_form_Ns"],
             "simulated_delay_free": bound["simulated_Ns"],
+            "simulated_at_paper_latency": bound["simulated_at_latency_Ns"],
         },
         "max_balanced_latency_hover_ms": latency,
         "hover_paper_latency": {
@@ -140,6 +141,12 @@ def measure(flights: int = 20, workers: int | None = None) -> dict[str, Any]:
         }
         | {
             f"{case}_over_simulated_delay_free": _ratio(impulses.get(case), bound["simulated_Ns"])
+            for case in ("adrc", "lqr")
+        }
+        | {
+            f"{case}_over_simulated_at_paper_latency": _ratio(
+                impulses.get(case), bound["simulated_at_latency_Ns"]
+            )
             for case in ("adrc", "lqr")
         },
         "compensation_gain_latency_ms": (

@@ -9,7 +9,8 @@ profile unless varied), ADRC beside the LQR where the target compares them:
   every failed flight with its drawn parameters and the `DEEPEST_DIPS` deepest balanced
   flights;
 - `knock_vs_latency`: the knock of `KNOCK_NS` at total latencies 0..120 ms;
-- `largest_knock`: the bisected largest knock and its ratio to the delay-free bound;
+- `largest_knock`: the bisected largest knock and its ratio to the delay-free bound and
+  to the bound of the same ideal controller blind for the latency, at 0-80 ms;
 - `circle_fast`: the `circle-fast` tracking RMSE;
 - `ablation`: delay compensation (model predictor, the paper's TD, none) x latency, the
   hover and the default knock balanced.
@@ -35,6 +36,7 @@ HOVER_KEYS = ("settling_time_s", "x_mae_mm", "y_mae_mm", "r_mae_mm", "s_mae_mm")
 KNOCK_NS = 0.01
 KNOCK_LATENCIES_MS = tuple(float(v) for v in range(0, 121, 10))
 ABLATION_LATENCIES_MS = (0.0, 20.0, 40.0, 60.0, 80.0, 100.0, 120.0)
+LARGEST_KNOCK_LATENCIES = ("ideal", "20", "paper", "60", "80")
 SINK_M = 0.2
 DEEPEST_DIPS = 5
 _Z, _ZR = 3, 6  # FlightLog columns z_m, z_ref_m
@@ -196,20 +198,34 @@ def knock_vs_latency(config=None, workers=None) -> dict[str, Any]:
 
 
 def largest_knock(config=None, workers=None) -> dict[str, Any]:
-    found = knock_sweep(
-        cases=(ControlCase("adrc"), ControlCase("lqr")),
-        config=config,
-        workers=workers,
-        progress=False,
-    )
-    bound = found["ideal_bound"]["simulated_Ns"]
-    out: dict[str, Any] = {"simulated_delay_free_bound_Ns": bound, "target_ratio": 0.95}
-    for c in found["controllers"]:
-        out[c["case"]] = {
-            "knock_max_impulse_Ns": c["knock_max_impulse_Ns"],
-            "ratio_to_simulated_delay_free": c["ratio_to_simulated_ideal"],
+    """At the paper's latency (the top-level keys) and at each of
+    `LARGEST_KNOCK_LATENCIES` (`vs_latency`): what the latency costs the controllers and
+    the ideal one blind for it."""
+    rows = []
+    for latency in LARGEST_KNOCK_LATENCIES:
+        found = knock_sweep(
+            cases=(ControlCase("adrc"), ControlCase("lqr")),
+            latency=latency,
+            config=config,
+            workers=workers,
+            progress=False,
+        )
+        bound = found["ideal_bound"]
+        row: dict[str, Any] = {
+            "latency": latency,
+            "latency_ms": 1e3 * bound["latency_s"],
+            "simulated_delay_free_bound_Ns": bound["simulated_Ns"],
+            "simulated_bound_at_latency_Ns": bound["simulated_at_latency_Ns"],
         }
-    return out
+        for c in found["controllers"]:
+            row[c["case"]] = {
+                "knock_max_impulse_Ns": c["knock_max_impulse_Ns"],
+                "ratio_to_simulated_delay_free": c["ratio_to_simulated_ideal"],
+                "ratio_to_simulated_at_latency": c["ratio_to_simulated_ideal_at_latency"],
+            }
+        rows.append(row)
+    (paper,) = (r for r in rows if r["latency"] == "paper")
+    return {**paper, "target_ratio": 0.95, "vs_latency": rows}
 
 
 def circle_fast(config=None, workers=None) -> dict[str, Any]:

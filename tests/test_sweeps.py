@@ -12,6 +12,7 @@ import pytest
 
 from gcs.eval import sweep_cli, sweeps
 from gcs.eval.ideal_bound import (
+    IdealStateFeedback,
     capture_impulse_Ns,
     ideal_bound,
     planar_capture_impulse_Ns,
@@ -19,6 +20,8 @@ from gcs.eval.ideal_bound import (
     unstable_pole_1_s,
 )
 from gcs.eval.progress import Progress, parallel_map
+from gcs.eval.sweep_summary import format_summary
+from vehicle_sim.batch import BatchSim
 from vehicle_sim.params import SimParams
 
 ADRC = sweeps.ControlCase("adrc")
@@ -45,6 +48,40 @@ def test_closed_form_agrees_with_bisection_on_the_linear_planar_pendulum() -> No
         0.0135, 0.39, 13.1, fall_tilt_deg=None, horizon_s=8.0, tol_Ns=1e-4
     )
     assert numeric == pytest.approx(closed, rel=0.01)
+
+
+def test_a_blind_interval_shrinks_the_capture_region_by_the_unstable_mode_growth() -> None:
+    # Blind for τ the pivot does not move and ξ = φ + φ̇/λ grows as e^{λτ}: the largest
+    # knock caught shrinks by e^{-λτ}. Checked by bisection on the planar rod.
+    lam = unstable_pole_1_s(0.39)
+    delay_free = capture_impulse_Ns(0.0135, 0.39, 13.1)
+    for tau_s in (0.04, 0.1):
+        closed = capture_impulse_Ns(0.0135, 0.39, 13.1, latency_s=tau_s)
+        assert closed == pytest.approx(delay_free * math.exp(-lam * tau_s))
+        numeric = planar_capture_impulse_Ns(
+            0.0135, 0.39, 13.1, fall_tilt_deg=None, latency_s=tau_s, horizon_s=8.0, tol_Ns=1e-4
+        )
+        assert numeric == pytest.approx(closed, rel=0.01)
+
+
+def test_the_ideal_controller_blind_for_the_latency_holds_its_command_and_less() -> None:
+    params = SimParams()
+    ok = simulate_ideal_knocks(np.array([0.011, 0.014]), params)
+    blind = simulate_ideal_knocks(np.array([0.011, 0.014]), params, latency_s=0.04)
+    assert ok.tolist() == [True, True]
+    assert blind.tolist() == [True, False]
+    # while blind it repeats its last command, whatever the truth does meanwhile
+    ctrl = IdealStateFeedback(params)
+    sim = BatchSim(1, params)
+    sim.reset(r_m=np.zeros(1), s_m=np.zeros(1))
+    quats, thrust = ctrl.commands(sim)
+    sim.reset(r_m=np.full(1, 0.05), s_m=np.zeros(1))
+    ctrl.blind = True
+    held_quats, held_thrust = ctrl.commands(sim)
+    np.testing.assert_array_equal(held_quats, quats)
+    np.testing.assert_array_equal(held_thrust, thrust)
+    ctrl.blind = False
+    assert not np.array_equal(ctrl.commands(sim)[0], quats)
 
 
 def test_fall_limit_nonlinearity_and_lag_only_lower_the_planar_bound() -> None:
@@ -144,6 +181,17 @@ def test_knock_sweep_short_bisection_against_the_bound() -> None:
         expected = found["knock_max_impulse_Ns"] / bound["closed_form_Ns"]
         assert found["ratio_to_closed_form"] == pytest.approx(expected)
     assert found["ratio_to_simulated_ideal"] is None  # not simulated in this run
+    assert found["ratio_to_simulated_ideal_at_latency"] is None
+    assert bound["latency_s"] == pytest.approx(0.04)  # the paper profile
+    assert bound["closed_form_at_latency_Ns"] < bound["closed_form_Ns"]
+    text = format_summary(doc)
+    assert "blind for the sweep's 40 ms latency: closed form" in text
+    assert "/at_latency" in text
+    # a result file written before the latency bound existed still prints
+    for key in ("latency_s", "closed_form_at_latency_Ns", "simulated_at_latency_Ns"):
+        del bound[key]
+    del found["ratio_to_simulated_ideal_at_latency"]
+    assert "blind for" not in format_summary(doc)
 
 
 def test_knock_sweep_needs_a_knock() -> None:

@@ -27,6 +27,16 @@ computed two ways, and the sweep reports both:
    the ideal; it comes out well below (1) because the vehicle needs ~120 ms to tilt to
    45° (torque-limited attitude loop) and loses altitude while it leans, which (1)
    ignores. (1) is the upper estimate.
+
+At a transport latency τ. A controller whose measurements and commands take τ to go
+round cannot answer a knock before τ has passed, however good its predictor: the knock
+is news. After τ a perfect predictor knows the state exactly, so the best it can do is
+the ideal controller *blind for τ* after the knock: the command computed just before
+the knock is held for τ, then the same feedback on the truth. While blind the pivot does
+not accelerate and ξ̇ = λξ, so ξ grows by e^{λτ} and the closed form becomes
+J_max(τ) = J_max·e^{-λτ} (0.84 at 40 ms on Table I's rod); the planar bisection and the
+simulated bound are computed blind in the same way. A controller with latency τ is fairly
+compared with these; the delay-free figures say what the latency itself costs.
 """
 
 from __future__ import annotations
@@ -51,11 +61,17 @@ def unstable_pole_1_s(com_length_m: float, g_m_s2: float = 9.81) -> float:
 
 
 def capture_impulse_Ns(
-    pendulum_mass_kg: float, com_length_m: float, a_max_m_s2: float, g_m_s2: float = 9.81
+    pendulum_mass_kg: float,
+    com_length_m: float,
+    a_max_m_s2: float,
+    g_m_s2: float = 9.81,
+    latency_s: float = 0.0,
 ) -> float:
-    """J_max = (4 m_p L λ / 3)(a_max / g): the closed-form bound (module docstring, 1)."""
+    """J_max = (4 m_p L λ / 3)(a_max / g)·e^{-λτ}: the closed-form bound (module
+    docstring, 1) for a controller blind for `latency_s` τ after the knock."""
     lam = unstable_pole_1_s(com_length_m, g_m_s2)
-    return 4.0 * pendulum_mass_kg * com_length_m * lam / 3.0 * (a_max_m_s2 / g_m_s2)
+    blind = math.exp(-lam * latency_s)
+    return 4.0 * pendulum_mass_kg * com_length_m * lam / 3.0 * (a_max_m_s2 / g_m_s2) * blind
 
 
 def tilt_limited_accel_m_s2(tilt_limit_deg: float, g_m_s2: float = 9.81) -> float:
@@ -71,6 +87,7 @@ def planar_capture_impulse_Ns(
     g_m_s2: float = 9.81,
     nonlinear: bool = False,
     actuator_lag_s: float = 0.0,
+    latency_s: float = 0.0,
     fall_tilt_deg: float | None = 45.0,
     gain: float = 3.0,
     horizon_s: float = 6.0,
@@ -81,7 +98,8 @@ def planar_capture_impulse_Ns(
     the saturated law a = clip(gain·g·ξ, ±a_max) (which recovers every state of the
     capture region of the linear model), integrated with RK4. `nonlinear` uses
     φ̈ = (3/4L)(g sin φ - a cos φ); `actuator_lag_s` > 0 makes the applied acceleration a
-    first-order lag of the commanded one. Survived: |φ| < `fall_tilt_deg` throughout (None:
+    first-order lag of the commanded one; for the first `latency_s` after the knock the
+    command is 0 (blind). Survived: |φ| < `fall_tilt_deg` throughout (None:
     no limit) and |φ| < 1° at the end. With the 45° limit the linear model's answer sits a
     little below the closed form: near the edge of the capture region the rod passes 45°
     on its way back; without it, it is the closed form.
@@ -90,12 +108,13 @@ def planar_capture_impulse_Ns(
     lam = unstable_pole_1_s(com_length_m, g_m_s2)
     k = 0.75 / com_length_m
     steps = round(horizon_s / dt_s)
+    blind_steps = round(latency_s / dt_s)
 
     lag = actuator_lag_s
     g = g_m_s2
 
-    def deriv(phi: float, rate: float, a_applied: float) -> tuple[float, float, float]:
-        a_cmd = min(max(gain * g * (phi + rate / lam), -a_max_m_s2), a_max_m_s2)
+    def deriv(phi: float, rate: float, a_applied: float, blind: bool) -> tuple[float, float, float]:
+        a_cmd = 0.0 if blind else min(max(gain * g * (phi + rate / lam), -a_max_m_s2), a_max_m_s2)
         a = a_applied if lag > 0.0 else a_cmd
         acc = k * (g * math.sin(phi) - a * math.cos(phi)) if nonlinear else k * (g * phi - a)
         return rate, acc, (a_cmd - a_applied) / lag if lag > 0.0 else 0.0
@@ -103,11 +122,12 @@ def planar_capture_impulse_Ns(
     def survives(impulse_Ns: float) -> bool:
         x0, x1, x2 = 0.0, 3.0 * impulse_Ns / (4.0 * pendulum_mass_kg * com_length_m), 0.0
         h = dt_s
-        for _ in range(steps):
-            a0, a1, a2 = deriv(x0, x1, x2)
-            b0, b1, b2 = deriv(x0 + 0.5 * h * a0, x1 + 0.5 * h * a1, x2 + 0.5 * h * a2)
-            c0, c1, c2 = deriv(x0 + 0.5 * h * b0, x1 + 0.5 * h * b1, x2 + 0.5 * h * b2)
-            d0, d1, d2 = deriv(x0 + h * c0, x1 + h * c1, x2 + h * c2)
+        for step in range(steps):
+            b = step < blind_steps
+            a0, a1, a2 = deriv(x0, x1, x2, b)
+            b0, b1, b2 = deriv(x0 + 0.5 * h * a0, x1 + 0.5 * h * a1, x2 + 0.5 * h * a2, b)
+            c0, c1, c2 = deriv(x0 + 0.5 * h * b0, x1 + 0.5 * h * b1, x2 + 0.5 * h * b2, b)
+            d0, d1, d2 = deriv(x0 + h * c0, x1 + h * c1, x2 + h * c2, b)
             x0 += h / 6.0 * (a0 + 2.0 * b0 + 2.0 * c0 + d0)
             x1 += h / 6.0 * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
             x2 += h / 6.0 * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
@@ -176,6 +196,9 @@ class IdealStateFeedback:
     60-70° and the vehicle sinks into the floor sooner; 45° survived the largest knocks
     of the limits tried, 30-53°). The weights were chosen the same way, for damping
     (>= 0.45 on the linear model) and the largest knock survived.
+
+    While `blind` is set it holds its last tilt and thrust command (its attitude-loop
+    model still follows them): a knock it has not yet been told of.
     """
 
     def __init__(
@@ -187,7 +210,9 @@ class IdealStateFeedback:
         level_tilt = math.atan(params.vehicle.max_horizontal_accel_m_s2 / g)
         self.tilt_max_rad = min(math.radians(tilt_limit_deg), level_tilt)
         self.hover_pos_m = np.array([0.0, 0.0, 0.8])
+        self.blind = False
         self._alpha: np.ndarray | None = None  # (N, 2) modelled pitch, -roll accelerations
+        self._held: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def commands(self, sim: Any) -> tuple[np.ndarray, np.ndarray]:
         """(quat_wxyz (N, 4), thrust_norm (N,)) from the batch's current truth."""
@@ -208,7 +233,8 @@ class IdealStateFeedback:
         tilt = np.column_stack([euler[:, 1], -euler[:, 0]])
         rate = np.column_stack([omega[:, 1], -omega[:, 0]])
         k = np.asarray(self.gains.k)
-        cmd = np.empty((sim.n, 2))
+        held = self._held if self.blind else None
+        cmd = np.empty((sim.n, 2)) if held is None else held[0]
         for axis in range(2):
             state = np.column_stack(
                 [
@@ -221,10 +247,13 @@ class IdealStateFeedback:
                     self._alpha[:, axis],
                 ]
             )
-            cmd[:, axis] = np.clip(-state @ k, -self.tilt_max_rad, self.tilt_max_rad)
+            if held is None:
+                cmd[:, axis] = np.clip(-state @ k, -self.tilt_max_rad, self.tilt_max_rad)
             k_att, k_rate = ap.attitude_gain_1_s[1 - axis], ap.rate_gain_1_s[1 - axis]
             alpha_cmd = k_rate * (k_att * (cmd[:, axis] - tilt[:, axis]) - rate[:, axis])
             self._alpha[:, axis] += dt / p.vehicle.motor_tau_s * (alpha_cmd - self._alpha[:, axis])
+        if held is not None:
+            return held[1], held[2]
         pitch, roll = cmd[:, 0], -cmd[:, 1]
         w = self.gains.altitude_omega_rad_s
         a_z = -(w**2) * pos[:, 2] - 2.0 * w * vel[:, 2]
@@ -232,7 +261,9 @@ class IdealStateFeedback:
         quats = np.array(
             [euler_to_quat(float(r), float(q), 0.0) for r, q in zip(roll, pitch, strict=True)]
         )
-        return quats, np.clip(thrust_N / p.max_thrust_N, 0.0, 1.0)
+        thrust = np.clip(thrust_N / p.max_thrust_N, 0.0, 1.0)
+        self._held = (cmd, quats, thrust)
+        return quats, thrust
 
 
 def simulate_ideal_knocks(
@@ -243,9 +274,11 @@ def simulate_ideal_knocks(
     horizon_s: float = 8.0,
     axis: tuple[float, float, float] = (1.0, 0.0, 0.0),
     controller: IdealStateFeedback | None = None,
+    latency_s: float = 0.0,
 ) -> np.ndarray:
     """Survived (bool per impulse): knock at `settle_s` on the balanced, resting pendulum,
-    then `horizon_s` of `IdealStateFeedback` at every physics step."""
+    then `horizon_s` of `IdealStateFeedback` at every physics step, blind for the first
+    `latency_s` of it."""
     from vehicle_sim.batch import BatchSim
 
     params = params if params is not None else SimParams()
@@ -256,11 +289,13 @@ def simulate_ideal_knocks(
     fence = Geofence()
     outside = np.zeros(len(impulses), dtype=bool)
     settle_steps = round(settle_s / params.dt_s)
+    seen_step = settle_steps + round(latency_s / params.dt_s)
     total_steps = settle_steps + round(horizon_s / params.dt_s)
     direction = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
     for step in range(total_steps):
         if step == settle_steps:
             sim.apply_impulse(impulses[:, None] * direction[None, :], KNOCK_DURATION_S)
+        ctrl.blind = settle_steps <= step < seen_step
         sim.set_attitude_targets(*ctrl.commands(sim))
         sim.step(1)
         pos = sim.pos_m
@@ -284,13 +319,18 @@ class IdealBound:
     com_length_m: float
     closed_form_at_tilt_limit_Ns: float | None = None  # noqa: N815
     tilt_limit_deg: float | None = None
+    latency_s: float = 0.0
+    closed_form_at_latency_Ns: float | None = None  # noqa: N815
+    simulated_at_latency_Ns: float | None = None  # noqa: N815
     method: str = (
         "closed form (upper estimate): capture region of the linearised rod with |pivot "
         "accel| <= a_max, J_max = (4 m_p L lambda / 3)(a_max / g), checked by bisection on "
         "the planar pendulum (linear and nonlinear, 45 deg fall limit); simulated (lower "
         "estimate): grid bisection on the full nonlinear simulator with a delay-free "
         "saturated full-state LQR (pendulum, position, attitude loop) on truth at 1 kHz "
-        "through the onboard attitude loop and the motor limits"
+        "through the onboard attitude loop and the motor limits; at_latency: the same "
+        "controllers blind for the transport latency after the knock (the command "
+        "before it held), the closed form times exp(-lambda latency)"
     )
 
     def as_dict(self) -> dict[str, Any]:
@@ -301,12 +341,13 @@ def ideal_max_impulse_Ns(
     params: SimParams | None = None,
     *,
     grid_points: int = 12,
-    refinements: int = 2,
+    refinements: int = 3,
     horizon_s: float = 8.0,
+    latency_s: float = 0.0,
 ) -> tuple[float | None, float]:
     """(largest survived impulse, resolution) on the simulator by successive grids: each
     batch spans the current bracket with `grid_points` impulses and keeps the last
-    survivor below the first failure."""
+    survivor below the first failure. `latency_s`: the controller is blind that long."""
     params = params if params is not None else SimParams()
     closed = capture_impulse_Ns(
         params.pendulum.mass_kg,
@@ -319,7 +360,7 @@ def ideal_max_impulse_Ns(
     step = hi - lo
     for _ in range(refinements):
         grid = np.linspace(lo, hi, grid_points)
-        ok = simulate_ideal_knocks(grid, params, horizon_s=horizon_s)
+        ok = simulate_ideal_knocks(grid, params, horizon_s=horizon_s, latency_s=latency_s)
         failed = np.flatnonzero(~ok)
         first_fail = int(failed[0]) if failed.size else len(grid)
         if first_fail == 0:
@@ -337,19 +378,28 @@ def ideal_bound(
     *,
     simulate: bool = True,
     tilt_limit_deg: float | None = None,
+    latency_s: float = 0.0,
     grid_points: int = 12,
-    refinements: int = 2,
+    refinements: int = 3,
 ) -> IdealBound:
     """Closed form, its planar numeric checks and (unless `simulate` is False) the
-    simulated bound, for one set of vehicle parameters."""
+    simulated bound, for one set of vehicle parameters; with `latency_s` > 0 also both
+    for a controller blind that long after the knock (module docstring)."""
     params = params if params is not None else SimParams()
     m_p, L = params.pendulum.mass_kg, params.pendulum.com_length_m
     g, a_max = params.g_m_s2, params.vehicle.max_horizontal_accel_m_s2
     simulated, resolution = (None, 0.0)
+    simulated_late = None
     if simulate:
         simulated, resolution = ideal_max_impulse_Ns(
             params, grid_points=grid_points, refinements=refinements
         )
+        if latency_s > 0.0:
+            simulated_late, _ = ideal_max_impulse_Ns(
+                params, grid_points=grid_points, refinements=refinements, latency_s=latency_s
+            )
+        else:
+            simulated_late = simulated
     at_tilt = None
     if tilt_limit_deg is not None:
         at_tilt = capture_impulse_Ns(
@@ -367,4 +417,7 @@ def ideal_bound(
         com_length_m=L,
         closed_form_at_tilt_limit_Ns=at_tilt,
         tilt_limit_deg=tilt_limit_deg,
+        latency_s=latency_s,
+        closed_form_at_latency_Ns=capture_impulse_Ns(m_p, L, a_max, g, latency_s),
+        simulated_at_latency_Ns=simulated_late,
     )

@@ -39,19 +39,29 @@ def format_summary(doc: dict[str, Any]) -> str:
             f"ideal bound: closed form {b['closed_form_Ns']:.4f} N·s (a_max {b['a_max_m_s2']:g} "
             f"m/s²); planar numeric {b['planar_linear_Ns']:.4f} linear / "
             f"{b['planar_nonlinear_Ns']:.4f} nonlinear; simulated delay-free "
-            f"{_fmt(b['simulated_Ns'])} N·s (± {b['simulated_resolution_Ns']:.4f})"
+            f"{_fmt(b['simulated_Ns'])} N·s (± {b['simulated_resolution_Ns']:.5f})"
         )
+        if b.get("closed_form_at_latency_Ns") is not None:
+            lines.append(
+                f"blind for the sweep's {1e3 * b['latency_s']:g} ms latency: closed form "
+                f"{b['closed_form_at_latency_Ns']:.4f} N·s, simulated "
+                f"{_fmt(b['simulated_at_latency_Ns'])} N·s"
+            )
         if b.get("closed_form_at_tilt_limit_Ns") is not None:
             lines.append(
                 f"closed form at the controllers' {b['tilt_limit_deg']:g}° tilt limit: "
                 f"{b['closed_form_at_tilt_limit_Ns']:.4f} N·s"
             )
-        lines.append(f"{'case':<12} {'max_J_Ns':>9} {'/closed':>8} {'/simulated':>10} {'runs':>5}")
+        lines.append(
+            f"{'case':<12} {'max_J_Ns':>9} {'/closed':>8} {'/simulated':>10} "
+            f"{'/at_latency':>11} {'runs':>5}"
+        )
         for row in doc["controllers"]:
             lines.append(
                 f"{row['case']:<12} {_fmt(row['knock_max_impulse_Ns'], '{:.4f}'):>9} "
                 f"{_fmt(row['ratio_to_closed_form'], '{:.2f}'):>8} "
                 f"{_fmt(row['ratio_to_simulated_ideal'], '{:.2f}'):>10} "
+                f"{_fmt(row.get('ratio_to_simulated_ideal_at_latency'), '{:.2f}'):>11} "
                 f"{row['bisection_runs']:>5}"
             )
     else:

@@ -207,12 +207,15 @@ class _KnockSearch:
 class _BoundJob:
     simulate: bool
     tilt_limit_deg: float
+    latency_s: float
 
 
 def _knock_job(job: _KnockSearch | _BoundJob) -> dict[str, Any]:
     if isinstance(job, _BoundJob):
         start = time.perf_counter()
-        bound = ideal_bound(simulate=job.simulate, tilt_limit_deg=job.tilt_limit_deg).as_dict()
+        bound = ideal_bound(
+            simulate=job.simulate, tilt_limit_deg=job.tilt_limit_deg, latency_s=job.latency_s
+        ).as_dict()
         bound["wall_seconds"] = time.perf_counter() - start
         return bound
     base = get_scenario(job.scenario)
@@ -260,13 +263,14 @@ def knock_sweep(
     executor: ExecutorSpec | str | None = None,
 ) -> dict[str, Any]:
     """The largest knock each case survives (bisection, `find_max.bisect_max`) and its
-    ratio to the ideal bound (`ideal_bound.py`) computed in the same run."""
+    ratio to the ideal bound (`ideal_bound.py`) computed in the same run: delay-free, and
+    blind for the sweep's transport latency."""
     wall_start = time.perf_counter()
     if not get_scenario(scenario).knocks:
         raise ValueError(f"scenario {scenario!r} has no knock (use knock or paper)")
     profile = parse_latency(latency)
     cfg = config if config is not None else FlypendConfig()
-    jobs: list[Any] = [_BoundJob(simulate_bound, cfg.control.tilt_limit_deg)]
+    jobs: list[Any] = [_BoundJob(simulate_bound, cfg.control.tilt_limit_deg, profile.total_s)]
     jobs += [
         _KnockSearch(c, scenario, profile, seed, config, hi_Ns, tol_Ns, limit_Ns) for c in cases
     ]
@@ -281,6 +285,10 @@ def knock_sweep(
         found["ratio_to_closed_form"] = None if best is None else best / bound["closed_form_Ns"]
         sim = bound.get("simulated_Ns")
         found["ratio_to_simulated_ideal"] = None if best is None or not sim else best / sim
+        late = bound.get("simulated_at_latency_Ns")
+        found["ratio_to_simulated_ideal_at_latency"] = (
+            None if best is None or not late else best / late
+        )
         summary.append(found)
     return {
         "sweep": "knock",
