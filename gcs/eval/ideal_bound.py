@@ -30,9 +30,9 @@ computed two ways, and the sweep reports both:
 
 At a transport latency τ. A controller whose measurements and commands take τ to go
 round cannot answer a knock before τ has passed, however good its predictor: the knock
-is news. After τ a perfect predictor knows the state exactly, so the best it can do is
-the ideal controller *blind for τ* after the knock: the command computed just before
-the knock is held for τ, then the same feedback on the truth. While blind the pivot does
+is news. After τ a perfect predictor knows the state exactly, so the ideal controller
+at latency τ is the delay-free one *blind for τ* after the knock: the command computed
+just before the knock is held for τ, then the same feedback on the truth. While blind the pivot does
 not accelerate and ξ̇ = λξ, so ξ grows by e^{λτ} and the closed form becomes
 J_max(τ) = J_max·e^{-λτ} (0.84 at 40 ms on Table I's rod); the planar bisection and the
 simulated bound are computed blind in the same way. A controller with latency τ is fairly
