@@ -66,8 +66,9 @@ def test_a_blind_interval_shrinks_the_capture_region_by_the_unstable_mode_growth
 
 def test_the_ideal_controller_blind_for_the_latency_holds_its_command_and_less() -> None:
     params = SimParams()
-    ok = simulate_ideal_knocks(np.array([0.011, 0.014]), params)
-    blind = simulate_ideal_knocks(np.array([0.011, 0.014]), params, latency_s=0.04)
+    knocks = np.array([0.011, 0.014])
+    ok = simulate_ideal_knocks(knocks, params, horizon_s=4.0)
+    blind = simulate_ideal_knocks(knocks, params, horizon_s=4.0, latency_s=0.04)
     assert ok.tolist() == [True, True]
     assert blind.tolist() == [True, False]
     # while blind it repeats its last command, whatever the truth does meanwhile
